@@ -1,0 +1,41 @@
+"""Rigorous verification of flagged simulator steps (interval / multiprecision; no JAX)."""
+
+from ._record import (
+    CC_CHANGE as CC_CHANGE,
+)
+from ._record import (
+    FLAG_NAMES as FLAG_NAMES,
+)
+from ._record import (
+    ILL_CONDITIONED as ILL_CONDITIONED,
+)
+from ._record import (
+    NEAR_SLACK as NEAR_SLACK,
+)
+from ._record import (
+    NOT_CONVERGED as NOT_CONVERGED,
+)
+from ._record import (
+    StepRecord as StepRecord,
+)
+from ._verify import (
+    CERTIFIED as CERTIFIED,
+)
+from ._verify import (
+    REFUTED as REFUTED,
+)
+from ._verify import (
+    UNDECIDED as UNDECIDED,
+)
+from ._verify import (
+    Certificate as Certificate,
+)
+from ._verify import (
+    Event as Event,
+)
+from ._verify import (
+    verify_step as verify_step,
+)
+from ._verify import (
+    verify_steps as verify_steps,
+)

@@ -1,0 +1,126 @@
+"""The flagged-step record: the contract between the float simulator and `certify`.
+
+See ``docs/flagged-step-record.md`` for the meaning of every field. This module depends on
+NumPy only, so that the simulator can build records and `certify` can read them without JAX.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+CC_CHANGE = 1
+NEAR_SLACK = 2
+NOT_CONVERGED = 4
+ILL_CONDITIONED = 8
+
+FLAG_NAMES = {
+    CC_CHANGE: "cc_change",
+    NEAR_SLACK: "near_slack",
+    NOT_CONVERGED: "not_converged",
+    ILL_CONDITIONED: "ill_conditioned",
+}
+
+_ARRAY_FIELDS = {
+    "exit_points": (None, 3),
+    "platform_points": (None, 3),
+    "centre_of_mass": (3,),
+    "stiffness": (None,),
+    "position_start": (3,),
+    "rotation_start": (3, 3),
+    "taut_start": (None,),
+    "l0_start": (None,),
+    "velocity_start": (None,),
+    "order": (None,),
+    "time_constant": (None,),
+    "position_end": (3,),
+    "rotation_end": (3, 3),
+    "taut_end": (None,),
+}
+_BOOL_FIELDS = {"taut_start", "taut_end"}
+
+
+@dataclasses.dataclass(frozen=True)
+class StepRecord:
+    """One inner period of one sample, replayable without JAX (SI units throughout)."""
+
+    sample_id: int
+    step_index: int
+    t0: float
+    dt: float
+    exit_points: np.ndarray
+    platform_points: np.ndarray
+    mass: float
+    centre_of_mass: np.ndarray
+    gravity: float
+    stiffness: np.ndarray
+    position_start: np.ndarray
+    rotation_start: np.ndarray
+    taut_start: np.ndarray
+    l0_start: np.ndarray
+    velocity_start: np.ndarray
+    order: np.ndarray
+    time_constant: np.ndarray
+    position_end: np.ndarray
+    rotation_end: np.ndarray
+    taut_end: np.ndarray
+    flags: int = 0
+
+    def __post_init__(self) -> None:
+        m = None
+        for name, shape in _ARRAY_FIELDS.items():
+            dtype = bool if name in _BOOL_FIELDS else np.float64
+            value = np.array(getattr(self, name), dtype=dtype)
+            if value.ndim != len(shape):
+                raise ValueError(f"StepRecord.{name}: expected {len(shape)} dims, got {value.shape}")
+            for got, want in zip(value.shape, shape, strict=True):
+                if want is None:
+                    if m is None:
+                        m = got
+                    elif got != m:
+                        raise ValueError(
+                            f"StepRecord.{name}: {got} cables where other fields have {m}"
+                        )
+                elif got != want:
+                    raise ValueError(f"StepRecord.{name}: expected shape {shape}, got {value.shape}")
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        for name in ("t0", "dt", "mass", "gravity"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        for name in ("sample_id", "step_index", "flags"):
+            object.__setattr__(self, name, int(getattr(self, name)))
+        if not self.dt > 0:
+            raise ValueError(f"StepRecord.dt must be positive, got {self.dt}")
+        if not self.mass > 0:
+            raise ValueError(f"StepRecord.mass must be positive, got {self.mass}")
+
+    @property
+    def n_cables(self) -> int:
+        return int(self.stiffness.shape[0])
+
+    def l0_at(self, s: float | np.ndarray) -> np.ndarray:
+        """Rest lengths (m,) at time t0 + s by the closed-form actuator model (float64)."""
+        u = self.time_constant
+        return (
+            self.l0_start
+            + self.order * s
+            + (self.velocity_start - self.order) * u * (1.0 - np.exp(-s / u))
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain Python types (lists, floats, bools): JSON-serialisable."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> StepRecord:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ValueError(f"StepRecord: unknown fields {sorted(unknown)}")
+        return cls(**{k: data[k] for k in names if k in data})

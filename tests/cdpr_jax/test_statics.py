@@ -1,0 +1,163 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import cdpr_jax as cj
+from cdpr_jax._statics import apply_increment
+from tests.helpers import ROBOTS, random_suspended_robot, reference_cases, robot_of_case, solve
+
+
+def _start(case, key="X0"):
+    x = jnp.asarray(case[key])
+    return cj.make_pose(x[:3], cj.rotation_from_vector(x[3:]))
+
+
+def _check_reference(case, eq):
+    b_world = np.asarray(eq.position) + np.asarray(case["b"]) @ np.asarray(eq.rotation).T
+    assert bool(eq.converged), case["name"]
+    np.testing.assert_allclose(b_world, np.asarray(case["B"]), atol=1e-8, err_msg="attachment")
+    np.testing.assert_allclose(eq.tensions, case["tau"], atol=1e-7, err_msg="tensions")
+    np.testing.assert_array_equal(np.asarray(eq.taut), np.asarray(case["taut"], bool))
+    assert float(eq.residual) < 1e-9
+    np.testing.assert_allclose(float(eq.min_stiffness_eig), case["stiffness_min_eig"], rtol=1e-8)
+
+
+# Cases whose stored equilibrium lies in the basin of attraction of X0 (a platform released at
+# X0 settles there). For '6-cable A' and '8-cable A' the stored solution is a different, flipped
+# equilibrium (rotation of about 2.9 rad from X0) reached by an undamped Newton jump; a
+# quasi-static release from X0 settles in another stable equilibrium: see the test below.
+BASIN_CASES = ["6-cable B", "8-cable B (slack)", "8-cable C (CoGiRo geometry, random l0)"]
+FAR_CASES = ["6-cable A", "8-cable A"]
+
+
+@pytest.mark.parametrize("name", BASIN_CASES)
+def test_reference_cases_from_x0(name):
+    case = next(c for c in reference_cases() if c["name"] == name)
+    eq = solve(robot_of_case(case), jnp.asarray(case["l0"]), _start(case))
+    _check_reference(case, eq)
+
+
+@pytest.mark.parametrize("name", FAR_CASES)
+def test_far_reference_cases(name, rng):
+    """The stored equilibrium is reproduced from inside its basin (X perturbed by 2 cm /
+    0.05 rad); from X0 the solver returns the stable equilibrium that gradient flow from X0
+    reaches (an independent explicit-Euler integration of dX/dt = -grad E)."""
+    case = next(c for c in reference_cases() if c["name"] == name)
+    robot = robot_of_case(case)
+    l0 = jnp.asarray(case["l0"])
+    near = _start(case, "X")
+    near = apply_increment(
+        near, jnp.asarray(rng.uniform(-1, 1, 6) * np.array([0.02] * 3 + [0.05] * 3))
+    )
+    _check_reference(case, solve(robot, l0, near))
+
+    eq = solve(robot, l0, _start(case))
+    assert bool(eq.converged) and bool(eq.stable) and float(eq.residual) < 1e-9
+    pose = _start(case)
+    step = jax.jit(lambda p: apply_increment(p, 1e-4 * cj.residual(robot, l0, robot.stiffness, p)))
+    for _ in range(6000):
+        pose = step(pose)
+    np.testing.assert_allclose(pose.position, eq.position, atol=1e-5)
+    np.testing.assert_allclose(pose.rotation, eq.rotation, atol=1e-5)
+
+
+def test_analytic_jacobian_matches_jacfwd(rng):
+    robot = cj.load_robot(ROBOTS / "cogiro.yaml")
+    pose = cj.make_pose([0.2, -0.1, 2.3], cj.rotation_from_vector(jnp.array([0.1, -0.05, 0.2])))
+    rho = cj.inverse_kinematics(robot, pose)
+    l0 = rho - jnp.array([0.01, -0.003, 0.02, 0.005, -0.001, 0.01, 0.015, 0.008])  # 2 slack
+    k = jnp.asarray(rng.uniform(3e4, 6e4, 8))
+    terms = cj.static_terms(robot, l0, k, pose)
+    assert not bool(jnp.all(terms.taut)) and bool(jnp.any(terms.taut))
+
+    def res(dx):
+        return cj.residual(robot, l0, k, apply_increment(pose, dx))
+
+    jac = jax.jacfwd(res)(jnp.zeros(6))
+    np.testing.assert_allclose(-jac, terms.hessian, rtol=1e-10, atol=1e-8 * np.abs(jac).max())
+
+
+def _paper_setup():
+    robot = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
+    pose = cj.make_pose([0.0, 0.0, 2.0])
+    tau = cj.optimal_tensions(robot, pose).tensions
+    return robot, pose, cj.rest_length_command(robot, pose, tau)
+
+
+def test_vmap_over_l0_stiffness_and_start(rng):
+    robot, pose, l0 = _paper_setup()
+    n = 5
+    l0s = l0[None, :] + jnp.asarray(rng.uniform(-2e-4, 2e-4, (n, 8)))
+    ks = jnp.asarray(rng.uniform(900, 1100, (n, 8)))
+    starts = cj.Pose(
+        pose.position[None, :] + jnp.asarray(rng.uniform(-0.01, 0.01, (n, 3))),
+        jnp.broadcast_to(jnp.eye(3), (n, 3, 3)),
+    )
+    batched = jax.vmap(lambda a, k, p: solve(robot, a, p, k))(l0s, ks, starts)
+    assert batched.position.shape == (n, 3)
+    for i in range(n):
+        single = solve(robot, l0s[i], cj.Pose(starts.position[i], starts.rotation[i]), ks[i])
+        np.testing.assert_allclose(batched.position[i], single.position, atol=1e-13)
+        assert bool(batched.converged[i]) and float(batched.residual[i]) < 1e-10
+
+
+def test_gradients_match_finite_differences():
+    robot, pose, l0 = _paper_setup()
+
+    def height(l0_, k_):
+        return solve(robot, l0_, pose, k_).position[2]
+
+    k = robot.stiffness
+    g_l0, g_k = jax.grad(height, argnums=(0, 1))(l0, k)
+    h = 1e-6
+    for i in (0, 3, 6):
+        e = jnp.zeros(8).at[i].set(h)
+        fd = (height(l0 + e, k) - height(l0 - e, k)) / (2 * h)
+        np.testing.assert_allclose(g_l0[i], fd, rtol=1e-5)
+        fd_k = (height(l0, k + 1e3 * e) - height(l0, k - 1e3 * e)) / (2e3 * h)
+        np.testing.assert_allclose(g_k[i], fd_k, rtol=1e-5)
+
+
+def test_no_equilibrium_reports_not_converged():
+    robot, pose, l0 = _paper_setup()
+    # every cable far too long: the platform would fall, there is no equilibrium near pose0
+    eq = solve(robot, l0 + 5.0, pose)
+    assert not bool(eq.converged)
+    # a singular start (all cables slack, zero stiffness matrix) does not crash either
+    assert not bool(jnp.isnan(eq.residual)) or not bool(eq.converged)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31 - 1))
+def test_random_robots_return_consistent_equilibria(seed):
+    rng = np.random.default_rng(seed)
+    robot = random_suspended_robot(rng)
+    pose = cj.make_pose(
+        rng.uniform([-1, -1, 1.5], [1, 1, 2.5]),
+        cj.rotation_from_vector(jnp.asarray(rng.uniform(-0.1, 0.1, 3))),
+    )
+    sol = cj.optimal_tensions(robot, pose)
+    assert bool(sol.feasible)
+    l0 = cj.rest_length_command(robot, pose, sol.tensions) + jnp.asarray(
+        rng.uniform(-1e-3, 1e-3, 8)
+    )
+    start = apply_increment(pose, jnp.asarray(rng.uniform(-0.03, 0.03, 6)))
+    eq = solve(robot, l0, start)
+    if not bool(eq.converged):
+        return  # allowed: reported, never a wrong pose (checked below when converged)
+    assert float(eq.residual) < 1e-9
+    taut = np.asarray(eq.taut)
+    rho, t, l0_ = np.asarray(eq.lengths), np.asarray(eq.tensions), np.asarray(l0)
+    assert np.all(t >= 0)
+    assert np.all(rho[taut] > l0_[taut]) and np.all(t[taut] > 0)
+    assert np.all(rho[~taut] <= l0_[~taut]) and np.all(t[~taut] == 0)
+    np.testing.assert_allclose(
+        t[taut], np.asarray(robot.stiffness)[taut] * (rho - l0_)[taut], rtol=1e-12
+    )
+    # an independent check of the residual, in NumPy
+    w = np.asarray(cj.wrench_matrix(robot, eq.pose))
+    g = np.asarray(cj.gravity_wrench(robot, eq.pose))
+    assert np.linalg.norm(w @ t + g) < 1e-9
