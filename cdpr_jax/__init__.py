@@ -7,6 +7,14 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
+from ._actuator import ActuatorParams as ActuatorParams  # noqa: E402
+from ._actuator import actuator_rest_length as actuator_rest_length  # noqa: E402
+from ._actuator import actuator_step as actuator_step  # noqa: E402
+from ._actuator import actuator_velocity as actuator_velocity  # noqa: E402
+from ._actuator import clip_order as clip_order  # noqa: E402
+from ._inner_loop import InnerLoopParams as InnerLoopParams  # noqa: E402
+from ._inner_loop import inner_order as inner_order  # noqa: E402
+from ._inner_loop import model_inversion_order as model_inversion_order  # noqa: E402
 from ._kinematics import Pose as Pose  # noqa: E402
 from ._kinematics import attachment_points as attachment_points  # noqa: E402
 from ._kinematics import gravity_wrench as gravity_wrench  # noqa: E402
@@ -20,13 +28,31 @@ from ._robot import Robot as Robot  # noqa: E402
 from ._robot import RobotFileError as RobotFileError  # noqa: E402
 from ._robot import load_robot as load_robot  # noqa: E402
 from ._robot import robot_from_dict as robot_from_dict  # noqa: E402
+from ._schedule import CommandSchedule as CommandSchedule  # noqa: E402
+from ._schedule import ControllerSettings as ControllerSettings  # noqa: E402
+from ._schedule import WorkspaceError as WorkspaceError  # noqa: E402
+from ._schedule import command_schedule as command_schedule  # noqa: E402
+from ._simulate import SimResult as SimResult  # noqa: E402
+from ._simulate import default_gains as default_gains  # noqa: E402
+from ._simulate import simulate as simulate  # noqa: E402
 from ._statics import Equilibrium as Equilibrium  # noqa: E402
 from ._statics import potential_energy as potential_energy  # noqa: E402
 from ._statics import residual as residual  # noqa: E402
 from ._statics import solve_equilibrium as solve_equilibrium  # noqa: E402
 from ._statics import static_terms as static_terms  # noqa: E402
 from ._statics import stiffness_matrix as stiffness_matrix  # noqa: E402
+from ._step import FlagThresholds as FlagThresholds  # noqa: E402
+from ._step import SampleParams as SampleParams  # noqa: E402
+from ._step import SimState as SimState  # noqa: E402
 from ._tension import TensionSolution as TensionSolution  # noqa: E402
 from ._tension import optimal_tensions as optimal_tensions  # noqa: E402
 from ._tension import rest_length_command as rest_length_command  # noqa: E402
 from ._tension import solve_tension_qp as solve_tension_qp  # noqa: E402
+from ._trajectory import Circle as Circle  # noqa: E402
+from ._trajectory import Line as Line  # noqa: E402
+from ._trajectory import ViaPoints as ViaPoints  # noqa: E402
+from ._trajectory import make_trajectory as make_trajectory  # noqa: E402
+from ._uncertainty import MeasurementErrorModel as MeasurementErrorModel  # noqa: E402
+from ._uncertainty import StiffnessModel as StiffnessModel  # noqa: E402
+from ._uncertainty import measurement_error as measurement_error  # noqa: E402
+from ._uncertainty import sample_stiffness as sample_stiffness  # noqa: E402

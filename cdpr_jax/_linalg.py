@@ -22,7 +22,7 @@ def spd_factor(a):
     ok = jnp.asarray(True)
     for j in range(n):
         v = a[:, j]
-        for k, lk in enumerate(cols):
+        for lk in cols:
             v = v - lk * lk[j]
         pivot = v[j]
         ok = ok & (pivot > 0)

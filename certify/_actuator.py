@@ -33,7 +33,9 @@ def _l0_point_ball(rec: StepRecord, s: arb) -> list[arb]:
     ):
         ua = arb(float(u))
         decay = -((-s / ua).expm1())
-        out.append(arb(float(l0)) + arb(float(vc)) * s + (arb(float(v0)) - arb(float(vc))) * ua * decay)
+        out.append(
+            arb(float(l0)) + arb(float(vc)) * s + (arb(float(v0)) - arb(float(vc))) * ua * decay
+        )
     return out
 
 
@@ -57,6 +59,8 @@ def l0_mp(rec: StepRecord, s) -> list:
         u = mpmath.mpf(float(u))
         vc = mpmath.mpf(float(vc))
         out.append(
-            mpmath.mpf(float(l0)) + vc * s + (mpmath.mpf(float(v0)) - vc) * u * (-mpmath.expm1(-s / u))
+            mpmath.mpf(float(l0))
+            + vc * s
+            + (mpmath.mpf(float(v0)) - vc) * u * (-mpmath.expm1(-s / u))
         )
     return out

@@ -256,6 +256,4 @@ def cogiro_record(
             l0[k] = rho[k] + 1e-6
             order[k], v0[k] = -4e-3, -4e-3
     p, r = solve_fk(robot, l0, taut, p, r)
-    return make_record(
-        robot, p, r, l0, v0, order, taut, sample_id=sample_id, step_index=step_index
-    )
+    return make_record(robot, p, r, l0, v0, order, taut, sample_id=sample_id, step_index=step_index)

@@ -45,7 +45,9 @@ def kantorovich_test(system, x0: Sequence[arb], l0: Sequence) -> KantorovichResu
     try:
         gamma = jac.inv()
     except ZeroDivisionError:
-        return KantorovichResult(False, nan, nan, nan, nan, None, "interval Jacobian not invertible")
+        return KantorovichResult(
+            False, nan, nan, nan, nan, None, "interval Jacobian not invertible"
+        )
     a0 = mat_norm_inf(gamma)
     b0 = vec_norm_inf([(gamma * fx)[i, 0] for i in range(n)])
     radius = 2 * b0

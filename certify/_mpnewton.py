@@ -59,7 +59,10 @@ def mp_refine(
         for _ in range(max_iter):
             f = system.residual(z, l0, "mp")
             # the float inverse applied in mp: a contraction with rate ~ cond * 1e-16
-            step = [mpmath.fsum(mpmath.mpf(float(lu[i, j])) * f[j] for j in range(system.n)) for i in range(system.n)]
+            step = [
+                mpmath.fsum(mpmath.mpf(float(lu[i, j])) * f[j] for j in range(system.n))
+                for i in range(system.n)
+            ]
             z = [zi - di for zi, di in zip(z, step, strict=True)]
             size = max(abs(d) for d in step)
             if size <= target * max(1, max(abs(x) for x in z)):
@@ -90,7 +93,15 @@ def mp_newton(system: System, s, z0: list, dps: int = 50, max_iter: int = 60) ->
         l0 = l0_mp(system.record, s)
         n = system.n
         for _ in range(max_iter):
-            jets = [Jet(z[k], np.array([mpmath.mpf(1) if i == k else mpmath.mpf(0) for i in range(n)], dtype=object)) for k in range(n)]
+            jets = [
+                Jet(
+                    z[k],
+                    np.array(
+                        [mpmath.mpf(1) if i == k else mpmath.mpf(0) for i in range(n)], dtype=object
+                    ),
+                )
+                for k in range(n)
+            ]
             out = system.residual(jets, l0, "mp")
             f = mpmath.matrix([e.v for e in out])
             jac = mpmath.matrix([[e.g[i] for i in range(n)] for e in out])

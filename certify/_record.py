@@ -74,7 +74,9 @@ class StepRecord:
             dtype = bool if name in _BOOL_FIELDS else np.float64
             value = np.array(getattr(self, name), dtype=dtype)
             if value.ndim != len(shape):
-                raise ValueError(f"StepRecord.{name}: expected {len(shape)} dims, got {value.shape}")
+                raise ValueError(
+                    f"StepRecord.{name}: expected {len(shape)} dims, got {value.shape}"
+                )
             for got, want in zip(value.shape, shape, strict=True):
                 if want is None:
                     if m is None:
@@ -84,7 +86,9 @@ class StepRecord:
                             f"StepRecord.{name}: {got} cables where other fields have {m}"
                         )
                 elif got != want:
-                    raise ValueError(f"StepRecord.{name}: expected shape {shape}, got {value.shape}")
+                    raise ValueError(
+                        f"StepRecord.{name}: expected shape {shape}, got {value.shape}"
+                    )
             value.setflags(write=False)
             object.__setattr__(self, name, value)
         for name in ("t0", "dt", "mass", "gravity"):

@@ -46,16 +46,36 @@ def quaternion_from_matrix(r: np.ndarray) -> np.ndarray:
     k = int(np.argmax(cands))
     if k == 0:
         w = np.sqrt(1 + tr) / 2
-        q = [w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)]
+        q = [
+            w,
+            (r[2, 1] - r[1, 2]) / (4 * w),
+            (r[0, 2] - r[2, 0]) / (4 * w),
+            (r[1, 0] - r[0, 1]) / (4 * w),
+        ]
     elif k == 1:
         x = np.sqrt(1 + 2 * r[0, 0] - tr) / 2
-        q = [(r[2, 1] - r[1, 2]) / (4 * x), x, (r[0, 1] + r[1, 0]) / (4 * x), (r[0, 2] + r[2, 0]) / (4 * x)]
+        q = [
+            (r[2, 1] - r[1, 2]) / (4 * x),
+            x,
+            (r[0, 1] + r[1, 0]) / (4 * x),
+            (r[0, 2] + r[2, 0]) / (4 * x),
+        ]
     elif k == 2:
         y = np.sqrt(1 + 2 * r[1, 1] - tr) / 2
-        q = [(r[0, 2] - r[2, 0]) / (4 * y), (r[0, 1] + r[1, 0]) / (4 * y), y, (r[1, 2] + r[2, 1]) / (4 * y)]
+        q = [
+            (r[0, 2] - r[2, 0]) / (4 * y),
+            (r[0, 1] + r[1, 0]) / (4 * y),
+            y,
+            (r[1, 2] + r[2, 1]) / (4 * y),
+        ]
     else:
         z = np.sqrt(1 + 2 * r[2, 2] - tr) / 2
-        q = [(r[1, 0] - r[0, 1]) / (4 * z), (r[0, 2] + r[2, 0]) / (4 * z), (r[1, 2] + r[2, 1]) / (4 * z), z]
+        q = [
+            (r[1, 0] - r[0, 1]) / (4 * z),
+            (r[0, 2] + r[2, 0]) / (4 * z),
+            (r[1, 2] + r[2, 1]) / (4 * z),
+            z,
+        ]
     q = np.array(q, dtype=float)
     return q / np.linalg.norm(q)
 
@@ -215,7 +235,10 @@ class System:
 
 
 def matmul(a, b):
-    return [[a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j] for j in range(3)] for i in range(3)]
+    return [
+        [a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j] for j in range(3)]
+        for i in range(3)
+    ]
 
 
 def gibbs_from_matrix(r: np.ndarray) -> np.ndarray:

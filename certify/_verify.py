@@ -150,7 +150,10 @@ def _cover(system, a: float, b: float, z_a: np.ndarray, start_box, opts, figures
             spread = np.maximum(np.abs(zh - zm), np.abs(z_lo - zm))
             if first and start_box is not None:
                 ext = np.array(
-                    [max(abs(float(x.upper()) - c), abs(float(x.lower()) - c)) for x, c in zip(start_box, zm, strict=True)]
+                    [
+                        max(abs(float(x.upper()) - c), abs(float(x.lower()) - c))
+                        for x, c in zip(start_box, zm, strict=True)
+                    ]
                 )
                 spread = np.maximum(spread, ext)
             res = verify_root(
@@ -231,7 +234,7 @@ def _run(rec: StepRecord, opts: dict, prec: int, result: dict) -> None:
     for j in range(m):
         sign = _consistent_sign(system, start, 0.0, j, bool(rec.taut_start[j]))
         if sign is None:
-            raise _Undecided(f"cable {j} is exactly at its slack limit at t0", numerical=False)
+            raise _Undecided(f"cable {j} at its slack limit at t0 (sign not proven)")
         if not sign:
             raise _Undecided(f"start configuration inconsistent for cable {j}", numerical=False)
 
@@ -275,7 +278,12 @@ def _run(rec: StepRecord, opts: dict, prec: int, result: dict) -> None:
             )
         direction = "taut->slack" if taut_now else "slack->taut"
         events.append(
-            Event(first.cable, direction, lower(arb(rec.t0) + arb(first.lo)), upper(arb(rec.t0) + arb(first.hi)))
+            Event(
+                first.cable,
+                direction,
+                lower(arb(rec.t0) + arb(first.lo)),
+                upper(arb(rec.t0) + arb(first.hi)),
+            )
         )
         s_ev = ball(first.lo, first.hi)
         pc = next(p for p in pieces if p.a <= first.lo <= p.b)
@@ -447,4 +455,6 @@ def verify_steps(records: Sequence[StepRecord], n_jobs: int = 1, **opts) -> list
         return [verify_step(r, **opts) for r in records]
     from joblib import Parallel, delayed
 
-    return list(Parallel(n_jobs=n_jobs, backend="loky")(delayed(verify_step)(r, **opts) for r in records))
+    return list(
+        Parallel(n_jobs=n_jobs, backend="loky")(delayed(verify_step)(r, **opts) for r in records)
+    )

@@ -1,0 +1,173 @@
+"""Certification benchmark on CoGiRo steps like the paper's case 2 (prints figures; no asserts).
+
+    python benchmarks/bench_certify.py [--n 20] [--jobs 2]
+
+Prints: median / p90 time per step without and with events, the certified / refuted /
+undecided fractions on a set that includes deliberately wrong records, and the largest time
+interval [t0, t0 + T] that the Kantorovich test and the Krawczyk test each validate from the
+same start (T found by halving / doubling dt; the paper halves dt until Kantorovich passes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import platform
+import time
+from collections import Counter
+
+import flint
+import mpmath
+import numpy as np
+from flint import arb
+
+import certify
+from certify._actuator import l0_ball
+from certify._float_fk import Robot, cogiro_record, solve_fk
+from certify._intervals import ball, precision
+from certify._kantorovich import kantorovich_test
+from certify._krawczyk import verify_root
+from certify._mpnewton import float_newton
+from certify._system import System
+
+
+def _records(n: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    plain = [cogiro_record(rng, step_index=i, sample_id=i)[0] for i in range(n)]
+    events = []
+    for k, kind in [(1, "taut->slack"), (6, "taut->slack"), (7, "taut->slack")] + [
+        (1, "slack->taut"),
+        (6, "slack->taut"),
+    ]:
+        rec, evs = cogiro_record(np.random.default_rng(5), event=kind, slack_cable=k)
+        if len(evs) == 1 and evs[0][1] > 0:
+            events.append(rec)
+    wrong = []
+    for i, rec in enumerate(plain[:4]):
+        shift = np.array([0.0, 0.0, 1e-7 * (i + 1)])
+        wrong.append(dataclasses.replace(rec, position_end=rec.position_end + shift))
+    taut = plain[4].taut_end.copy()
+    taut[2] = False
+    wrong.append(dataclasses.replace(plain[4], taut_end=taut))
+    for rec in events[:2]:  # a float engine that missed the event
+        robot = Robot(rec.exit_points, rec.platform_points, rec.stiffness, rec.mass)
+        p, r = solve_fk(
+            robot, rec.l0_at(rec.dt), rec.taut_start, rec.position_start, rec.rotation_start
+        )
+        wrong.append(
+            dataclasses.replace(rec, position_end=p, rotation_end=r, taut_end=rec.taut_start)
+        )
+    return plain, events, wrong
+
+
+def _largest_dt(rec, test: str, max_doublings: int = 12) -> tuple[float, int]:
+    """Largest T = dt * 2^k (k in [-12, max_doublings]) validated from the start; (T, k)."""
+    sysm = System(rec, range(8))
+    with precision(128):
+        z0 = float_newton(sysm, rec.l0_at(0.0), sysm.start_point())
+        x0 = [arb(float(x)) for x in z0]
+
+        def ok(T: float) -> bool:
+            if test == "kantorovich":
+                return kantorovich_test(sysm, x0, l0_ball(rec, ball(0.0, T))).valid
+            zm = float_newton(sysm, rec.l0_at(T / 2), z0)
+            zt = float_newton(sysm, rec.l0_at(T), zm)
+            spread = 1.5 * np.maximum(np.abs(zt - zm), np.abs(z0 - zm))
+            res = verify_root(
+                sysm, [arb(float(x)) for x in zm], zm, l0_ball(rec, ball(0.0, T)),
+                rec.l0_at(T / 2), spread,
+            )  # fmt: skip
+            return res.success and all(b.contains(x) for b, x in zip(res.box, x0, strict=True))
+
+        k = 0
+        if ok(rec.dt):
+            while k < max_doublings and ok(rec.dt * 2 ** (k + 1)):
+                k += 1
+        else:
+            while k > -12 and not ok(rec.dt * 2 ** (k - 1)):
+                k -= 1
+            k -= 1
+        return rec.dt * 2.0**k, k
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=20)
+    ap.add_argument("--jobs", type=int, default=2)
+    args = ap.parse_args()
+    print(
+        f"certify benchmark: python {platform.python_version()}, python-flint {flint.__version__},"
+        f" mpmath {mpmath.__version__}, numpy {np.__version__}, {platform.processor() or 'cpu'}"
+    )
+    plain, events, wrong = _records(args.n)
+    certify.verify_step(plain[0])  # warm imports / caches
+
+    def timed(recs, **opts):
+        out = []
+        for r in recs:
+            t = time.perf_counter()
+            c = certify.verify_step(r, **opts)
+            out.append((c, time.perf_counter() - t))
+        return out
+
+    res_plain = timed(plain, kantorovich=False)
+    res_plain_k = timed(plain, kantorovich=True)
+    res_events = timed(events, kantorovich=False)
+    res_wrong = timed(wrong, kantorovich=False)
+
+    def stats(rs):
+        ts = np.array([t for _, t in rs])
+        return f"median {1e3 * np.median(ts):7.1f} ms   p90 {1e3 * np.quantile(ts, 0.9):7.1f} ms"
+
+    print(f"\nsteps without event ({len(plain)}), Krawczyk only:      {stats(res_plain)}")
+    print(f"steps without event, + Kantorovich figures:  {stats(res_plain_k)}")
+    print(f"steps with an event ({len(events)}), event search:      {stats(res_events)}")
+    print(f"deliberately wrong records ({len(wrong)}):            {stats(res_wrong)}")
+
+    everything = res_plain + res_events + res_wrong
+    counts = Counter(c.status for c, _ in everything)
+    total = len(everything)
+    print(f"\nstatus over {total} records ({len(wrong)} deliberately wrong):")
+    for s in (certify.CERTIFIED, certify.REFUTED, certify.UNDECIDED):
+        print(f"  {s:10s} {counts[s]:3d}  ({counts[s] / total:5.1%})")
+    wrong_ok = sum(c.status == certify.REFUTED for c, _ in res_wrong)
+    good_ok = sum(c.status == certify.CERTIFIED for c, _ in res_plain + res_events)
+    print(f"  wrong records refuted: {wrong_ok}/{len(wrong)};  correct records certified: "
+          f"{good_ok}/{len(plain) + len(events)}")  # fmt: skip
+    for c, _ in res_wrong:
+        print(f"    refuted? {c.status:9s} gap {c.gap:9.3g}  {c.reason}")
+    widths = [np.max(c.pose_upper - c.pose_lower) for c, _ in res_plain if c.pose_upper is not None]
+    gaps = [c.gap for c, _ in res_plain]
+    print(f"  end-pose enclosure width (max comp.): median {np.median(widths):.2g}; "
+          f"float gap median {np.median(gaps):.2g}")  # fmt: skip
+    ev_w = [e.t_hi - e.t_lo for c, _ in res_events for e in c.events]
+    if ev_w:
+        print(f"  event time enclosure width: median {np.median(ev_w):.2g} s")
+
+    print("\nKantorovich vs Krawczyk on the same steps (dt = 1 ms; in-step figures):")
+    hk = [c.kantorovich["halvings"] for c, _ in res_plain_k]
+    prod = [c.kantorovich["product"] for c, _ in res_plain_k]
+    hw = [c.krawczyk["halvings"] for c, _ in res_plain_k]
+    print(f"  halvings needed: Kantorovich {Counter(hk)}  Krawczyk {Counter(hw)}")
+    print(f"  Kantorovich product 2nA0B0C at the dt used: median {np.median(prod):.3g}")
+    ks, ws = [], []
+    for rec in plain[: min(8, len(plain))]:
+        ks.append(_largest_dt(rec, "kantorovich")[0])
+        ws.append(_largest_dt(rec, "krawczyk")[0])
+    cap = plain[0].dt * 4096
+    print(f"  largest interval validated from t0: Kantorovich median {np.median(ks) * 1e3:.3g} ms,"
+          f" Krawczyk median {np.median(ws) * 1e3:.3g} ms (capped at {cap:.3g} s)")  # fmt: skip
+    print(f"  ratio Krawczyk / Kantorovich: {np.median(np.array(ws) / np.array(ks)):.3g}")
+
+    if args.jobs > 1:
+        batch = plain + events + wrong
+        t = time.perf_counter()
+        par = certify.verify_steps(batch, n_jobs=args.jobs, kantorovich=False)
+        t_par = time.perf_counter() - t
+        same = [c.status for c in par] == [c.status for c, _ in everything]
+        print(f"\nbatch of {len(batch)} with n_jobs={args.jobs} (loky): {t_par:.2f} s wall,"
+              f" statuses identical to serial: {same}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

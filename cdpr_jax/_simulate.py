@@ -1,0 +1,139 @@
+"""One run of the two-loop controller on a trajectory: a `lax.scan` over inner periods."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._metrics import finalize_metrics, init_metrics, update_metrics
+from ._robot import Robot
+from ._schedule import CommandSchedule, ControllerSettings, command_schedule
+from ._step import FlagThresholds, SampleParams, init_state, step
+from ._uncertainty import MeasurementErrorModel
+
+__all__ = ["SimResult", "simulate", "default_gains", "sample_params"]
+
+
+def default_gains(settings: ControllerSettings) -> tuple[float, float]:
+    """Default inner-loop gains: Kp = 1 / (look_ahead dt1) (1/s) and kp = 1.
+
+    A P loop on a first-order actuator lags a ramp by v / Kp; with Kp = 1 / (look_ahead dt1)
+    that lag equals the look-ahead of the command, which cancels it.
+    """
+    return 1.0 / (settings.look_ahead * settings.dt1), 1.0
+
+
+def sample_params(robot: Robot, settings, stiffness=None, key=None, gains=None) -> SampleParams:
+    kp, kv = default_gains(settings) if gains is None else gains
+    k = robot.stiffness if stiffness is None else jnp.asarray(stiffness, jnp.float64)
+    if k.shape != (robot.n_cables,) or not bool(jnp.all(k > 0)):
+        raise ValueError(f"stiffness: need {robot.n_cables} positive values (N/m), got {k}")
+    key = jax.random.key(0) if key is None else key
+    return SampleParams(k, key, jnp.asarray(float(kp)), jnp.asarray(float(kv)))
+
+
+@dataclasses.dataclass(frozen=True)
+class SimResult:
+    """Result of `simulate`: metrics (dict, SI units, see `cdpr_jax._metrics`), the time series
+    (pandas DataFrame, one row per inner period end, t = dt2 .. duration), the configuration
+    changes (DataFrame: cable (1-based), time_s, direction), and the raw per-period outputs."""
+
+    metrics: dict[str, Any]
+    timeseries: Any
+    events: Any
+    outputs: Any
+    schedule: CommandSchedule
+
+
+@functools.partial(jax.jit, static_argnames=("settings", "model", "thresholds"))
+def _run(robot, schedule, params, settings, model, thresholds):
+    state0 = jax.vmap(lambda p: init_state(robot, schedule, p, model, settings))(params)
+    n = params.stiffness.shape[0]
+
+    def body(carry, l):
+        state, acc = carry
+        state, out = step(robot, schedule, settings, model, thresholds, params, state, l)
+        return (state, update_metrics(acc, out)), out
+
+    (state, acc), outs = jax.lax.scan(
+        body, (state0, init_metrics(n, robot.n_cables)), jnp.arange(settings.n_inner)
+    )
+    return state0, acc, outs
+
+
+def simulate(
+    robot: Robot,
+    trajectory,
+    settings: ControllerSettings | None = None,
+    *,
+    stiffness=None,
+    stiffness_assumed=None,
+    error_model: MeasurementErrorModel | None = None,
+    key=None,
+    gains: tuple[float, float] | None = None,
+    thresholds: FlagThresholds | None = None,
+    schedule: CommandSchedule | None = None,
+) -> SimResult:
+    """Simulate one run of the discrete-time two-loop controller (float64, exact actuator).
+
+    Args:
+        robot: the robot; its stiffness is the controller's assumed K unless
+            `stiffness_assumed` is given.
+        trajectory: an object with `position(t)`, `rotation(t)` (see `cdpr_jax.Circle`).
+        settings: controller and simulation settings (`ControllerSettings`).
+        stiffness: (m,) N/m real cable stiffness (default: the assumed one).
+        error_model: rest-length measurement error (default: none).
+        key: PRNG key of the measurement errors.
+        gains: (Kp 1/s, kp -) inner-loop gains (default `default_gains`).
+        schedule: a precomputed `command_schedule` (reused across runs).
+
+    Returns:
+        A `SimResult`.
+    """
+    import pandas as pd
+
+    settings = ControllerSettings() if settings is None else settings
+    model = MeasurementErrorModel() if error_model is None else error_model
+    thresholds = FlagThresholds() if thresholds is None else thresholds
+    if schedule is None:
+        schedule = command_schedule(robot, trajectory, settings, stiffness_assumed)
+    params = sample_params(robot, settings, stiffness, key, gains)
+    params = jax.tree_util.tree_map(lambda x: x[None], params)
+    _, acc, outs = _run(robot, schedule, params, settings, model, thresholds)
+    metrics = {k: v[0].tolist() for k, v in finalize_metrics(acc, settings.duration).items()}
+    outs = jax.tree_util.tree_map(lambda x: np.asarray(x[:, 0]), outs)
+    m = robot.n_cables
+    t = (np.arange(settings.n_inner) + 1) * settings.dt2
+    cols: dict[str, Any] = {"t_s": t}
+    for i, ax in enumerate("xyz"):
+        cols[f"{ax}_m"] = outs.position[:, i]
+        cols[f"{ax}_desired_m"] = np.asarray(schedule.desired_position)[1:, i]
+    cols["position_error_m"] = outs.position_error
+    cols["orientation_error_rad"] = outs.orientation_error
+    opt = np.asarray(schedule.optimal_tension)[1:]
+    for c in range(m):
+        cols[f"tension_{c + 1}_N"] = outs.tensions[:, c]
+        cols[f"optimal_tension_{c + 1}_N"] = opt[:, c]
+        cols[f"l0_{c + 1}_m"] = outs.l0[:, c]
+        cols[f"taut_{c + 1}"] = outs.taut[:, c]
+    cols["residual_N"] = outs.residual
+    cols["converged"] = outs.converged
+    cols["flags"] = outs.flags
+    timeseries = pd.DataFrame(cols)
+    steps, cables = np.nonzero(outs.event_direction)
+    events = pd.DataFrame(
+        {
+            "cable": cables + 1,
+            "time_s": outs.event_time[steps, cables],
+            "direction": np.where(
+                outs.event_direction[steps, cables] > 0, "slack->taut", "taut->slack"
+            ),
+            "step": steps,
+        }
+    ).sort_values("time_s", ignore_index=True)
+    return SimResult(metrics, timeseries, events, outs, schedule)

@@ -1,0 +1,350 @@
+"""One inner control period for a batch of samples: the kernel of `simulate` and of the
+Monte-Carlo engine.
+
+The state of every sample is carried explicitly with a leading sample axis, so that the rare
+expensive work (the damped re-solve of a sample whose fixed Newton iterations missed the
+tolerance, the location of configuration changes in time) runs only on the periods where some
+sample of the batch needs it (a `lax.cond` on the whole batch), not on every period.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ._actuator import actuator_rest_length, actuator_velocity, clip_order
+from ._inner_loop import model_inversion_order
+from ._kinematics import Pose, cable_vectors
+from ._linalg import cholesky_solve, spd_factor
+from ._robot import Robot
+from ._schedule import CommandSchedule, ControllerSettings
+from ._statics import apply_increment, solve_equilibrium, static_terms
+from ._uncertainty import MeasurementErrorModel, measured_rest_length, measurement_error
+from ._uncertainty import real_rest_length as _real_rest_length
+
+__all__ = ["SampleParams", "SimState", "StepOutput", "FlagThresholds", "init_state", "step"]
+
+CC_CHANGE, NEAR_SLACK, NOT_CONVERGED, ILL_CONDITIONED = 1, 2, 4, 8
+
+
+@dataclasses.dataclass(frozen=True)
+class FlagThresholds:
+    """When a period is flagged for rigorous re-verification (SI units).
+
+    near_slack_tension: N, a taut cable under this tension is near slack.
+    near_slack_gap: m, a slack cable with l0 - rho under this gap is near taut.
+    condition: a stiffness-matrix condition estimate above this is ill-conditioned.
+    """
+
+    near_slack_tension: float = 1e-3
+    near_slack_gap: float = 1e-6
+    condition: float = 1e8
+
+
+class SampleParams(NamedTuple):
+    """Per-sample traced parameters (leading sample axis in a batch).
+
+    stiffness (m,) N/m real cable stiffness; error_key: PRNG key of the measurement errors;
+    proportional_gain 1/s, velocity_gain (-): inner-loop gains.
+    """
+
+    stiffness: jnp.ndarray
+    error_key: jnp.ndarray
+    proportional_gain: jnp.ndarray
+    velocity_gain: jnp.ndarray
+
+
+class SimState(NamedTuple):
+    """Per-sample state at the start of an inner period."""
+
+    position: jnp.ndarray  # (3,) m
+    rotation: jnp.ndarray  # (3, 3)
+    l0: jnp.ndarray  # (m,) m actuator state (real l0, or encoder reading: see location)
+    velocity: jnp.ndarray  # (m,) m/s actuator velocity
+    l0m_held: jnp.ndarray  # (m,) m measurement held over the high-level period
+    vm_held: jnp.ndarray  # (m,) m/s
+    taut: jnp.ndarray  # (m,) bool cable configuration
+
+
+class StepOutput(NamedTuple):
+    """Per-sample results of one inner period (state at its end unless stated)."""
+
+    position: jnp.ndarray
+    rotation: jnp.ndarray
+    tensions: jnp.ndarray  # (m,) N
+    taut: jnp.ndarray  # (m,) bool
+    l0: jnp.ndarray  # (m,) m real rest length at the end
+    l0c: jnp.ndarray  # (m,) m command in force
+    order: jnp.ndarray  # (m,) m/s order held over the period
+    residual: jnp.ndarray  # N
+    converged: jnp.ndarray  # bool
+    condition: jnp.ndarray  # stiffness-matrix condition estimate
+    event_time: jnp.ndarray  # (m,) s, first configuration change of each cable (nan: none)
+    event_direction: jnp.ndarray  # (m,) int: +1 slack->taut, -1 taut->slack, 0 none
+    slack_time: jnp.ndarray  # (m,) s each cable spent slack in the period
+    position_error: jnp.ndarray  # m
+    orientation_error: jnp.ndarray  # rad
+    tension_deviation: jnp.ndarray  # (m,) N, |tau - tau_opt|
+    tension_deviation_pct: jnp.ndarray  # (m,) %, relative to tau_opt (nan where tau_opt = 0)
+    flags: jnp.ndarray  # int bit set
+    start: SimState  # the state at the start (for replay records)
+
+
+def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol):
+    """`n_iter` undamped Newton iterations from a warm start; residual and PD flag at the end."""
+    for _ in range(n_iter):
+        terms = static_terms(robot, l0, k, pose)
+        h = 0.5 * (terms.hessian + terms.hessian.T)
+        factor, ok = spd_factor(h)
+        dx = jnp.where(ok, cholesky_solve(factor, terms.residual), 0.0)
+        pose = apply_increment(pose, dx)
+    terms = static_terms(robot, l0, k, pose)
+    h = 0.5 * (terms.hessian + terms.hessian.T)
+    factor, ok = spd_factor(h)
+    diag = jnp.abs(jnp.diagonal(factor))
+    cond = jnp.where(ok, (jnp.max(diag) / jnp.min(diag)) ** 2, jnp.inf)
+    rnorm = jnp.linalg.norm(terms.residual)
+    converged = (rnorm <= tol) & ok & jnp.all(jnp.isfinite(pose.position))
+    return pose, terms, rnorm, converged, cond
+
+
+def _solve_batch(robot, l0, k, pose: Pose, settings: ControllerSettings):
+    """FK for a batch: fixed Newton, then the damped solver for the samples that missed."""
+    tol = settings.newton_tol
+    fixed = jax.vmap(lambda a, b, p: _newton_fixed(robot, a, b, p, settings.newton_iterations, tol))
+    new_pose, terms, rnorm, conv, cond = fixed(l0, k, pose)
+
+    def rescue(args):
+        def one(a, b, p0):
+            eq = solve_equilibrium(robot, a, p0, b, tol=tol, rtol=0.0, max_iter=60)
+            return _newton_fixed(robot, a, b, Pose(eq.position, eq.rotation), 1, tol)
+
+        redo = jax.vmap(one)(l0, k, pose)
+        ok = args[3]
+        return jax.tree_util.tree_map(lambda x, y: _select(ok, x, y), args, redo)
+
+    return jax.lax.cond(jnp.all(conv), lambda a: a, rescue, (new_pose, terms, rnorm, conv, cond))
+
+
+def _select(mask, a, b):
+    """where(mask, a, b) with mask (S,) broadcast over the trailing axes of a, b (S, ...)."""
+    return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
+
+
+def _rest_lengths(model, state: SimState, order, u, s, error):
+    l0_state = actuator_rest_length(state.l0, state.velocity, order, u, s)
+    return _real_rest_length(model, l0_state, error)
+
+
+def _event_function(robot, pose: Pose, l0_real):
+    return cable_vectors(robot, pose)[1] - l0_real
+
+
+def _locate(robot, model, settings, params, state, order, u, error, s_a, s_b, pose_a, g_a, g_b):
+    """Safeguarded secant (Illinois) on g_i(s) = rho_i(X(s)) - l0_i(s) for every cable, in
+    [s_a, s_b]; X(s) is the equilibrium at time s warm-started at the start of the bracket."""
+    n_iter = 40
+
+    def fk_at(s):  # s (m,) per cable -> g (m,) cable i evaluated at s_i
+        def one(si, i):
+            l0_real = _rest_lengths(model, state, order, u, si, error)
+            pose, _, _, _, _ = _newton_fixed(
+                robot, l0_real, params.stiffness, pose_a, settings.newton_iterations + 2, 0.0
+            )
+            return _event_function(robot, pose, l0_real)[i]
+
+        return jax.vmap(one)(s, jnp.arange(s.shape[0]))
+
+    def body(_, c):
+        a, b, fa, fb, side = c
+        s = jnp.clip(b - fb * (b - a) / jnp.where(fb != fa, fb - fa, 1.0), a, b)
+        fs = fk_at(s)
+        same_a = jnp.sign(fs) == jnp.sign(fa)
+        a_n = jnp.where(same_a, s, a)
+        fa_n = jnp.where(same_a, fs, jnp.where(side == -1, fa * 0.5, fa))
+        b_n = jnp.where(same_a, b, s)
+        fb_n = jnp.where(same_a, jnp.where(side == 1, fb * 0.5, fb), fs)
+        side_n = jnp.where(same_a, 1, -1).astype(side.dtype)
+        a_n = jnp.where(fs == 0, s, a_n)
+        b_n = jnp.where(fs == 0, s, b_n)
+        return a_n, b_n, fa_n, fb_n, side_n
+
+    m = g_a.shape[0]
+    a0 = jnp.full((m,), s_a)
+    b0 = jnp.full((m,), s_b)
+    a, b, fa, fb, _ = jax.lax.fori_loop(
+        0, n_iter, body, (a0, b0, g_a, g_b, jnp.zeros((m,), jnp.int64))
+    )
+    return jnp.where(jnp.abs(fa) < jnp.abs(fb), a, b)
+
+
+def init_state(
+    robot: Robot,
+    schedule: CommandSchedule,
+    params: SampleParams,
+    model,
+    settings: ControllerSettings,
+) -> SimState:
+    """State at t = 0 of one sample: the actuators at rest on the initial rest lengths and the
+    platform in the equilibrium they give with the real stiffness (damped FK from the desired
+    initial pose)."""
+    l0_state = schedule.initial_l0
+    m = l0_state.shape[0]
+    e0 = measurement_error(model, params.error_key, 0, m)
+    l0_real = _real_rest_length(model, l0_state, e0)
+    pose0 = Pose(schedule.desired_position[0], schedule.desired_rotation[0])
+    eq = solve_equilibrium(
+        robot, l0_real, pose0, params.stiffness, tol=settings.newton_tol, rtol=0.0
+    )
+    zeros = jnp.zeros_like(l0_state)
+    return SimState(eq.position, eq.rotation, l0_state, zeros, l0_state, zeros, eq.taut)
+
+
+def _rotation_angle(r):
+    c = jnp.clip((jnp.trace(r) - 1.0) / 2.0, -1.0, 1.0)
+    # accurate for small angles: |R - I|_F = 2 sqrt(2) sin(theta/2)
+    s = jnp.linalg.norm(r - jnp.eye(3)) / (2.0 * jnp.sqrt(2.0))
+    return jnp.where(c > 0.5, 2.0 * jnp.arcsin(jnp.clip(s, 0.0, 1.0)), jnp.arccos(c))
+
+
+def step(
+    robot: Robot,
+    schedule: CommandSchedule,
+    settings: ControllerSettings,
+    model: MeasurementErrorModel,
+    thresholds: FlagThresholds,
+    params: SampleParams,
+    state: SimState,
+    l,
+) -> tuple[SimState, StepOutput]:
+    """Advance a batch of samples (leading axis) over inner period l: [l dt2, (l+1) dt2]."""
+    dt1, dt2, ratio = settings.dt1, settings.dt2, settings.ratio
+    m = robot.n_cables
+    u = jnp.full((m,), settings.time_constant)
+    k = l // ratio
+    new_cmd = (l % ratio) == 0
+    t = l * dt2
+    l0c = schedule.l0c[k]
+    j = k if settings.measure_every == "outer" else l
+
+    def controller(p: SampleParams, s: SimState):
+        e = measurement_error(model, p.error_key, j, m)
+        l0m_now = measured_rest_length(model, s.l0, e)
+        if settings.measure_every == "outer":
+            l0m = jnp.where(new_cmd, l0m_now, s.l0m_held)
+            vm = jnp.where(new_cmd, s.velocity, s.vm_held)
+            t_meas = k * dt1
+        else:
+            l0m, vm, t_meas = l0m_now, s.velocity, t
+        end = schedule.target_time[k] if settings.target == "target_time" else (k + 1) * dt1
+        if settings.law == "proportional":
+            order = p.proportional_gain * (l0c - l0m)
+        elif settings.law == "velocity":
+            vc = (l0c - l0m) / (end - t_meas)
+            order = vc + p.velocity_gain * (vc - vm)
+        else:
+            order = model_inversion_order(l0c, l0m, vm, u, end - t)
+        order = clip_order(order, settings.velocity_limit)
+        return order, e, l0m, vm
+
+    order, error, l0m, vm = jax.vmap(controller)(params, state)
+    k_real = params.stiffness
+    n_sub = settings.substeps
+    h = dt2 / n_sub
+
+    pose = Pose(state.position, state.rotation)
+    l0_prev = jax.vmap(lambda s, o, e: _rest_lengths(model, s, o, u, 0.0, e))(state, order, error)
+    g_prev = jax.vmap(lambda p, a: _event_function(robot, p, a))(pose, l0_prev)
+    taut_prev = state.taut
+    event_time = jnp.full(state.l0.shape, jnp.nan)
+    event_dir = jnp.zeros(state.l0.shape, jnp.int64)
+    slack_time = jnp.zeros(state.l0.shape)
+    converged = jnp.ones(state.l0.shape[:1], bool)
+    for sub in range(n_sub):
+        s_a, s_b = sub * h, (sub + 1) * h
+        l0_real = jax.vmap(lambda s, o, e: _rest_lengths(model, s, o, u, s_b, e))(
+            state, order, error
+        )
+        pose_a = pose
+        pose, terms, rnorm, conv, cond = _solve_batch(robot, l0_real, k_real, pose, settings)
+        converged = converged & conv
+        g = jax.vmap(lambda p, a: _event_function(robot, p, a))(pose, l0_real)
+        changed = terms.taut != taut_prev
+        if settings.locate_events:
+
+            def locate(args):
+                g_prev, g = args
+                return jax.vmap(
+                    lambda p, s, o, e, pa, ga, gb: _locate(
+                        robot, model, settings, p, s, o, u, e, s_a, s_b, pa, ga, gb
+                    )
+                )(params, state, order, error, pose_a, g_prev, g)
+
+            s_ev = jax.lax.cond(
+                jnp.any(changed), locate, lambda a: jnp.full(a[0].shape, s_b), (g_prev, g)
+            )
+        else:
+            s_ev = s_a + (s_b - s_a) * g_prev / jnp.where(g_prev != g, g_prev - g, 1.0)
+            s_ev = jnp.clip(s_ev, s_a, s_b)
+        first = changed & jnp.isnan(event_time)
+        event_time = jnp.where(first, t + s_ev, event_time)
+        event_dir = jnp.where(first, jnp.where(terms.taut, 1, -1), event_dir)
+        slack_here = jnp.where(
+            changed, jnp.where(terms.taut, s_ev - s_a, s_b - s_ev), jnp.where(terms.taut, 0.0, h)
+        )
+        slack_time = slack_time + slack_here
+        taut_prev, g_prev = terms.taut, g
+
+    pd = schedule.desired_position[l + 1]
+    rd = schedule.desired_rotation[l + 1]
+    tau_opt = schedule.optimal_tension[l + 1]
+    pos_err = jnp.linalg.norm(pose.position - pd[None, :], axis=-1)
+    ori_err = jax.vmap(lambda r: _rotation_angle(rd.T @ r))(pose.rotation)
+    dev = jnp.abs(terms.tensions - tau_opt[None, :])
+    pct = jnp.where(
+        tau_opt[None, :] > 0, 100.0 * dev / jnp.where(tau_opt > 0, tau_opt, 1.0), jnp.nan
+    )
+    gap = l0_real - terms.lengths
+    near = jnp.any(
+        jnp.where(
+            terms.taut,
+            terms.tensions < thresholds.near_slack_tension,
+            gap < thresholds.near_slack_gap,
+        ),
+        axis=-1,
+    )
+    any_change = jnp.any(~jnp.isnan(event_time), axis=-1)
+    flags = (
+        jnp.where(any_change, CC_CHANGE, 0)
+        | jnp.where(near, NEAR_SLACK, 0)
+        | jnp.where(converged, 0, NOT_CONVERGED)
+        | jnp.where(cond > thresholds.condition, ILL_CONDITIONED, 0)
+    )
+    l0_end = actuator_rest_length(state.l0, state.velocity, order, u[None, :], dt2)
+    v_end = actuator_velocity(state.velocity, order, u[None, :], dt2)
+    new_state = SimState(pose.position, pose.rotation, l0_end, v_end, l0m, vm, terms.taut)
+    out = StepOutput(
+        position=pose.position,
+        rotation=pose.rotation,
+        tensions=terms.tensions,
+        taut=terms.taut,
+        l0=l0_real,
+        l0c=jnp.broadcast_to(l0c, l0_real.shape),
+        order=order,
+        residual=rnorm,
+        converged=converged,
+        condition=cond,
+        event_time=event_time,
+        event_direction=event_dir,
+        slack_time=slack_time,
+        position_error=pos_err,
+        orientation_error=ori_err,
+        tension_deviation=dev,
+        tension_deviation_pct=pct,
+        flags=flags,
+        start=state,
+    )
+    return new_state, out
