@@ -56,3 +56,9 @@ from ._uncertainty import MeasurementErrorModel as MeasurementErrorModel  # noqa
 from ._uncertainty import StiffnessModel as StiffnessModel  # noqa: E402
 from ._uncertainty import measurement_error as measurement_error  # noqa: E402
 from ._uncertainty import sample_stiffness as sample_stiffness  # noqa: E402
+from ._montecarlo import MonteCarloResult as MonteCarloResult  # noqa: E402
+from ._montecarlo import Study as Study  # noqa: E402
+from ._montecarlo import run_montecarlo as run_montecarlo  # noqa: E402
+from ._statistics import clopper_pearson as clopper_pearson  # noqa: E402
+from ._statistics import mean_ci as mean_ci  # noqa: E402
+from ._statistics import summarize as summarize  # noqa: E402

@@ -77,6 +77,7 @@ class StepOutput(NamedTuple):
     tensions: jnp.ndarray  # (m,) N
     taut: jnp.ndarray  # (m,) bool
     l0: jnp.ndarray  # (m,) m real rest length at the end
+    l0_start: jnp.ndarray  # (m,) m real rest length at the start
     l0c: jnp.ndarray  # (m,) m command in force
     order: jnp.ndarray  # (m,) m/s order held over the period
     residual: jnp.ndarray  # N
@@ -256,8 +257,8 @@ def step(
     h = dt2 / n_sub
 
     pose = Pose(state.position, state.rotation)
-    l0_prev = jax.vmap(lambda s, o, e: _rest_lengths(model, s, o, u, 0.0, e))(state, order, error)
-    g_prev = jax.vmap(lambda p, a: _event_function(robot, p, a))(pose, l0_prev)
+    l0_start = jax.vmap(lambda s, o, e: _rest_lengths(model, s, o, u, 0.0, e))(state, order, error)
+    g_prev = jax.vmap(lambda p, a: _event_function(robot, p, a))(pose, l0_start)
     taut_prev = state.taut
     event_time = jnp.full(state.l0.shape, jnp.nan)
     event_dir = jnp.zeros(state.l0.shape, jnp.int64)
@@ -332,6 +333,7 @@ def step(
         tensions=terms.tensions,
         taut=terms.taut,
         l0=l0_real,
+        l0_start=l0_start,
         l0c=jnp.broadcast_to(l0c, l0_real.shape),
         order=order,
         residual=rnorm,

@@ -1,0 +1,456 @@
+"""The batched Monte-Carlo engine: vmap over samples, lax.scan over time, jit once.
+
+Loop order: time chunks outside, cache-sized sample blocks inside. The state of every sample
+(a few dozen numbers) stays in memory; after each time chunk the engine folds the chunk into
+per-sample metric accumulators (`cdpr_jax._metrics`), per-time quantile bands across all
+samples, full-resolution traces of a few chosen samples, and a bounded buffer of flagged
+steps. Memory is O(samples x chunk), independent of the trajectory length.
+
+Reproducibility: sample i draws everything from `fold_in(key, i)` (stiffness from its
+fold_in 0, measurement errors from its fold_in 1), so its result does not depend on the
+number of samples, the block size, the chunk size or the device count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import sys
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._metrics import finalize_metrics, init_metrics, update_metrics
+from ._robot import Robot
+from ._schedule import ControllerSettings, command_schedule
+from ._simulate import default_gains
+from ._step import FlagThresholds, SampleParams, init_state, step
+from ._uncertainty import MeasurementErrorModel, StiffnessModel, sample_stiffness
+
+__all__ = ["Study", "MonteCarloResult", "run_montecarlo", "sample_keys"]
+
+QUANTILES = (0.05, 0.50, 0.95, 0.99)
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """Everything one Monte-Carlo study needs (see `run_montecarlo`).
+
+    robot: the robot (its stiffness is the controller's assumed K unless stiffness_assumed).
+    trajectory: `Circle`, `Line`, `ViaPoints`. settings: `ControllerSettings` (static).
+    stiffness_model: how each sample's real stiffness is drawn. error_model: rest-length
+    measurement error. gains: (Kp 1/s, kp -), default `default_gains`. thresholds: flags.
+    """
+
+    robot: Robot
+    trajectory: Any
+    settings: ControllerSettings = ControllerSettings()
+    stiffness_model: StiffnessModel = StiffnessModel()
+    error_model: MeasurementErrorModel = MeasurementErrorModel()
+    gains: tuple[float, float] | None = None
+    thresholds: FlagThresholds = FlagThresholds()
+    stiffness_assumed: Any = None
+
+
+@dataclasses.dataclass
+class MonteCarloResult:
+    """Results of `run_montecarlo` (pandas DataFrames, SI units)."""
+
+    per_sample: Any
+    bands: Any
+    optimal: Any
+    traces: Any
+    records: list
+    flag_counts: dict
+    timings: dict
+    n_samples: int
+
+    def summary(self, confidence: float = 0.95):
+        """Mean, std, quantiles and a CI of the mean of every scalar metric; the probability
+        that each cable goes slack with an exact (Clopper-Pearson) binomial interval."""
+        from ._statistics import summarize
+
+        return summarize(self.per_sample, confidence)
+
+
+def sample_keys(key, n_samples: int):
+    """Per-sample keys fold_in(key, i), i = 0 .. n-1 (independent of n)."""
+    return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_samples))
+
+
+def _params_for(study: Study, keys, settings):
+    kp, kv = default_gains(settings) if study.gains is None else study.gains
+    nominal = (
+        study.robot.stiffness
+        if study.stiffness_assumed is None
+        else jnp.asarray(study.stiffness_assumed, jnp.float64)
+    )
+
+    def one(k):
+        stiff = sample_stiffness(study.stiffness_model, jax.random.fold_in(k, 0), nominal)
+        return SampleParams(
+            stiff, jax.random.fold_in(k, 1), jnp.asarray(float(kp)), jnp.asarray(float(kv))
+        )
+
+    return jax.jit(jax.vmap(one))(keys)
+
+
+@functools.partial(
+    jax.jit, static_argnames=("settings", "model", "thresholds", "n_steps", "capacity")
+)
+def _run_chunk(
+    robot,
+    schedule,
+    params,
+    state,
+    acc,
+    l_start,
+    sample_ids,
+    *,
+    settings,
+    model,
+    thresholds,
+    n_steps,
+    capacity,
+):
+    """Advance a block of samples by n_steps inner periods from period l_start."""
+
+    def body(carry, l):
+        st, ac = carry
+        st_new, out = step(robot, schedule, settings, model, thresholds, params, st, l)
+        signals = jnp.concatenate([out.position_error[:, None], out.tensions], axis=1)
+        s0 = out.start
+        # what a replay record needs (start state, order, float end state)
+        rec = (
+            s0.position,
+            s0.rotation,
+            s0.taut,
+            out.l0_start,
+            s0.velocity,
+            out.order,
+            out.position,
+            out.rotation,
+            out.taut,
+        )
+        return (st_new, update_metrics(ac, out)), (signals, out.flags, rec)
+
+    ls = l_start + jnp.arange(n_steps)
+    (state, acc), (signals, flags, rec) = jax.lax.scan(body, (state, acc), ls)
+    # compaction of the flagged (step, sample) pairs into a fixed-size buffer
+    flat = flags.reshape(-1)
+    (idx,) = jnp.nonzero(flat != 0, size=capacity, fill_value=-1)
+    n_flag = jnp.sum(flat != 0)
+    safe = jnp.maximum(idx, 0)
+    step_i, samp_i = safe // flags.shape[1], safe % flags.shape[1]
+    picked = jax.tree_util.tree_map(lambda x: x[step_i, samp_i], rec)
+    bits = jnp.stack([jnp.sum((flat & b) != 0) for b in (1, 2, 4, 8)])
+    return (
+        state,
+        acc,
+        signals,
+        {
+            "valid": idx >= 0,
+            "step": ls[step_i],
+            "sample": sample_ids[samp_i],
+            "flags": flat[safe],
+            "rec": picked,
+            "n_flag": n_flag,
+            "bits": bits,
+        },
+    )
+
+
+def run_montecarlo(
+    study: Study,
+    n_samples: int,
+    key,
+    *,
+    chunk_steps: int = 500,
+    block_size: int | None = None,
+    trace_samples: tuple[int, ...] = (0,),
+    record_capacity: int = 1000,
+    band_stride: int = 10,
+    progress: bool = True,
+    devices=None,
+) -> MonteCarloResult:
+    """Run `n_samples` uncertainty samples of the two-loop controller on the study's trajectory.
+
+    Args:
+        study: the `Study`. n_samples: number of samples. key: a `jax.random.key`.
+        chunk_steps: inner periods per compiled time chunk (memory ~ samples x chunk).
+        block_size: samples per compiled block (default 128 per device: the cache-sized
+            batch that runs fastest on CPU). Results do not depend on it.
+        trace_samples: sample ids whose full-resolution traces are kept.
+        record_capacity: the most flagged-step records kept (counts are always complete).
+        band_stride: quantile bands every `band_stride` inner periods.
+        progress: a progress bar per chunk on a terminal (stderr).
+        devices: devices to shard the sample axis over (default: all local devices).
+
+    Returns:
+        A `MonteCarloResult`.
+    """
+    import pandas as pd
+
+    from certify import StepRecord
+
+    if n_samples < 1:
+        raise ValueError(f"n_samples: must be >= 1, got {n_samples}")
+    settings = study.settings
+    if chunk_steps < 1:
+        raise ValueError(f"chunk_steps: must be >= 1, got {chunk_steps}")
+    if band_stride < 1:
+        raise ValueError(f"band_stride: must be >= 1, got {band_stride}")
+    robot = study.robot
+    m = robot.n_cables
+    devices = jax.local_devices() if devices is None else list(devices)
+    n_dev = len(devices)
+    block = block_size or 128 * n_dev
+    block = max(n_dev, min(block, math.ceil(n_samples / n_dev) * n_dev))
+    block = math.ceil(block / n_dev) * n_dev
+    n_blocks = math.ceil(n_samples / block)
+    padded = n_blocks * block
+    t0 = time.perf_counter()
+    schedule = command_schedule(robot, study.trajectory, settings, study.stiffness_assumed)
+    keys = sample_keys(key, padded)
+    params = _params_for(study, keys, settings)
+    ids = np.arange(padded)
+    ids_dev = jnp.asarray(np.minimum(ids, n_samples - 1))
+    if n_dev > 1:
+        mesh = jax.sharding.Mesh(np.array(devices), ("samples",))
+        shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
+    else:
+        shard = None
+
+    def put(tree):
+        if shard is None:
+            return tree
+        return jax.tree_util.tree_map(lambda x: jax.device_put(x, shard), tree)
+
+    blocks = []
+    init = jax.jit(jax.vmap(lambda p: init_state(robot, schedule, p, study.error_model, settings)))
+    for b in range(n_blocks):
+        sl = slice(b * block, (b + 1) * block)
+        p_b = jax.tree_util.tree_map(lambda x: x[sl], params)
+        p_b = put(p_b)
+        blocks.append([p_b, init(p_b), put(init_metrics(block, m)), put(ids_dev[sl])])
+    setup_s = time.perf_counter() - t0
+
+    n_total = settings.n_inner
+    chunks = [(s, min(chunk_steps, n_total - s)) for s in range(0, n_total, chunk_steps)]
+    band_rows, trace_rows, records = [], [], []
+    counts = np.zeros(4, np.int64)
+    n_flagged = 0
+    dropped = 0
+    bar = _progress(len(chunks), progress)
+    compile_s = 0.0
+    t_run = time.perf_counter()
+    traced = [i for i in trace_samples if 0 <= i < n_samples]
+    for c, (l_start, n_steps) in enumerate(chunks):
+        sig_all = []
+        for b, (p_b, st_b, acc_b, id_b) in enumerate(blocks):
+            tc = time.perf_counter()
+            st_b, acc_b, sig, buf = _run_chunk(
+                robot,
+                schedule,
+                p_b,
+                st_b,
+                acc_b,
+                jnp.asarray(l_start),
+                id_b,
+                settings=settings,
+                model=study.error_model,
+                thresholds=study.thresholds,
+                n_steps=n_steps,
+                capacity=min(record_capacity, n_steps * block),
+            )
+            if c == 0 and b == 0:
+                jax.block_until_ready(st_b)
+                compile_s = time.perf_counter() - tc
+            blocks[b][1], blocks[b][2] = st_b, acc_b
+            sig = np.asarray(sig)  # (n_steps, block, 1 + m)
+            real = min(block, n_samples - b * block)
+            sig_all.append(sig[:, :real])
+            n_b = int(buf["n_flag"])
+            valid_ids = np.asarray(buf["sample"])
+            # padded samples repeat the last id: count only real ones
+            counts += np.asarray(buf["bits"]) if real == block else _bits_real(buf, n_samples)
+            n_flagged += (
+                n_b
+                if real == block
+                else int(np.sum(np.asarray(buf["valid"]) & (valid_ids < n_samples)))
+            )
+            dropped += _take_records(
+                buf,
+                records,
+                record_capacity,
+                robot,
+                settings,
+                study,
+                p_b,
+                b * block,
+                n_samples,
+                StepRecord,
+            )
+        sig_all = np.concatenate(sig_all, axis=1)
+        t_steps = (l_start + np.arange(n_steps) + 1) * settings.dt2
+        keep = ((l_start + np.arange(n_steps) + 1) % band_stride) == 0
+        if np.any(keep):
+            q = np.quantile(sig_all[keep], QUANTILES, axis=1)  # (4, k, 1 + m)
+            mean = sig_all[keep].mean(axis=1)
+            names = ["position_error_m"] + [f"tension_{i + 1}_N" for i in range(m)]
+            for j, name in enumerate(names):
+                band_rows.append(
+                    pd.DataFrame(
+                        {
+                            "t_s": t_steps[keep],
+                            "signal": name,
+                            "mean": mean[:, j],
+                            **{
+                                f"q{int(round(qq * 100)):02d}": q[i, :, j]
+                                for i, qq in enumerate(QUANTILES)
+                            },
+                        }
+                    )
+                )
+        for i in traced:
+            trace_rows.append(
+                pd.DataFrame(
+                    {
+                        "sample_id": i,
+                        "t_s": t_steps,
+                        "position_error_m": sig_all[:, i, 0],
+                        **{f"tension_{c_ + 1}_N": sig_all[:, i, 1 + c_] for c_ in range(m)},
+                    }
+                )
+            )
+        bar.update(1)
+    bar.close()
+    run_s = time.perf_counter() - t_run
+
+    per = {}
+    accs = [finalize_metrics(a, settings.duration) for (_, _, a, _) in blocks]
+    for k_ in accs[0]:
+        per[k_] = np.concatenate([a[k_] for a in accs], axis=0)[:n_samples]
+    stiff = np.asarray(params.stiffness)[:n_samples]
+    cols: dict[str, Any] = {"sample_id": np.arange(n_samples)}
+    for k_, v in per.items():
+        if v.ndim == 1:
+            cols[k_] = v
+        elif k_ == "slack_fraction":
+            for i in range(m):
+                cols[f"slack_fraction_{i + 1}"] = v[:, i]
+    for i in range(m):
+        cols[f"stiffness_{i + 1}_N_per_m"] = stiff[:, i]
+    per_sample = pd.DataFrame(cols)
+    opt = np.asarray(schedule.optimal_tension)
+    t_all = np.arange(settings.n_inner + 1) * settings.dt2
+    sel = (np.arange(settings.n_inner + 1) % band_stride) == 0
+    optimal = pd.DataFrame(
+        {"t_s": t_all[sel], **{f"optimal_tension_{i + 1}_N": opt[sel, i] for i in range(m)}}
+    )
+    steps_total = n_samples * n_total
+    timings = {
+        "setup_s": setup_s,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "sample_steps_per_s": steps_total / max(run_s - compile_s, 1e-9),
+        "devices": [str(d) for d in devices],
+        "block_size": block,
+    }
+    flag_counts = {
+        "flagged_steps": int(n_flagged),
+        "cc_change": int(counts[0]),
+        "near_slack": int(counts[1]),
+        "not_converged": int(counts[2]),
+        "ill_conditioned": int(counts[3]),
+        "records_kept": len(records),
+        "records_dropped": int(n_flagged - len(records)),
+    }
+    del dropped
+    return MonteCarloResult(
+        per_sample=per_sample,
+        bands=pd.concat(band_rows, ignore_index=True) if band_rows else pd.DataFrame(),
+        optimal=optimal,
+        traces=pd.concat(trace_rows, ignore_index=True) if trace_rows else pd.DataFrame(),
+        records=records,
+        flag_counts=flag_counts,
+        timings=timings,
+        n_samples=n_samples,
+    )
+
+
+def _bits_real(buf, n_samples):
+    valid = np.asarray(buf["valid"]) & (np.asarray(buf["sample"]) < n_samples)
+    f = np.asarray(buf["flags"])[valid]
+    return np.array([np.sum((f & b) != 0) for b in (1, 2, 4, 8)])
+
+
+def _take_records(
+    buf, records, capacity, robot, settings, study, p_b, offset, n_samples, record_cls
+) -> int:
+    valid = np.asarray(buf["valid"])
+    if not valid.any():
+        return 0
+    sample = np.asarray(buf["sample"])
+    step_ = np.asarray(buf["step"])
+    flags = np.asarray(buf["flags"])
+    rec = [np.asarray(x) for x in buf["rec"]]
+    stiff = np.asarray(p_b.stiffness)
+    a, bpts = np.asarray(robot.exit_points), np.asarray(robot.platform_points)
+    u = np.full(robot.n_cables, settings.time_constant)
+    dropped = 0
+    seen = set()
+    for j in np.nonzero(valid)[0]:
+        sid = int(sample[j])
+        if sid >= n_samples or (sid, int(step_[j])) in seen:
+            continue
+        seen.add((sid, int(step_[j])))
+        if len(records) >= capacity:
+            dropped += 1
+            continue
+        records.append(
+            record_cls(
+                sample_id=sid,
+                step_index=int(step_[j]),
+                t0=float(step_[j]) * settings.dt2,
+                dt=settings.dt2,
+                exit_points=a,
+                platform_points=bpts,
+                mass=float(robot.mass),
+                centre_of_mass=np.asarray(robot.centre_of_mass),
+                gravity=float(robot.gravity),
+                stiffness=stiff[sid - offset],
+                position_start=rec[0][j],
+                rotation_start=rec[1][j],
+                taut_start=rec[2][j],
+                l0_start=rec[3][j],
+                velocity_start=rec[4][j],
+                order=rec[5][j],
+                time_constant=u,
+                position_end=rec[6][j],
+                rotation_end=rec[7][j],
+                taut_end=rec[8][j],
+                flags=int(flags[j]),
+            )
+        )
+    return dropped
+
+
+class _NoBar:
+    def update(self, n):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress(total, enabled):
+    if not enabled or not sys.stderr.isatty():
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="chunk", desc="Monte Carlo", file=sys.stderr)

@@ -1,0 +1,327 @@
+"""The study schema: frozen pydantic v2 models, one per top-level block of a study YAML file.
+
+Every model forbids unknown keys. Units are SI (m, s, N, N/m, kg) except the measurement
+error, which is given in its stated ``unit``. See ``docs/experiments.md`` for every field.
+These models hold structure and per-field checks only; cross-field physical checks (dt1 a
+multiple of dt2, the trajectory inside the workspace, ...) live in ``experiments._config``
+so that they can name the offending field and line.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+PosFloat = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0)]
+Vec3 = tuple[float, float, float]
+Matrix3 = tuple[Vec3, Vec3, Vec3]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _positive_values(name: str, value: Any) -> Any:
+    vals = value if isinstance(value, list | tuple) else [value]
+    for v in vals:
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"{name} must be finite and > 0 N/m, got {v}")
+    return value
+
+
+class RobotConfig(_Model):
+    """A robot file (name under ``configs/robots/`` or a path) and/or inline fields.
+
+    Inline fields override those of the file; without ``file`` the fields describe the whole
+    robot (``exit_points``, ``platform_points``, ``mass``, ``stiffness`` required).
+    """
+
+    file: str | None = None
+    name: str | None = None
+    exit_points: list[Vec3] | None = None
+    platform_points: list[Vec3] | None = None
+    mass: PosFloat | None = None
+    centre_of_mass: Vec3 | None = None
+    gravity: NonNegFloat | None = None
+    stiffness: float | list[float] | None = None
+    tension_min: float | list[float] | None = None
+    tension_max: float | list[float] | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _shorthand(cls, data: Any) -> Any:
+        return {"file": data} if isinstance(data, str) else data
+
+    @field_validator("stiffness")
+    @classmethod
+    def _stiffness_positive(cls, v: Any) -> Any:
+        return v if v is None else _positive_values("stiffness", v)
+
+    @model_validator(mode="after")
+    def _complete(self) -> RobotConfig:
+        if self.file is None:
+            missing = [
+                k for k in ("exit_points", "platform_points", "mass", "stiffness") if not getattr(self, k)
+            ]
+            if missing:
+                raise ValueError(f"without 'file', the robot needs the fields {missing}")
+        return self
+
+    def overrides(self) -> dict[str, Any]:
+        """The inline fields that are set (robot-file keys)."""
+        return {k: v for k, v in self.model_dump().items() if k != "file" and v is not None}
+
+
+class _Orientation(_Model):
+    orientation: Matrix3 | None = None
+    orientation_end: Matrix3 | None = None
+
+
+class CircleConfig(_Orientation):
+    """``cdpr_jax.Circle``: centre m, radius m, period s (duration = revolutions period)."""
+
+    kind: Literal["circle"]
+    centre: Vec3
+    radius: PosFloat
+    period: PosFloat
+    normal: Vec3 = (0.0, 0.0, 1.0)
+    start_angle: float = 0.0
+    time_law: Literal["constant", "quintic"] = "constant"
+    revolutions: PosFloat = 1.0
+    in_plane_axis: Vec3 | None = None
+
+    @property
+    def duration(self) -> float:
+        return self.revolutions * self.period
+
+
+class LineConfig(_Orientation):
+    """``cdpr_jax.Line``: start and end m, duration s."""
+
+    kind: Literal["line"]
+    start: Vec3
+    end: Vec3
+    duration: PosFloat
+    time_law: Literal["constant", "quintic"] = "quintic"
+
+
+class ViaPointsConfig(_Orientation):
+    """``cdpr_jax.ViaPoints``: points (k, 3) m at times (k,) s."""
+
+    kind: Literal["via_points"]
+    points: list[Vec3] = Field(min_length=2)
+    times: list[NonNegFloat] = Field(min_length=2)
+    interpolation: Literal["quintic", "cubic"] = "quintic"
+
+    @model_validator(mode="after")
+    def _times(self) -> ViaPointsConfig:
+        if len(self.times) != len(self.points):
+            raise ValueError(f"times: {len(self.times)} times for {len(self.points)} points")
+        if any(b <= a for a, b in zip(self.times, self.times[1:], strict=False)):
+            raise ValueError("times: must be strictly increasing")
+        return self
+
+    @property
+    def duration(self) -> float:
+        return self.times[-1]
+
+
+TrajectoryConfig = Annotated[CircleConfig | LineConfig | ViaPointsConfig, Field(discriminator="kind")]
+
+
+class ControllerConfig(_Model):
+    """``cdpr_jax.ControllerSettings`` plus the inner-loop gains (SI units).
+
+    ``duration`` defaults to the trajectory's; gains default to ``cdpr_jax.default_gains``
+    (Kp = 1 / (look_ahead dt1) 1/s, kp = 1).
+    """
+
+    dt1: PosFloat = 0.005
+    dt2: PosFloat = 0.001
+    duration: PosFloat | None = None
+    look_ahead: Annotated[int, Field(ge=1)] = 2
+    law: Literal["proportional", "velocity", "model_inversion"] = "proportional"
+    measure_every: Literal["outer", "inner"] = "outer"
+    target: Literal["target_time", "next_command"] = "target_time"
+    time_constant: PosFloat = 0.1
+    velocity_limit: PosFloat = math.inf
+    tau_min: NonNegFloat = 0.0
+    tau_max: PosFloat = math.inf
+    substeps: Annotated[int, Field(ge=1)] = 1
+    newton_iterations: Annotated[int, Field(ge=1)] = 3
+    newton_tol: PosFloat = 1e-9
+    locate_events: bool = True
+    proportional_gain: PosFloat | None = None
+    velocity_gain: NonNegFloat | None = None
+
+
+class StiffnessConfig(_Model):
+    """``cdpr_jax.StiffnessModel``: how the real stiffness is drawn from the assumed one."""
+
+    kind: Literal["nominal", "fixed", "uniform_pct", "normal", "lognormal"] = "nominal"
+    values: list[float] | None = None
+    fraction: NonNegFloat = 0.0
+    sigma_log: NonNegFloat = 0.0
+
+    @field_validator("values")
+    @classmethod
+    def _values_positive(cls, v: Any) -> Any:
+        return v if v is None else _positive_values("values", v)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> StiffnessConfig:
+        if self.kind == "fixed" and self.values is None:
+            raise ValueError("values: required for stiffness kind 'fixed'")
+        if self.kind != "fixed" and self.values is not None:
+            raise ValueError(f"values: only used by kind 'fixed', not {self.kind!r}")
+        if self.kind == "uniform_pct" and self.fraction >= 1.0:
+            raise ValueError(f"fraction: must be < 1 for 'uniform_pct', got {self.fraction}")
+        return self
+
+
+class MeasurementErrorConfig(_Model):
+    """``cdpr_jax.MeasurementErrorModel``; ``unit`` is required when there is an error."""
+
+    distribution: Literal["none", "uniform", "normal"] = "none"
+    low: float = 0.0
+    high: float = 0.0
+    mean: float = 0.0
+    std: NonNegFloat = 0.0
+    unit: Literal["m", "cm", "mm"] | None = None
+    mode: Literal["fresh", "bias"] = "fresh"
+    location: Literal["feedback", "encoder"] = "feedback"
+
+    @model_validator(mode="after")
+    def _consistent(self) -> MeasurementErrorConfig:
+        if self.distribution != "none" and self.unit is None:
+            raise ValueError("unit: required ('m', 'cm' or 'mm') when distribution is not 'none'")
+        if self.low > self.high:
+            raise ValueError(f"low: must be <= high, got low={self.low}, high={self.high}")
+        return self
+
+
+class UncertaintyConfig(_Model):
+    """Real stiffness, the controller's assumed stiffness and the measurement error."""
+
+    stiffness: StiffnessConfig = StiffnessConfig()
+    stiffness_assumed: float | list[float] | None = None
+    measurement_error: MeasurementErrorConfig = MeasurementErrorConfig()
+
+    @field_validator("stiffness_assumed")
+    @classmethod
+    def _assumed_positive(cls, v: Any) -> Any:
+        return v if v is None else _positive_values("stiffness_assumed", v)
+
+
+class MonteCarloConfig(_Model):
+    """Arguments of ``cdpr_jax.run_montecarlo``."""
+
+    samples: Annotated[int, Field(ge=1)]
+    seed: int = 0
+    chunk_steps: Annotated[int, Field(ge=1)] = 500
+    trace_samples: tuple[Annotated[int, Field(ge=0)], ...] = (0,)
+    record_capacity: Annotated[int, Field(ge=0)] = 1000
+    band_stride: Annotated[int, Field(ge=1)] = 10
+
+    @model_validator(mode="after")
+    def _traces(self) -> MonteCarloConfig:
+        bad = [i for i in self.trace_samples if i >= self.samples]
+        if bad:
+            raise ValueError(f"trace_samples: {bad} not below samples = {self.samples}")
+        return self
+
+
+class FlagsConfig(_Model):
+    """``cdpr_jax.FlagThresholds``: N, m, and a condition number."""
+
+    near_slack_tension: NonNegFloat = 1e-3
+    near_slack_gap: NonNegFloat = 1e-6
+    condition: PosFloat = 1e8
+
+
+class CertificationConfig(_Model):
+    """Re-verification of flagged steps by ``certify.verify_steps``."""
+
+    enabled: bool = False
+    max_steps: Annotated[int, Field(ge=1)] | None = None
+    fraction: Annotated[float, Field(gt=0, le=1)] | None = None
+    n_jobs: Annotated[int, Field(ge=1)] = 1
+    pose_tolerance: PosFloat | None = None
+
+    @model_validator(mode="after")
+    def _one_subset(self) -> CertificationConfig:
+        if self.max_steps is not None and self.fraction is not None:
+            raise ValueError("max_steps, fraction: give at most one of them")
+        return self
+
+
+class OutputsConfig(_Model):
+    figures: bool = True
+    timeseries: bool = True
+
+
+class SweepConfig(_Model):
+    """``grid``: cartesian product; ``zip``: lists of equal length taken together.
+
+    Both may be given: the zip group is then one more axis of the grid.
+    Keys are dotted field paths of the study (``controller.dt2``).
+    """
+
+    grid: dict[str, list[Any]] = {}
+    zip: dict[str, list[Any]] = {}
+
+    @model_validator(mode="after")
+    def _nonempty(self) -> SweepConfig:
+        if not self.grid and not self.zip:
+            raise ValueError("a sweep needs a 'grid' or a 'zip' block")
+        for block in (self.grid, self.zip):
+            for path, values in block.items():
+                if not values:
+                    raise ValueError(f"{path}: needs at least one value")
+                if path.split(".")[0] == "sweep":
+                    raise ValueError(f"{path}: a sweep cannot sweep itself")
+        lengths = {len(v) for v in self.zip.values()}
+        if len(lengths) > 1:
+            raise ValueError(f"zip: all lists need the same length, got {sorted(lengths)}")
+        return self
+
+
+SECTIONS: dict[str, Any] = {
+    "robot": RobotConfig,
+    "trajectory": TrajectoryConfig,
+    "controller": ControllerConfig,
+    "uncertainty": UncertaintyConfig,
+    "montecarlo": MonteCarloConfig,
+    "flags": FlagsConfig,
+    "certification": CertificationConfig,
+    "outputs": OutputsConfig,
+    "sweep": SweepConfig,
+}
+REQUIRED = ("robot", "trajectory")
+
+
+class StudyConfig(_Model):
+    """A validated study: build the cdpr_jax objects with ``experiments.build``."""
+
+    name: str | None = None
+    description: str | None = None
+    robot: RobotConfig
+    trajectory: TrajectoryConfig
+    controller: ControllerConfig = ControllerConfig()
+    uncertainty: UncertaintyConfig = UncertaintyConfig()
+    montecarlo: MonteCarloConfig | None = None
+    flags: FlagsConfig = FlagsConfig()
+    certification: CertificationConfig = CertificationConfig()
+    outputs: OutputsConfig = OutputsConfig()
+    sweep: SweepConfig | None = None
+    # Where the file was read from (resolves relative robot paths); not part of the schema.
+    source: str | None = None
+
+    @property
+    def duration(self) -> float:
+        """Simulated time (s): ``controller.duration`` or the trajectory's duration."""
+        c = self.controller.duration
+        return float(self.trajectory.duration if c is None else c)
