@@ -24,6 +24,9 @@ from ._kinematics import rotation_from_vector as rotation_from_vector  # noqa: E
 from ._kinematics import rotation_to_vector as rotation_to_vector  # noqa: E402
 from ._kinematics import unit_vectors as unit_vectors  # noqa: E402
 from ._kinematics import wrench_matrix as wrench_matrix  # noqa: E402
+from ._montecarlo import MonteCarloResult as MonteCarloResult  # noqa: E402
+from ._montecarlo import Study as Study  # noqa: E402
+from ._montecarlo import run_montecarlo as run_montecarlo  # noqa: E402
 from ._robot import Robot as Robot  # noqa: E402
 from ._robot import RobotFileError as RobotFileError  # noqa: E402
 from ._robot import load_robot as load_robot  # noqa: E402
@@ -41,6 +44,9 @@ from ._statics import residual as residual  # noqa: E402
 from ._statics import solve_equilibrium as solve_equilibrium  # noqa: E402
 from ._statics import static_terms as static_terms  # noqa: E402
 from ._statics import stiffness_matrix as stiffness_matrix  # noqa: E402
+from ._statistics import clopper_pearson as clopper_pearson  # noqa: E402
+from ._statistics import mean_ci as mean_ci  # noqa: E402
+from ._statistics import summarize as summarize  # noqa: E402
 from ._step import FlagThresholds as FlagThresholds  # noqa: E402
 from ._step import SampleParams as SampleParams  # noqa: E402
 from ._step import SimState as SimState  # noqa: E402
@@ -56,9 +62,3 @@ from ._uncertainty import MeasurementErrorModel as MeasurementErrorModel  # noqa
 from ._uncertainty import StiffnessModel as StiffnessModel  # noqa: E402
 from ._uncertainty import measurement_error as measurement_error  # noqa: E402
 from ._uncertainty import sample_stiffness as sample_stiffness  # noqa: E402
-from ._montecarlo import MonteCarloResult as MonteCarloResult  # noqa: E402
-from ._montecarlo import Study as Study  # noqa: E402
-from ._montecarlo import run_montecarlo as run_montecarlo  # noqa: E402
-from ._statistics import clopper_pearson as clopper_pearson  # noqa: E402
-from ._statistics import mean_ci as mean_ci  # noqa: E402
-from ._statistics import summarize as summarize  # noqa: E402

@@ -34,6 +34,10 @@ from ._uncertainty import MeasurementErrorModel, StiffnessModel, sample_stiffnes
 __all__ = ["Study", "MonteCarloResult", "run_montecarlo", "sample_keys"]
 
 QUANTILES = (0.05, 0.50, 0.95, 0.99)
+# Flagged steps compacted per (block, chunk) inside the compiled program; more than this in one
+# block-chunk are counted but not recorded (a fixed size keeps record_capacity out of the
+# compiled program).
+CHUNK_RECORDS = 256
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,6 +114,7 @@ def _run_chunk(
     acc,
     l_start,
     sample_ids,
+    real,
     *,
     settings,
     model,
@@ -141,11 +146,12 @@ def _run_chunk(
     ls = l_start + jnp.arange(n_steps)
     (state, acc), (signals, flags, rec) = jax.lax.scan(body, (state, acc), ls)
     # compaction of the flagged (step, sample) pairs into a fixed-size buffer
-    flat = flags.reshape(-1)
+    flat = jnp.where(real[None, :], flags, 0).reshape(-1)  # padding samples never count
     (idx,) = jnp.nonzero(flat != 0, size=capacity, fill_value=-1)
     n_flag = jnp.sum(flat != 0)
     safe = jnp.maximum(idx, 0)
     step_i, samp_i = safe // flags.shape[1], safe % flags.shape[1]
+    flags = flat
     picked = jax.tree_util.tree_map(lambda x: x[step_i, samp_i], rec)
     bits = jnp.stack([jnp.sum((flat & b) != 0) for b in (1, 2, 4, 8)])
     return (
@@ -236,7 +242,8 @@ def run_montecarlo(
         sl = slice(b * block, (b + 1) * block)
         p_b = jax.tree_util.tree_map(lambda x: x[sl], params)
         p_b = put(p_b)
-        blocks.append([p_b, init(p_b), put(init_metrics(block, m)), put(ids_dev[sl])])
+        real_b = put(jnp.asarray(ids[sl] < n_samples))
+        blocks.append([p_b, init(p_b), put(init_metrics(block, m)), put(ids_dev[sl]), real_b])
     setup_s = time.perf_counter() - t0
 
     n_total = settings.n_inner
@@ -244,14 +251,13 @@ def run_montecarlo(
     band_rows, trace_rows, records = [], [], []
     counts = np.zeros(4, np.int64)
     n_flagged = 0
-    dropped = 0
     bar = _progress(len(chunks), progress)
     compile_s = 0.0
     t_run = time.perf_counter()
     traced = [i for i in trace_samples if 0 <= i < n_samples]
     for c, (l_start, n_steps) in enumerate(chunks):
         sig_all = []
-        for b, (p_b, st_b, acc_b, id_b) in enumerate(blocks):
+        for b, (p_b, st_b, acc_b, id_b, real_b) in enumerate(blocks):
             tc = time.perf_counter()
             st_b, acc_b, sig, buf = _run_chunk(
                 robot,
@@ -261,11 +267,12 @@ def run_montecarlo(
                 acc_b,
                 jnp.asarray(l_start),
                 id_b,
+                real_b,
                 settings=settings,
                 model=study.error_model,
                 thresholds=study.thresholds,
                 n_steps=n_steps,
-                capacity=min(record_capacity, n_steps * block),
+                capacity=min(CHUNK_RECORDS, n_steps * block),
             )
             if c == 0 and b == 0:
                 jax.block_until_ready(st_b)
@@ -274,16 +281,9 @@ def run_montecarlo(
             sig = np.asarray(sig)  # (n_steps, block, 1 + m)
             real = min(block, n_samples - b * block)
             sig_all.append(sig[:, :real])
-            n_b = int(buf["n_flag"])
-            valid_ids = np.asarray(buf["sample"])
-            # padded samples repeat the last id: count only real ones
-            counts += np.asarray(buf["bits"]) if real == block else _bits_real(buf, n_samples)
-            n_flagged += (
-                n_b
-                if real == block
-                else int(np.sum(np.asarray(buf["valid"]) & (valid_ids < n_samples)))
-            )
-            dropped += _take_records(
+            counts += np.asarray(buf["bits"])
+            n_flagged += int(buf["n_flag"])
+            _take_records(
                 buf,
                 records,
                 record_capacity,
@@ -332,7 +332,7 @@ def run_montecarlo(
     run_s = time.perf_counter() - t_run
 
     per = {}
-    accs = [finalize_metrics(a, settings.duration) for (_, _, a, _) in blocks]
+    accs = [finalize_metrics(a, settings.duration) for (_, _, a, _, _) in blocks]
     for k_ in accs[0]:
         per[k_] = np.concatenate([a[k_] for a in accs], axis=0)[:n_samples]
     stiff = np.asarray(params.stiffness)[:n_samples]
@@ -370,7 +370,6 @@ def run_montecarlo(
         "records_kept": len(records),
         "records_dropped": int(n_flagged - len(records)),
     }
-    del dropped
     return MonteCarloResult(
         per_sample=per_sample,
         bands=pd.concat(band_rows, ignore_index=True) if band_rows else pd.DataFrame(),
@@ -381,12 +380,6 @@ def run_montecarlo(
         timings=timings,
         n_samples=n_samples,
     )
-
-
-def _bits_real(buf, n_samples):
-    valid = np.asarray(buf["valid"]) & (np.asarray(buf["sample"]) < n_samples)
-    f = np.asarray(buf["flags"])[valid]
-    return np.array([np.sum((f & b) != 0) for b in (1, 2, 4, 8)])
 
 
 def _take_records(
@@ -402,7 +395,6 @@ def _take_records(
     stiff = np.asarray(p_b.stiffness)
     a, bpts = np.asarray(robot.exit_points), np.asarray(robot.platform_points)
     u = np.full(robot.n_cables, settings.time_constant)
-    dropped = 0
     seen = set()
     for j in np.nonzero(valid)[0]:
         sid = int(sample[j])
@@ -410,8 +402,7 @@ def _take_records(
             continue
         seen.add((sid, int(step_[j])))
         if len(records) >= capacity:
-            dropped += 1
-            continue
+            break
         records.append(
             record_cls(
                 sample_id=sid,
@@ -437,7 +428,6 @@ def _take_records(
                 flags=int(flags[j]),
             )
         )
-    return dropped
 
 
 class _NoBar:

@@ -306,7 +306,7 @@ def step(
     ori_err = jax.vmap(lambda r: _rotation_angle(rd.T @ r))(pose.rotation)
     dev = jnp.abs(terms.tensions - tau_opt[None, :])
     pct = jnp.where(
-        tau_opt[None, :] > 0, 100.0 * dev / jnp.where(tau_opt > 0, tau_opt, 1.0), jnp.nan
+        tau_opt[None, :] > 0, 100.0 * dev / jnp.where(tau_opt > 0, tau_opt, 1.0)[None, :], jnp.nan
     )
     gap = l0_real - terms.lengths
     near = jnp.any(

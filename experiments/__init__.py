@@ -1,0 +1,19 @@
+"""experiments: YAML study configs -> sweeps -> results on disk -> reports; the `cdpr-mc` CLI.
+
+Importing this package does not import JAX; running a study does.
+"""
+
+from ._config import Built as Built
+from ._config import ConfigError as ConfigError
+from ._config import ConfigIssue as ConfigIssue
+from ._config import build as build
+from ._config import load_config as load_config
+from ._report import make_report as make_report
+from ._run import certify_folder as certify_folder
+from ._run import run_study as run_study
+from ._schema import StudyConfig as StudyConfig
+from ._store import Results as Results
+from ._store import load as load
+from ._sweep import SweepPoint as SweepPoint
+from ._sweep import expand_sweep as expand_sweep
+from ._sweep import run_sweep as run_sweep

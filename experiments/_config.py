@@ -24,7 +24,7 @@ __all__ = ["ConfigError", "ConfigIssue", "Built", "load_config", "validate_data"
 
 ROBOTS_DIR = Path(__file__).resolve().parents[1] / "configs" / "robots"
 WORKSPACE_WAYPOINTS = 50
-_TOP_KEYS = (*SECTIONS, "name", "description")
+_TOP_KEYS = (*SECTIONS, "name", "description", "seed")
 _ADAPTERS = {name: TypeAdapter(model) for name, model in SECTIONS.items()}
 
 
@@ -145,14 +145,22 @@ def validate_data(
             for err in exc.errors():
                 issues.add((name, *err["loc"]), _pydantic_message(err))
     for key in ("name", "description"):
-        if key in data and not isinstance(data[key], str):
+        if data.get(key) is not None and not isinstance(data[key], str):
             issues.add((key,), f"must be a string, got {data[key]!r}")
-    if issues.items or any(k not in sections for k in REQUIRED):
+    seed = data.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        issues.add(("seed",), f"must be an integer, got {seed!r}")
+    if any(k not in sections for k in REQUIRED):
         raise ConfigError(issues.items)
+    invalid = {k for k in SECTIONS if k in data and k not in sections}
     config = StudyConfig(
-        **sections, name=data.get("name"), description=data.get("description"), source=file
+        **sections,
+        name=data.get("name"),
+        description=data.get("description"),
+        seed=seed,
+        source=file,
     )
-    _physical_checks(config, issues)
+    _physical_checks(config, issues, invalid)
     if not issues.items and workspace:
         _workspace_check(config, issues)
     if not issues.items and config.sweep is not None:
@@ -189,24 +197,25 @@ def _multiple(a: float, b: float) -> bool:
     return round(r) >= 1 and abs(r - round(r)) <= 1e-9 * max(r, 1.0)
 
 
-def _physical_checks(config: StudyConfig, issues: _Issues) -> None:
+def _physical_checks(config: StudyConfig, issues: _Issues, invalid: set[str]) -> None:
     c = config.controller
-    if not _multiple(c.dt1, c.dt2):
-        issues.add(
-            ("controller", "dt2"), f"dt2 = {c.dt2:g} s does not divide dt1 = {c.dt1:g} s"
-        )
-    if not _multiple(config.duration, c.dt1):
+    if "controller" in invalid:
+        pass
+    elif not _multiple(c.dt1, c.dt2):
+        issues.add(("controller", "dt2"), f"dt2 = {c.dt2:g} s does not divide dt1 = {c.dt1:g} s")
+    elif not _multiple(config.duration, c.dt1):
         loc = ("controller", "duration") if c.duration is not None else ("trajectory",)
         issues.add(loc, f"duration {config.duration:g} s is not a multiple of dt1 = {c.dt1:g} s")
-    if not c.tau_min < c.tau_max:
+    elif not c.tau_min < c.tau_max:
         issues.add(("controller", "tau_max"), f"tau_max must exceed tau_min = {c.tau_min:g} N")
     try:
-        robot = robot_of(config)
+        m = _cable_count(config)
     except ValueError as exc:
         issues.add(("robot",), str(exc))
         return
-    m = robot.n_cables
     u = config.uncertainty
+    if "uncertainty" in invalid:
+        return
     if u.stiffness.kind == "fixed" and len(u.stiffness.values) != m:
         issues.add(
             ("uncertainty", "stiffness", "values"),
@@ -215,10 +224,6 @@ def _physical_checks(config: StudyConfig, issues: _Issues) -> None:
     sa = u.stiffness_assumed
     if isinstance(sa, list) and len(sa) != m:
         issues.add(("uncertainty", "stiffness_assumed"), f"{len(sa)} values for {m} cables")
-    mc = config.montecarlo
-    n_steps = round(config.duration / c.dt2)
-    if mc is not None and mc.chunk_steps > n_steps:
-        issues.add(("montecarlo", "chunk_steps"), f"exceeds the {n_steps} inner steps")
 
 
 def robot_file(config: StudyConfig) -> Path | None:
@@ -232,6 +237,21 @@ def robot_file(config: StudyConfig) -> Path | None:
         if p.is_file():
             return p.resolve()
     raise ValueError(f"robot file {name!r} not found (looked in {base} and {ROBOTS_DIR})")
+
+
+def _cable_count(config: StudyConfig) -> int:
+    """Number of cables, read without JAX (the robot itself is checked by `robot_of`)."""
+    points = config.robot.exit_points
+    path = robot_file(config)
+    if points is None and path is not None:
+        try:
+            data = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise ValueError(f"robot file {path}: cannot read ({exc})") from None
+        points = data.get("exit_points") if isinstance(data, dict) else None
+    if not isinstance(points, list) or not points:
+        raise ValueError(f"robot file {path}: no exit_points list")
+    return len(points)
 
 
 def robot_of(config: StudyConfig):
@@ -251,11 +271,19 @@ def _workspace_check(config: StudyConfig, issues: _Issues) -> None:
 
     import cdpr_jax
 
-    robot = robot_of(config)
-    traj = trajectory_of(config)
+    try:
+        robot = robot_of(config)
+        traj = trajectory_of(config)
+    except ValueError as exc:
+        issues.add(
+            ("robot",) if isinstance(exc, cdpr_jax.RobotFileError) else ("trajectory",), str(exc)
+        )
+        return
     c = config.controller
     t = np.linspace(0.0, config.duration, WORKSPACE_WAYPOINTS)
-    sol = _feasibility(robot, traj.position(t), traj.rotation(t), c.tau_min, c.tau_max, jax, cdpr_jax)
+    sol = _feasibility(
+        robot, traj.position(t), traj.rotation(t), c.tau_min, c.tau_max, jax, cdpr_jax
+    )
     bad = ~np.asarray(sol)
     if bad.any():
         i = int(np.argmax(bad))
@@ -366,7 +394,13 @@ def build(config: StudyConfig) -> Built:
     if u.stiffness_assumed is not None:
         assumed = np.broadcast_to(np.asarray(u.stiffness_assumed, float), (robot.n_cables,))
     return Built(
-        robot, trajectory_of(config), settings, stiffness_model, error_model, thresholds, gains,
+        robot,
+        trajectory_of(config),
+        settings,
+        stiffness_model,
+        error_model,
+        thresholds,
+        gains,
         assumed,
     )
 

@@ -64,7 +64,9 @@ class RobotConfig(_Model):
     def _complete(self) -> RobotConfig:
         if self.file is None:
             missing = [
-                k for k in ("exit_points", "platform_points", "mass", "stiffness") if not getattr(self, k)
+                k
+                for k in ("exit_points", "platform_points", "mass", "stiffness")
+                if not getattr(self, k)
             ]
             if missing:
                 raise ValueError(f"without 'file', the robot needs the fields {missing}")
@@ -129,7 +131,9 @@ class ViaPointsConfig(_Orientation):
         return self.times[-1]
 
 
-TrajectoryConfig = Annotated[CircleConfig | LineConfig | ViaPointsConfig, Field(discriminator="kind")]
+TrajectoryConfig = Annotated[
+    CircleConfig | LineConfig | ViaPointsConfig, Field(discriminator="kind")
+]
 
 
 class ControllerConfig(_Model):
@@ -308,6 +312,7 @@ class StudyConfig(_Model):
 
     name: str | None = None
     description: str | None = None
+    seed: int = 0
     robot: RobotConfig
     trajectory: TrajectoryConfig
     controller: ControllerConfig = ControllerConfig()

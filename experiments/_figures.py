@@ -1,0 +1,171 @@
+"""Figures (matplotlib, Agg backend): the paper's two figures for a single run, their banded
+Monte-Carlo versions, per-sample distributions, slack probabilities and sweep sensitivities.
+Every function writes one PNG and returns its path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "figure_position_error",
+    "figure_tension",
+    "figure_error_bands",
+    "figure_tension_bands",
+    "figure_maxima",
+    "figure_slack",
+    "figure_sensitivity",
+]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    path = Path(path)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+    return path
+
+
+def figure_position_error(ts, ts_nominal, path: Path) -> Path:
+    """Paper figure 1: positioning error (mm) over time, with and without uncertainty."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(ts["t_s"], 1e3 * ts["position_error_m"], lw=1, label="with uncertainty")
+    if ts_nominal is not None:
+        ax.plot(
+            ts_nominal["t_s"],
+            1e3 * ts_nominal["position_error_m"],
+            lw=1,
+            label="nominal (no uncertainty)",
+        )
+        ax.legend()
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("position error (mm)")
+    ax.set_title("Positioning error")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def figure_tension(ts, path: Path, cable: int = 1, t_max: float = 3.0) -> Path:
+    """Paper figure 2: tension of one cable and its optimal tension over the first t_max s."""
+    plt = _plt()
+    sel = ts["t_s"] <= t_max
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(ts["t_s"][sel], ts[f"tension_{cable}_N"][sel], lw=1, label=f"cable {cable}")
+    ax.plot(ts["t_s"][sel], ts[f"optimal_tension_{cable}_N"][sel], lw=1, ls="--", label="optimal")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("tension (N)")
+    ax.set_title(f"Cable {cable} tension vs optimal")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def _band(ax, b, scale: float, label: str, color: str):
+    t = b["t_s"].to_numpy()
+    ax.fill_between(
+        t, scale * b["q05"], scale * b["q95"], alpha=0.25, color=color, label=f"{label} 5-95 %"
+    )
+    if "q99" in b:
+        ax.plot(t, scale * b["q99"], lw=0.7, ls=":", color=color, label=f"{label} 99 %")
+    ax.plot(t, scale * b["q50"], lw=1, color=color, label=f"{label} median")
+
+
+def figure_error_bands(bands, path: Path, n_samples: int | None = None) -> Path:
+    """Figure 1 over the samples: position error quantile bands (mm) over time."""
+    plt = _plt()
+    b = bands[bands["signal"] == "position_error_m"].sort_values("t_s")
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    _band(ax, b, 1e3, "error", "C0")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("position error (mm)")
+    ax.set_title("Positioning error" + (f" over {n_samples} samples" if n_samples else ""))
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def figure_tension_bands(bands, optimal, path: Path, cable: int = 1, t_max: float = 3.0):
+    """Figure 2 over the samples: one cable's tension bands vs its optimal tension."""
+    plt = _plt()
+    b = bands[(bands["signal"] == f"tension_{cable}_N") & (bands["t_s"] <= t_max)]
+    b = b.sort_values("t_s")
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    _band(ax, b, 1.0, "tension", "C1")
+    col = f"optimal_tension_{cable}_N"
+    if optimal is not None and col in optimal:
+        o = optimal[optimal["t_s"] <= t_max]
+        ax.plot(o["t_s"], o[col], lw=1, ls="--", color="k", label="optimal")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("tension (N)")
+    ax.set_title(f"Cable {cable} tension vs optimal")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+_MAXIMA = (
+    ("max_position_error_m", 1e3, "max position error (mm)"),
+    ("max_tension_deviation_N", 1.0, "max tension deviation (N)"),
+    ("max_tension_deviation_pct", 1.0, "max tension deviation (% of optimal)"),
+    ("configuration_changes", 1.0, "configuration changes (count)"),
+)
+
+
+def figure_maxima(per_sample, path: Path) -> Path:
+    """Histograms of the per-sample maxima."""
+    plt = _plt()
+    cols = [c for c in _MAXIMA if c[0] in per_sample]
+    fig, axes = plt.subplots(1, len(cols), figsize=(3.2 * len(cols), 3), squeeze=False)
+    for ax, (col, scale, label) in zip(axes[0], cols, strict=True):
+        x = scale * per_sample[col].to_numpy(dtype=float)
+        ax.hist(x[np.isfinite(x)], bins=30, color="C2")
+        ax.set_xlabel(label)
+        ax.set_ylabel("samples")
+    return _save(fig, path)
+
+
+def figure_slack(slack, path: Path) -> Path:
+    """Probability that each cable goes slack at least once, with exact 95 % intervals."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3))
+    x = slack["cable"].to_numpy()
+    p = slack["probability"].to_numpy()
+    err = np.vstack([p - slack["ci_low"].to_numpy(), slack["ci_high"].to_numpy() - p])
+    ax.bar(x, p, color="C3", alpha=0.7)
+    ax.errorbar(x, p, yerr=err, fmt="none", color="k", capsize=3)
+    ax.set_xlabel("cable")
+    ax.set_ylabel("P(slack at least once)")
+    ax.set_ylim(0, 1.05)
+    ax.set_xticks(x)
+    return _save(fig, path)
+
+
+def figure_sensitivity(table, param: str, metric: str, label: str, path: Path) -> Path:
+    """A headline metric (mean and 95 % CI over samples) against one swept parameter."""
+    plt = _plt()
+    t = table.sort_values(param)
+    x = t[param].to_numpy(dtype=float)
+    y = t["mean"].to_numpy(dtype=float)
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    if "ci_low" in t and np.isfinite(t["ci_low"].to_numpy(dtype=float)).any():
+        err = np.vstack([y - t["ci_low"].to_numpy(float), t["ci_high"].to_numpy(float) - y])
+        ax.errorbar(x, y, yerr=err, fmt="o-", capsize=3)
+    else:
+        ax.plot(x, y, "o-")
+    if np.all(x > 0) and x.max() / x.min() >= 50:
+        ax.set_xscale("log")
+    ax.set_xlabel(param)
+    ax.set_ylabel(label)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)

@@ -1,0 +1,169 @@
+"""The `cdpr-mc` command line.
+
+Exit codes: 0 success; 2 invalid config or usage (bad option, missing file, existing output
+folder without --force, wrong kind of folder); 1 runtime failure (the simulation, the
+certification or a report failed). JAX is imported inside the commands only.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(
+    name="cdpr-mc",
+    help="Monte-Carlo uncertainty studies of cable-driven parallel robots (cdpr-jax).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+EXIT_OK, EXIT_RUNTIME, EXIT_USAGE = 0, 1, 2
+
+
+def _fail(message: str, code: int) -> None:
+    typer.echo(message, err=True)
+    raise typer.Exit(code)
+
+
+def _load(config: Path, workspace: bool = True):
+    from ._config import ConfigError, load_config
+
+    try:
+        return load_config(config, workspace=workspace)
+    except ConfigError as exc:
+        _fail(str(exc), EXIT_USAGE)
+
+
+def _raw(config: Path):
+    import yaml
+
+    return yaml.safe_load(config.read_text())
+
+
+@app.command()
+def validate(
+    configs: Annotated[list[Path], typer.Argument(help="study YAML files")],
+    workspace: Annotated[
+        bool, typer.Option(help="check the trajectory against the static workspace (JAX)")
+    ] = True,
+) -> None:
+    """Validate study files; print every error as file:line: field.path: message."""
+    from ._config import ConfigError, load_config
+
+    bad = 0
+    for path in configs:
+        try:
+            load_config(path, workspace=workspace)
+            typer.echo(f"{path}: ok")
+        except ConfigError as exc:
+            bad += 1
+            typer.echo(str(exc), err=True)
+    if bad:
+        raise typer.Exit(EXIT_USAGE)
+
+
+@app.command()
+def run(
+    config: Annotated[Path, typer.Argument(help="study YAML file")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="result folder")],
+    force: Annotated[bool, typer.Option(help="replace an existing result folder")] = False,
+    progress: Annotated[bool, typer.Option(help="show a progress bar")] = True,
+) -> None:
+    """Run one study: a single simulation, or a Monte-Carlo study if it has `montecarlo`."""
+    from ._run import run_into, run_study
+
+    cfg = _load(config)
+    if cfg.sweep is not None:
+        _fail(f"{config}: has a sweep block; use `cdpr-mc sweep`", EXIT_USAGE)
+    try:
+        summary = run_into(
+            out, lambda folder: run_study(cfg, folder, progress=progress), force=force
+        )
+    except FileExistsError as exc:
+        _fail(str(exc), EXIT_USAGE)
+    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure as exit 1
+        _fail(f"run failed: {type(exc).__name__}: {exc}", EXIT_RUNTIME)
+    typer.echo(f"wrote {out}")
+    for k, v in summary.items():
+        typer.echo(f"  {k}: {v}")
+
+
+@app.command()
+def sweep(
+    config: Annotated[Path, typer.Argument(help="study YAML file with a sweep block")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="sweep root folder")],
+    progress: Annotated[bool, typer.Option(help="show progress bars")] = True,
+) -> None:
+    """Run every unfinished point of a sweep (a rerun skips finished points)."""
+    from ._run import run_study
+    from ._sweep import run_sweep
+
+    cfg = _load(config)
+    if cfg.sweep is None:
+        _fail(f"{config}: has no sweep block; use `cdpr-mc run`", EXIT_USAGE)
+    try:
+        run_sweep(
+            cfg,
+            _raw(config),
+            out,
+            lambda c, folder: run_study(c, folder, progress=progress),
+            echo=typer.echo,
+        )
+    except Exception as exc:  # noqa: BLE001
+        _fail(f"sweep failed: {type(exc).__name__}: {exc}", EXIT_RUNTIME)
+    typer.echo(f"wrote {out}")
+
+
+@app.command()
+def certify(
+    folder: Annotated[Path, typer.Argument(help="Monte-Carlo result folder")],
+    n_jobs: Annotated[int | None, typer.Option(help="worker processes")] = None,
+) -> None:
+    """Re-verify the flagged steps of an existing Monte-Carlo result folder."""
+    from ._run import certify_folder
+
+    if not (folder / "manifest.json").is_file():
+        _fail(f"{folder}: not a result folder (no manifest.json)", EXIT_USAGE)
+    try:
+        s = certify_folder(folder, n_jobs=n_jobs)
+    except ValueError as exc:
+        _fail(str(exc), EXIT_USAGE)
+    except Exception as exc:  # noqa: BLE001
+        _fail(f"certify failed: {type(exc).__name__}: {exc}", EXIT_RUNTIME)
+    typer.echo(
+        f"{s['verified']} steps verified: {s['certified']} certified, {s['refuted']} refuted, "
+        f"{s['undecided']} undecided"
+    )
+
+
+@app.command()
+def report(folder: Annotated[Path, typer.Argument(help="result folder or sweep root")]) -> None:
+    """Write report.md (figures beside it) and a self-contained report.html."""
+    from ._report import make_report
+
+    if not (folder / "manifest.json").is_file():
+        _fail(f"{folder}: not a result folder (no manifest.json)", EXIT_USAGE)
+    try:
+        md, page = make_report(folder)
+    except Exception as exc:  # noqa: BLE001
+        _fail(f"report failed: {type(exc).__name__}: {exc}", EXIT_RUNTIME)
+    typer.echo(f"wrote {md} and {page}")
+
+
+@app.command()
+def bench(json_output: Annotated[bool, typer.Option("--json", help="JSON output")] = False):
+    """Throughput benchmark of the simulator (cdpr_jax.bench)."""
+    try:
+        from cdpr_jax import bench as bench_mod
+    except ImportError:
+        _fail("cdpr_jax.bench is not available in this version of cdpr_jax", EXIT_RUNTIME)
+    code = bench_mod.main(json_output)
+    raise typer.Exit(int(code or 0))
+
+
+def main() -> None:
+    """Entry point of the `cdpr-mc` script."""
+    app()

@@ -1,0 +1,213 @@
+"""The batched Monte-Carlo engine: equality with simulate, invariances, flags and records."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+import cdpr_jax as cj
+from cdpr_jax import _montecarlo
+from tests.helpers import ROBOTS, ROOT, solve
+
+ROBOT = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
+CIRCLE = cj.Circle(centre=(0.0, 0.0, 2.0), radius=1.0, period=10.0, time_law="quintic")
+SETTINGS = cj.ControllerSettings(duration=0.1, locate_events=False)
+ERRORS = cj.MeasurementErrorModel(
+    distribution="uniform", low=-2.0, high=2.0, unit="mm", mode="bias"
+)
+STUDY = cj.Study(ROBOT, CIRCLE, SETTINGS, cj.StiffnessModel("uniform_pct", fraction=0.05), ERRORS)
+SCALARS = [
+    "max_position_error_m",
+    "mean_position_error_m",
+    "max_tension_deviation_N",
+    "mean_tension_deviation_N",
+    "max_tension_deviation_pct",
+    "configuration_changes",
+]
+
+
+@pytest.fixture(scope="module")
+def base():
+    return cj.run_montecarlo(
+        STUDY,
+        40,
+        jax.random.key(3),
+        chunk_steps=50,
+        block_size=16,
+        trace_samples=(0, 5),
+        progress=False,
+    )
+
+
+def test_one_sample_equals_simulate(base):
+    i = 5
+    sample_key = jax.random.fold_in(jax.random.key(3), i)
+    stiffness = base.per_sample.filter(like="stiffness_").to_numpy()[i]
+    res = cj.simulate(
+        ROBOT,
+        CIRCLE,
+        SETTINGS,
+        stiffness=stiffness,
+        error_model=ERRORS,
+        key=jax.random.fold_in(sample_key, 1),
+    )
+    for name in SCALARS:
+        np.testing.assert_allclose(
+            base.per_sample[name][i], res.metrics[name], rtol=1e-12, atol=1e-15, err_msg=name
+        )
+    np.testing.assert_allclose(
+        base.per_sample.filter(like="slack_fraction_").to_numpy()[i],
+        res.metrics["slack_fraction"],
+        atol=1e-12,
+    )
+    trace = base.traces[base.traces.sample_id == i]
+    np.testing.assert_allclose(
+        trace["position_error_m"], res.timeseries["position_error_m"], atol=1e-12
+    )
+
+
+def test_chunk_and_block_invariance(base):
+    other = cj.run_montecarlo(
+        STUDY,
+        40,
+        jax.random.key(3),
+        chunk_steps=30,
+        block_size=16,
+        trace_samples=(0, 5),
+        progress=False,
+    )
+    np.testing.assert_array_equal(other.per_sample.to_numpy(float), base.per_sample.to_numpy(float))
+
+    def bands(r):
+        return r.bands.sort_values(["signal", "t_s"]).filter(like="q").to_numpy()
+
+    np.testing.assert_array_equal(bands(other), bands(base))
+    # Another block size changes XLA's vectorisation of the batch, hence rounding: a tension
+    # K (rho - l0) with rho ~ 9.5 m and rho - l0 ~ 4e-4 m carries a relative round-off of
+    # about eps rho / (rho - l0) ~ 5e-12, which bounds the differences.
+    blocks = cj.run_montecarlo(
+        STUDY, 40, jax.random.key(3), chunk_steps=50, block_size=8, progress=False
+    )
+    np.testing.assert_allclose(
+        blocks.per_sample.to_numpy(float), base.per_sample.to_numpy(float), rtol=2e-11, atol=1e-15
+    )
+    # a subset of samples is the same whatever the number of samples
+    few = cj.run_montecarlo(
+        STUDY, 7, jax.random.key(3), chunk_steps=50, block_size=16, progress=False
+    )
+    np.testing.assert_allclose(
+        few.per_sample.to_numpy(float), base.per_sample.to_numpy(float)[:7], rtol=2e-11, atol=1e-15
+    )
+
+
+_TWO_DEVICES = """
+import json, jax, numpy as np, cdpr_jax as cj
+from tests.cdpr_jax.test_montecarlo import STUDY
+assert jax.local_device_count() == 2
+r = cj.run_montecarlo(STUDY, 40, jax.random.key(3), chunk_steps=50, block_size=16,
+                      progress=False)
+print(json.dumps(r.per_sample.to_numpy(float).tolist()))
+"""
+
+
+def test_two_host_devices_give_the_same_numbers(base):
+    env = {
+        **os.environ,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+        "JAX_ENABLE_X64": "1",
+    }
+    out = subprocess.run(
+        [sys.executable, "-c", _TWO_DEVICES],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=True,
+    )
+    two = np.array(json.loads(out.stdout.strip().splitlines()[-1]))
+    np.testing.assert_allclose(two, base.per_sample.to_numpy(float), rtol=2e-11, atol=1e-15)
+
+
+def test_flags_and_replay_records(base):
+    counts = base.flag_counts
+    assert counts["cc_change"] > 0 and counts["near_slack"] > 0
+    assert counts["flagged_steps"] >= counts["cc_change"]
+    assert counts["records_kept"] == len(base.records) > 0
+    for rec in base.records[:5]:
+        l0_end = rec.l0_at(rec.dt)
+        start = cj.make_pose(rec.position_start, rec.rotation_start)
+        eq = solve(
+            cj.Robot(
+                rec.exit_points,
+                rec.platform_points,
+                rec.mass,
+                rec.stiffness,
+                rec.centre_of_mass,
+                rec.gravity,
+            ),
+            l0_end,
+            start,
+        )
+        np.testing.assert_allclose(eq.position, rec.position_end, atol=1e-10)
+        np.testing.assert_allclose(eq.rotation, rec.rotation_end, atol=1e-10)
+        np.testing.assert_array_equal(np.asarray(eq.taut), rec.taut_end)
+
+
+def test_record_buffer_is_bounded_but_counts_are_complete(base):
+    small = cj.run_montecarlo(
+        STUDY,
+        40,
+        jax.random.key(3),
+        chunk_steps=50,
+        block_size=16,
+        record_capacity=3,
+        progress=False,
+    )
+    assert len(small.records) == 3
+    assert small.flag_counts["flagged_steps"] == base.flag_counts["flagged_steps"]
+    assert small.flag_counts["records_dropped"] == base.flag_counts["flagged_steps"] - 3
+
+
+def test_memory_does_not_grow_with_the_trajectory():
+    """The compiled chunk (the only program that touches time) is the same whatever the
+    duration: what is resident is the per-sample state and one chunk of signals."""
+    longer = cj.Study(
+        ROBOT, CIRCLE, dataclasses.replace(SETTINGS, duration=0.3), STUDY.stiffness_model, ERRORS
+    )
+    cj.run_montecarlo(STUDY, 16, jax.random.key(0), chunk_steps=50, block_size=16, progress=False)
+    n_programs = _montecarlo._run_chunk._cache_size()
+    r = cj.run_montecarlo(
+        longer, 16, jax.random.key(0), chunk_steps=50, block_size=16, progress=False
+    )
+    # one new program only because the (static) settings differ; the resident signals of a
+    # chunk are (chunk, block, 1 + m) whatever the duration
+    assert _montecarlo._run_chunk._cache_size() <= n_programs + 1
+    assert r.per_sample.shape[0] == 16 and len(r.traces) == longer.settings.n_inner
+
+
+def test_standard_error_falls_like_inverse_sqrt_n(base):
+    """Means over independent groups of n samples scatter like n^-1/2."""
+    r = cj.run_montecarlo(
+        STUDY, 1024, jax.random.key(11), chunk_steps=50, block_size=16, progress=False
+    )
+    v = r.per_sample["mean_tension_deviation_N"].to_numpy()
+    ns = np.array([4, 16, 64])
+    spread = [v.reshape(-1, n).mean(axis=1).std(ddof=1) for n in ns]
+    slope = np.polyfit(np.log(ns), np.log(spread), 1)[0]
+    assert -0.7 < slope < -0.3, (spread, slope)
+    s = r.summary().set_index("metric").loc["mean_tension_deviation_N"]
+    half = (s["ci_high"] - s["ci_low"]) / 2
+    np.testing.assert_allclose(half, 1.959964 * v.std(ddof=1) / np.sqrt(v.size), rtol=1e-5)
+
+
+def test_clopper_pearson_reference_values():
+    lo, hi = cj.clopper_pearson(0, 10)
+    assert lo == 0.0 and abs(hi - 0.3084971) < 1e-6  # 1 - 0.025**(1/10)
+    lo, hi = cj.clopper_pearson(5, 10)
+    assert abs(lo - 0.1870860) < 1e-6 and abs(hi - 0.8129140) < 1e-6

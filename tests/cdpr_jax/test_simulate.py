@@ -1,0 +1,132 @@
+"""The two-loop controller on a trajectory: events, substeps, convergence, bad settings."""
+
+import jax
+import numpy as np
+import pytest
+
+import cdpr_jax as cj
+from tests.helpers import ROBOTS, solve
+
+ROBOT = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
+CIRCLE = cj.Circle(centre=(0.0, 0.0, 2.0), radius=1.0, period=10.0, time_law="quintic")
+# a bias of up to +-2 mm per cable (five times the cables' elongation): the loop pays some
+# cables out and reels others in, so some cables go slack within the first tenths of a second
+SLACKEN = cj.MeasurementErrorModel(
+    distribution="uniform", low=-2.0, high=2.0, unit="mm", mode="bias"
+)
+
+
+@pytest.fixture(scope="module")
+def slack_run():
+    settings = cj.ControllerSettings(duration=0.3)
+    return cj.simulate(ROBOT, CIRCLE, settings, error_model=SLACKEN), settings
+
+
+def test_events_are_located_to_1e9_s(slack_run):
+    res, settings = slack_run
+    assert len(res.events) > 0, "the constructed case must change cable configuration"
+    outs = res.outputs
+    for _, ev in res.events.head(3).iterrows():
+        l, c = int(ev["step"]), int(ev["cable"]) - 1
+        # replay the period independently: closed-form l0(t) and the damped FK solver
+        s0 = outs.start
+        real0 = outs.l0_start[l]
+        v0, order = s0.velocity[l], outs.order[l]
+        u = np.full(8, settings.time_constant)
+
+        def g(s, l=l, c=c, real0=real0, v0=v0, order=order):
+            l0 = real0 + order * s + (v0 - order) * u * (1 - np.exp(-s / u))
+            pose = cj.make_pose(s0.position[l], s0.rotation[l])
+            eq = solve(ROBOT, l0, pose)
+            assert bool(eq.converged)
+            return float(eq.lengths[c] - l0[c])
+
+        a, b = 0.0, settings.dt2
+        ga = g(a)
+        for _ in range(45):  # bisection to ~3e-17 s
+            mid = 0.5 * (a + b)
+            gm = g(mid)
+            if np.sign(gm) == np.sign(ga):
+                a, ga = mid, gm
+            else:
+                b = mid
+        t_true = l * settings.dt2 + 0.5 * (a + b)
+        assert abs(ev["time_s"] - t_true) < 1e-9, (ev, t_true)
+
+
+def test_slack_metrics_are_consistent(slack_run):
+    res, settings = slack_run
+    ts = res.timeseries
+    assert res.metrics["configuration_changes"] == len(res.events)
+    for c in range(8):
+        frac = res.metrics["slack_fraction"][c]
+        steps_slack = (~ts[f"taut_{c + 1}"]).mean()
+        assert abs(frac - steps_slack) <= 2 * settings.dt2 / settings.duration * (
+            1 + res.metrics["configuration_changes_per_cable"][c]
+        )
+    assert (ts.filter(like="tension_").filter(regex="^tension").to_numpy() >= 0).all()
+    assert res.metrics["not_converged_steps"] == 0
+    assert ts["residual_N"].max() < 1e-9
+
+
+def test_substeps_do_not_change_results_without_events():
+    base = cj.ControllerSettings(duration=0.05, locate_events=False)
+    sub = cj.ControllerSettings(duration=0.05, locate_events=False, substeps=3)
+    a = cj.simulate(ROBOT, CIRCLE, base).timeseries
+    b = cj.simulate(ROBOT, CIRCLE, sub).timeseries
+    np.testing.assert_allclose(a[["x_m", "y_m", "z_m"]], b[["x_m", "y_m", "z_m"]], atol=1e-12)
+    np.testing.assert_allclose(a.filter(regex="^tension"), b.filter(regex="^tension"), atol=1e-11)
+
+
+@pytest.mark.slow
+def test_tracking_error_converges_with_the_control_periods():
+    """No uncertainty: the positioning error falls as dt1 and dt2 shrink (slope of log error
+    against log dt1 is at least 1: the sample-and-hold of the commands is first order)."""
+    line = cj.Line(start=(0.0, 0.0, 2.0), end=(0.2, 0.1, 2.1), duration=0.4, time_law="quintic")
+    errs, dts = [], [0.02, 0.01, 0.005]
+    for dt1 in dts:
+        s = cj.ControllerSettings(
+            dt1=dt1,
+            dt2=dt1 / 5,
+            duration=0.4,
+            law="model_inversion",
+            measure_every="inner",
+            locate_events=False,
+        )
+        errs.append(cj.simulate(ROBOT, line, s).metrics["max_position_error_m"])
+    slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
+    assert slope > 0.9, (errs, slope)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"dt1": 0.005, "dt2": 0.002}, "dt1: must be a multiple of dt2"),
+        ({"dt2": -0.001}, "dt2"),
+        ({"time_constant": 0.0}, "time_constant"),
+        ({"law": "pid"}, "law"),
+        ({"duration": 0.0123}, "duration"),
+        ({"look_ahead": 0}, "look_ahead"),
+        ({"tau_min": 2.0, "tau_max": 1.0}, "tau_min"),
+    ],
+)
+def test_bad_settings_name_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        cj.ControllerSettings(**kwargs)
+
+
+def test_trajectory_outside_workspace_is_refused():
+    far = cj.Line(start=(0.0, 0.0, 2.0), end=(30.0, 0.0, 2.0), duration=0.05)
+    with pytest.raises(cj.WorkspaceError, match="outside the static workspace"):
+        cj.command_schedule(ROBOT, far, cj.ControllerSettings(duration=0.05))
+
+
+def test_bad_stiffness_is_refused():
+    with pytest.raises(ValueError, match="stiffness"):
+        cj.simulate(ROBOT, CIRCLE, cj.ControllerSettings(duration=0.05), stiffness=-np.ones(8))
+
+
+def test_measurement_keys_reproducible(slack_run):
+    res, settings = slack_run
+    again = cj.simulate(ROBOT, CIRCLE, settings, error_model=SLACKEN, key=jax.random.key(0))
+    np.testing.assert_array_equal(res.timeseries.to_numpy(float), again.timeseries.to_numpy(float))

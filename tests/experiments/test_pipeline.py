@@ -1,0 +1,200 @@
+"""End to end: the CLI on a tiny single run (duration 0.05 s), stored results, reports, and
+the Monte-Carlo store / certification / report path (with a stand-in result, and with the
+real `cdpr_jax.run_montecarlo` once it exists)."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+import experiments
+from experiments.cli import app
+
+from .test_config import GOOD
+
+runner = CliRunner()
+
+TINY = GOOD.replace(
+    "  stiffness: {kind: nominal}\n",
+    "  stiffness: {kind: fixed, values: [1050, 900, 950, 1020, 1010, 1000, 1040, 980]}\n"
+    "  measurement_error: {distribution: uniform, low: -0.01, high: 0.1, unit: mm}\n",
+)
+
+
+@pytest.fixture(scope="module")
+def single_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("single")
+    cfg = tmp / "tiny.yaml"
+    cfg.write_text(TINY)
+    out = tmp / "out"
+    result = runner.invoke(app, ["run", str(cfg), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return cfg, out
+
+
+def test_single_run_outputs(single_run):
+    _, out = single_run
+    for name in (
+        "metrics.json",
+        "timeseries.parquet",
+        "events.parquet",
+        "manifest.json",
+        "fig1_position_error.png",
+        "fig2_cable1_tension.png",
+        "_COMPLETE",
+    ):
+        assert (out / name).is_file(), name
+    metrics = json.loads((out / "metrics.json").read_text())
+    for k in (
+        "max_position_error_m",
+        "mean_position_error_m",
+        "max_tension_deviation_N",
+        "mean_tension_deviation_N",
+        "max_tension_deviation_pct",
+        "mean_tension_deviation_pct",
+        "slack_fraction",
+        "configuration_changes",
+    ):
+        assert k in metrics, k
+    assert len(metrics["slack_fraction"]) == 8
+    assert metrics["max_position_error_m"] >= metrics["mean_position_error_m"] > 0
+    res = experiments.load(out)
+    assert res.kind == "run"
+    ts = res["timeseries"]
+    assert len(ts) == 50 and np.isclose(ts["t_s"].iloc[-1], 0.05)
+    assert (ts.filter(like="tension_").to_numpy() >= 0).all()
+    m = res.manifest
+    assert m["config"]["controller"]["duration"] == 0.05
+    assert m["stiffness_N_per_m"][1] == 900.0 and "numpy" in m["versions"]
+    nominal = json.loads((out / "metrics_nominal.json").read_text())
+    assert nominal["max_position_error_m"] < metrics["max_position_error_m"]
+
+
+def test_single_run_report_and_refusal_to_overwrite(single_run):
+    cfg, out = single_run
+    result = runner.invoke(app, ["report", str(out)])
+    assert result.exit_code == 0, result.output
+    html = (out / "report.html").read_text()
+    assert "data:image/png;base64," in html and "Configuration" in html
+    md = (out / "report.md").read_text()
+    assert "figures/report_fig1_position_error.png" in md
+    assert (out / "figures" / "report_fig1_position_error.png").is_file()
+    again = runner.invoke(app, ["run", str(cfg), "--out", str(out)])
+    assert again.exit_code == 2 and "--force" in again.output
+
+
+def test_cli_help():
+    for args in (
+        [],
+        ["--help"],
+        *([c, "--help"] for c in ("run", "sweep", "certify", "report", "bench", "validate")),
+    ):
+        result = runner.invoke(app, list(args))
+        assert result.exit_code in (0, 2), args
+        assert "Usage" in result.output
+
+
+def test_cli_validate_exit_codes(tmp_path):
+    good = tmp_path / "good.yaml"
+    good.write_text(GOOD)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(GOOD.replace("dt2: 0.001", "dt2: 0.003"))
+    ok = runner.invoke(app, ["validate", str(good), "--no-workspace"])
+    assert ok.exit_code == 0 and "ok" in ok.output
+    ko = runner.invoke(app, ["validate", str(good), str(bad)])
+    assert ko.exit_code == 2
+    assert f"{bad}:10: controller.dt2" in ko.output
+    assert not list(tmp_path.glob("*/"))  # nothing written
+    missing = runner.invoke(app, ["run", str(bad), "--out", str(tmp_path / "o")])
+    assert missing.exit_code == 2 and not (tmp_path / "o").exists()
+
+
+# ------------------------------------------------------------------ Monte-Carlo path
+
+MC = TINY + textwrap.dedent("""\
+    montecarlo: {samples: 6, seed: 3, chunk_steps: 20, trace_samples: [0], record_capacity: 50}
+    certification: {enabled: true, max_steps: 2}
+    """)
+
+
+class _StandIn:
+    """A Monte-Carlo result with the documented attributes, and real flagged records."""
+
+    def __init__(self, n=6, m=8):
+        from certify._float_fk import cogiro_record
+
+        rng = np.random.default_rng(0)
+        cols = {"sample_id": np.arange(n)}
+        for k in experiments._run.SCALAR_METRICS:
+            cols[k] = rng.random(n)
+        for i in range(1, m + 1):
+            cols[f"slack_fraction_{i}"] = np.where(rng.random(n) < 0.3, 0.1, 0.0)
+        self.per_sample = pd.DataFrame(cols)
+        t = np.arange(1, 11) * 0.005
+
+        def band(s):
+            cols = {"mean": t, "q05": t / 2, "q50": t, "q95": 2 * t, "q99": 3 * t}
+            return pd.DataFrame({"t_s": t, "signal": s, **cols})
+
+        self.bands = pd.concat([band("position_error_m"), band("tension_1_N")])
+        self.optimal = pd.DataFrame({"t_s": t, "optimal_tension_1_N": t})
+        self.traces = pd.DataFrame({"sample_id": 0, "t_s": t, "position_error_m": t})
+        self.records = [
+            cogiro_record(rng)[0].__class__.from_dict(
+                {**cogiro_record(rng)[0].to_dict(), "sample_id": j, "step_index": 5}
+            )
+            for j in range(3)
+        ]
+        self.flag_counts = {"flagged_steps": 7, "records_kept": 3, "records_dropped": 0}
+        self.timings = {"compile_s": 0.0, "run_s": 0.0, "sample_steps_per_s": 1.0}
+
+    def summary(self):
+        return experiments._stats.describe(self.per_sample, ["max_position_error_m"])
+
+
+def test_mc_store_certify_report_with_stand_in(tmp_path):
+    cfg_path = tmp_path / "mc.yaml"
+    cfg_path.write_text(MC)
+    config = experiments.load_config(cfg_path, workspace=False)
+    out = tmp_path / "mc"
+    out.mkdir()
+    experiments._run.write_mc_result(config, out, _StandIn(), 0.1)
+    result = runner.invoke(app, ["certify", str(out)])
+    assert result.exit_code == 0, result.output
+    cert = json.loads((out / "certification.json").read_text())
+    assert cert["verified"] == 2 and cert["subset"] and cert["records_kept"] == 3
+    assert cert["certified"] + cert["refuted"] + cert["undecided"] == 2
+    lo, hi = cert["refuted_fraction_ci95"]
+    assert 0 <= lo <= cert["refuted_fraction"] <= hi <= 1
+    res = experiments.load(out)
+    assert len(res["certificates"]) == 2 and "unreliable" in res["per_sample"]
+    assert len(res.records) == 3
+    assert runner.invoke(app, ["report", str(out)]).exit_code == 0
+    md = (out / "report.md").read_text()
+    assert "## Certification" in md and "2 verified" in md and "Slack probability" in md
+
+
+@pytest.mark.skipif(
+    not hasattr(__import__("cdpr_jax"), "run_montecarlo"),
+    reason="cdpr_jax.run_montecarlo is not written yet (the lead's cdpr_jax/_montecarlo.py)",
+)
+def test_mc_study_with_events_end_to_end(tmp_path):
+    # 10 cm of fresh measurement error: cables go slack and taut again, so steps are flagged.
+    cfg = tmp_path / "mc.yaml"
+    cfg.write_text(MC.replace("unit: mm", "unit: m"))
+    out = tmp_path / "mc"
+    result = runner.invoke(app, ["run", str(cfg), "--out", str(out), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    res = experiments.load(out)
+    for name in ("per_sample", "bands", "optimal", "traces", "summary", "certificates"):
+        assert name in res, name
+    assert len(res["per_sample"]) == 6
+    assert res.manifest["flag_counts"]["flagged_steps"] > 0
+    assert res.certification["verified"] >= 1
+    assert runner.invoke(app, ["report", str(out)]).exit_code == 0
+    assert "## Certification" in (out / "report.md").read_text()
