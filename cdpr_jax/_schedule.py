@@ -153,9 +153,10 @@ def command_schedule(
         bad = ~np.asarray(sol.feasible)
         if bad.any():
             i = int(np.argmax(bad))
+            where = np.round(_at(trajectory, times[i]), 6).tolist()
             raise WorkspaceError(
                 f"trajectory: no admissible tensions in [{settings.tau_min}, {settings.tau_max}]"
-                f" N at t = {times[i]:.6g} s, position {np.round(_at(trajectory, times[i]), 6).tolist()} m"
+                f" N at t = {times[i]:.6g} s, position {where} m"
                 " (the pose is outside the static workspace)"
             )
     l0c = jax.vmap(lambda p, r, t: rest_length_command(robot, Pose(p, r), t, k_assumed))(

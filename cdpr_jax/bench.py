@@ -1,0 +1,123 @@
+"""`cdpr-mc bench`: throughput of the full two-loop step on the paper's case 2.
+
+Prints, in one run: JAX sample-steps per second for 1, 1024 and 8192 samples, the compile
+time, the peak resident memory, and the same step in NumPy written two ways (a per-sample loop
+and batched over samples with np.linalg.solve on stacked systems), with the ratios.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import resource
+import sys
+import time
+
+import numpy as np
+
+__all__ = ["main", "measure"]
+
+
+def _case2():
+    from pathlib import Path
+
+    import cdpr_jax as cj
+
+    root = Path(__file__).resolve().parents[1]
+    robot = cj.load_robot(root / "configs" / "robots" / "cogiro_paper.yaml")
+    traj = cj.Circle(centre=(0.0, 0.0, 2.0), radius=1.0, period=10.0, time_law="quintic")
+    errors = cj.MeasurementErrorModel(
+        distribution="uniform", low=-0.01, high=0.1, unit="mm", mode="fresh"
+    )
+    return robot, traj, errors
+
+
+def _numpy_rate(robot, n_samples, n_steps, batched):
+    from ._numpy_step import inner_step
+
+    a = np.asarray(robot.exit_points)
+    b = np.asarray(robot.platform_points)
+    mg = float(robot.mass * robot.gravity)
+    rng = np.random.default_rng(0)
+    m = a.shape[0]
+    k = 1000.0 * (1 + rng.uniform(-0.05, 0.05, (n_samples, m)))
+    p0 = np.tile([0.0, 0.0, 2.0], (n_samples, 1))
+    rot0 = np.tile(np.eye(3), (n_samples, 1, 1))
+    rho = np.linalg.norm(a - p0[0] - b, axis=1)
+    l0 = np.tile(rho - 0.4 / 1000.0, (n_samples, 1))
+    state = (p0, rot0, l0, np.zeros_like(l0), l0)
+    l0c = l0 + 1e-5
+    t0 = time.perf_counter()
+    if batched:
+        for i in range(n_steps):
+            state, _ = inner_step((a, b, mg), state, l0c, k, 100.0, 0.1, 0.001, i % 5 == 0)
+    else:
+        for s in range(n_samples):
+            st = tuple(x[s : s + 1] for x in state)
+            for i in range(n_steps):
+                st, _ = inner_step(
+                    (a, b, mg), st, l0c[s : s + 1], k[s : s + 1], 100.0, 0.1, 0.001, i % 5 == 0
+                )
+    return n_samples * n_steps / (time.perf_counter() - t0)
+
+
+def measure(sample_counts=(1, 1024, 8192), duration=0.5, chunk_steps=250) -> dict:
+    """Run the benchmark and return its figures (see the module docstring)."""
+    import jax
+
+    import cdpr_jax as cj
+
+    robot, traj, errors = _case2()
+    settings = cj.ControllerSettings(duration=duration, locate_events=False)
+    study = cj.Study(robot, traj, settings, cj.StiffnessModel("uniform_pct", fraction=0.05), errors)
+    rates, compile_s = {}, None
+    for n in sample_counts:
+        r = cj.run_montecarlo(study, n, jax.random.key(0), chunk_steps=chunk_steps, progress=False)
+        # the first chunk of the first block includes compilation: time the rest
+        rates[str(n)] = r.timings["sample_steps_per_s"]
+        if compile_s is None:
+            compile_s = r.timings["compile_s"]
+    loop = _numpy_rate(robot, 4, 50, batched=False)
+    batched = _numpy_rate(robot, 1024, 20, batched=True)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    top = rates[str(max(sample_counts))]
+    return {
+        "device": str(jax.devices()[0].device_kind) + f" x{jax.local_device_count()}",
+        "platform": platform.processor() or platform.machine(),
+        "jax_version": jax.__version__,
+        "numpy_version": np.__version__,
+        "case": "paper case 2 (CoGiRo, K=1000 N/m +-5 %, l0 error U[-0.01, 0.1] mm fresh)",
+        "steps_per_sample": settings.n_inner,
+        "sample_steps_per_s": rates,
+        "numpy_loop_sample_steps_per_s": loop,
+        "numpy_batched_sample_steps_per_s": batched,
+        "ratio_vs_numpy_loop": top / loop,
+        "ratio_vs_numpy_batched": top / batched,
+        "compile_s": compile_s,
+        "peak_rss_mb": peak_mb,
+    }
+
+
+def main(json_output: bool = False) -> int:
+    fig = measure()
+    if json_output:
+        print(json.dumps(fig, indent=2))
+        return 0
+    print(f"cdpr-jax benchmark: {fig['case']}")
+    print(f"  device {fig['device']}, jax {fig['jax_version']}, numpy {fig['numpy_version']}")
+    for n, r in fig["sample_steps_per_s"].items():
+        print(f"  JAX, {n:>5} samples: {r:12.4g} sample-steps/s")
+    print(f"  NumPy per-sample loop: {fig['numpy_loop_sample_steps_per_s']:12.4g} sample-steps/s")
+    print(
+        f"  NumPy batched (1024):  {fig['numpy_batched_sample_steps_per_s']:12.4g} sample-steps/s"
+    )
+    print(
+        f"  ratios at the largest batch: x{fig['ratio_vs_numpy_loop']:.0f} vs loop, "
+        f"x{fig['ratio_vs_numpy_batched']:.1f} vs batched NumPy"
+    )
+    print(f"  compile {fig['compile_s']:.1f} s, peak RSS {fig['peak_rss_mb']:.0f} MB")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main("--json" in sys.argv))
