@@ -43,7 +43,7 @@ def main():
     k = np.asarray(robot.stiffness)[None]
     t = time.perf_counter()
     n = 200
-    for i in range(n):
+    for _ in range(n):
         p, rot = np.array([[0.0, 0.0, 2.0]]), np.eye(3)[None]
         l0i = np.asarray(l0)[None] + rng.uniform(-1e-4, 1e-4, (1, 8))
         for _ in range(4):
