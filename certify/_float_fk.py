@@ -15,7 +15,7 @@ import numpy as np
 from ._record import CC_CHANGE, StepRecord
 
 #: CoGiRo exit points A_i (world, m) and platform points b_i (platform frame, m),
-#: from /work/shared/reference/robots.md (CASPR, November 2015).
+#: from the published CoGiRo geometry (CASPR, November 2015; see configs/robots/cogiro.yaml).
 COGIRO_A = np.array(
     [
         [-7.1775, -5.4361, 5.3911],

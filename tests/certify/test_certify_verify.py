@@ -26,7 +26,9 @@ from certify._float_fk import (
     solve_fk,
 )
 
-FK_CASES = pathlib.Path("/work/shared/reference/fk_cases.json")
+FK_CASES = (
+    pathlib.Path(__file__).resolve().parents[2].parent / "shared" / "reference" / "fk_cases.json"
+)
 
 
 @pytest.fixture(scope="module")
