@@ -1,9 +1,15 @@
 """cdpr-jax: batched simulation of cable-driven parallel robots under discrete-time control.
 
-float64 is switched on at import: the physics needs it.
+float64 is switched on at import: the physics needs it. YNNPACK fusions are turned off on
+CPU unless XLA_FLAGS says otherwise (see `cdpr_jax._xla_flags`).
 """
 
-import jax as _jax
+from ._xla_flags import disable_ynn_fusions as _disable_ynn_fusions
+from ._xla_flags import use_host_devices as use_host_devices
+
+_disable_ynn_fusions()
+
+import jax as _jax  # noqa: E402
 
 _jax.config.update("jax_enable_x64", True)
 

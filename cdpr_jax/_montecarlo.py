@@ -93,14 +93,24 @@ def _params_for(study: Study, keys, settings):
         if study.stiffness_assumed is None
         else jnp.asarray(study.stiffness_assumed, jnp.float64)
     )
+    nominal = jnp.broadcast_to(nominal, (study.robot.n_cables,))
+    return _sample_params(
+        keys, nominal, jnp.asarray(float(kp)), jnp.asarray(float(kv)), model=study.stiffness_model
+    )
 
+
+@functools.partial(jax.jit, static_argnames=("model",))
+def _sample_params(keys, nominal, kp, kv, *, model):
     def one(k):
-        stiff = sample_stiffness(study.stiffness_model, jax.random.fold_in(k, 0), nominal)
-        return SampleParams(
-            stiff, jax.random.fold_in(k, 1), jnp.asarray(float(kp)), jnp.asarray(float(kv))
-        )
+        stiff = sample_stiffness(model, jax.random.fold_in(k, 0), nominal)
+        return SampleParams(stiff, jax.random.fold_in(k, 1), kp, kv)
 
-    return jax.jit(jax.vmap(one))(keys)
+    return jax.vmap(one)(keys)
+
+
+@functools.partial(jax.jit, static_argnames=("model", "settings"))
+def _init_block(robot, schedule, params, *, model, settings):
+    return jax.vmap(lambda p: init_state(robot, schedule, p, model, settings))(params)
 
 
 @functools.partial(
@@ -237,7 +247,10 @@ def run_montecarlo(
         return jax.tree_util.tree_map(lambda x: jax.device_put(x, shard), tree)
 
     blocks = []
-    init = jax.jit(jax.vmap(lambda p: init_state(robot, schedule, p, study.error_model, settings)))
+
+    def init(p):
+        return _init_block(robot, schedule, p, model=study.error_model, settings=settings)
+
     for b in range(n_blocks):
         sl = slice(b * block, (b + 1) * block)
         p_b = jax.tree_util.tree_map(lambda x: x[sl], params)

@@ -47,8 +47,11 @@ class ControllerSettings:
         time_constant: s, actuator time constant U (scalar: every cable).
         velocity_limit: m/s, bound on |order| (inf: none).
         tau_min, tau_max: N, bounds of the tension distribution.
-        substeps: FK solves per inner period (>= 1); intermediate states are recorded.
-        newton_iterations: fixed Newton iterations per FK solve from the warm start; samples
+        substeps: FK solves per inner period (>= 1); the intermediate solves detect and locate
+            configuration changes inside the period (states are reported at period ends).
+        newton_iterations: fixed Newton iterations per FK solve from the warm start (2: from
+            the previous period's pose the first iteration leaves an error of order (dl0)^2, the
+            second reaches round-off; measured on the paper's case 2, no sample needs more); samples
             that miss the tolerance are re-solved by the damped solver.
         newton_tol: N, residual tolerance of the FK.
         locate_events: locate every cable-configuration change in time by a safeguarded
@@ -68,7 +71,7 @@ class ControllerSettings:
     tau_min: float = 0.0
     tau_max: float = math.inf
     substeps: int = 1
-    newton_iterations: int = 3
+    newton_iterations: int = 2
     newton_tol: float = 1e-9
     locate_events: bool = True
 
@@ -129,9 +132,22 @@ class CommandSchedule(NamedTuple):
     initial_l0: jnp.ndarray
 
 
+@jax.jit
+def _tensions_jit(robot, positions, rotations, tau_min, tau_max):
+    return jax.vmap(lambda p, r: optimal_tensions(robot, Pose(p, r), tau_min, tau_max))(
+        positions, rotations
+    )
+
+
 def _tensions(robot, positions, rotations, tau_min, tau_max):
-    fn = jax.jit(jax.vmap(lambda p, r: optimal_tensions(robot, Pose(p, r), tau_min, tau_max)))
-    return fn(jnp.asarray(positions), jnp.asarray(rotations))
+    # one compiled program per robot size and waypoint count, reused across studies
+    return _tensions_jit(
+        robot,
+        jnp.asarray(positions),
+        jnp.asarray(rotations),
+        jnp.asarray(float(tau_min)),
+        jnp.asarray(float(tau_max)),
+    )
 
 
 def command_schedule(

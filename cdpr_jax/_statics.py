@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._kinematics import Pose, cable_vectors, rotation_from_vector, skew
 from ._linalg import cholesky_solve, spd_factor
@@ -132,7 +133,7 @@ class Equilibrium(NamedTuple):
         return Pose(self.position, self.rotation)
 
 
-_LINE_SEARCH = 2.0 ** -jnp.arange(12)
+_LINE_SEARCH = 2.0 ** -np.arange(12.0)  # NumPy: no JAX computation at import
 
 
 def _descent_step(robot, l0, stiffness, pose, terms, max_rotation, max_translation):
@@ -164,7 +165,7 @@ def _descent_step(robot, l0, stiffness, pose, terms, max_rotation, max_translati
 
     ok = jax.vmap(trial)(_LINE_SEARCH)
     first = jnp.argmax(ok)
-    s = jnp.where(jnp.any(ok), _LINE_SEARCH[first], _LINE_SEARCH[-1])
+    s = jnp.where(jnp.any(ok), jnp.asarray(_LINE_SEARCH)[first], _LINE_SEARCH[-1])
     return apply_increment(pose, s * dx)
 
 

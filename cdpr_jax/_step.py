@@ -272,7 +272,7 @@ def step(
         pose_a = pose
         pose, terms, rnorm, conv, cond = _solve_batch(robot, l0_real, k_real, pose, settings)
         converged = converged & conv
-        g = jax.vmap(lambda p, a: _event_function(robot, p, a))(pose, l0_real)
+        g = terms.lengths - l0_real  # the event function at the end of the sub-interval
         changed = terms.taut != taut_prev
         if settings.locate_events:
 

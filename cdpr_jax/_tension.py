@@ -17,6 +17,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._kinematics import Pose, gravity_wrench, inverse_kinematics, wrench_matrix
 from ._robot import Robot
@@ -40,7 +41,7 @@ def _dual(w, b, lo, hi, lam):
     return jnp.sum(s * t - 0.5 * t * t) - jnp.dot(b, lam), t
 
 
-_STEPS = 2.0 ** -jnp.arange(40)
+_STEPS = 2.0 ** -np.arange(40.0)  # NumPy: no JAX computation at import
 
 
 def solve_tension_qp(w, b, tau_min, tau_max, *, max_iter: int = 60, tol: float = 1e-12):
@@ -85,7 +86,7 @@ def solve_tension_qp(w, b, tau_min, tau_max, *, max_iter: int = 60, tol: float =
 
         vals = jax.vmap(value)(_STEPS)
         ok = vals <= f0 + 1e-4 * _STEPS * slope
-        a = jnp.where(jnp.any(ok), _STEPS[jnp.argmax(ok)], _STEPS[-1])
+        a = jnp.where(jnp.any(ok), jnp.asarray(_STEPS)[jnp.argmax(ok)], _STEPS[-1])
         new = lam + a * step
         done = (jnp.linalg.norm(grad(new)) <= tol * scale(new)) | ~jnp.all(jnp.isfinite(new))
         return new, it + 1, done

@@ -8,6 +8,7 @@ and batched over samples with np.linalg.solve on stacked systems), with the rati
 from __future__ import annotations
 
 import json
+import os
 import platform
 import resource
 import sys
@@ -83,6 +84,7 @@ def measure(sample_counts=(1, 1024, 8192), duration=0.5, chunk_steps=250) -> dic
     top = rates[str(max(sample_counts))]
     return {
         "device": str(jax.devices()[0].device_kind) + f" x{jax.local_device_count()}",
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "platform": platform.processor() or platform.machine(),
         "jax_version": jax.__version__,
         "numpy_version": np.__version__,
@@ -99,6 +101,11 @@ def measure(sample_counts=(1, 1024, 8192), duration=0.5, chunk_steps=250) -> dic
 
 
 def main(json_output: bool = False) -> int:
+    """Print the figures (`--json`: one JSON object). Run it before anything else computes with
+    JAX in the process, so that the CPU is split into one XLA host device per core."""
+    from ._xla_flags import use_host_devices
+
+    use_host_devices()
     fig = measure()
     if json_output:
         print(json.dumps(fig, indent=2))

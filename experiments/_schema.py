@@ -155,7 +155,7 @@ class ControllerConfig(_Model):
     tau_min: NonNegFloat = 0.0
     tau_max: PosFloat = math.inf
     substeps: Annotated[int, Field(ge=1)] = 1
-    newton_iterations: Annotated[int, Field(ge=1)] = 3
+    newton_iterations: Annotated[int, Field(ge=1)] = 2
     newton_tol: PosFloat = 1e-9
     locate_events: bool = True
     proportional_gain: PosFloat | None = None

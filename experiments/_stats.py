@@ -1,4 +1,5 @@
-"""Small statistics helpers for reports: confidence intervals of means and proportions."""
+"""Statistics helpers for reports; the intervals themselves are `cdpr_jax._statistics`'s
+(imported when called, so that `cdpr-mc validate` and `--help` do not import JAX)."""
 
 from __future__ import annotations
 
@@ -11,44 +12,18 @@ __all__ = ["mean_ci", "clopper_pearson", "describe"]
 
 def mean_ci(x, level: float = 0.95) -> tuple[float, float, float]:
     """Mean and its normal-approximation confidence interval (mean, lo, hi)."""
-    x = np.asarray(x, dtype=float)
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return math.nan, math.nan, math.nan
-    m = float(x.mean())
-    if x.size < 2:
-        return m, math.nan, math.nan
-    z = _normal_quantile(0.5 + level / 2)
-    h = z * float(x.std(ddof=1)) / math.sqrt(x.size)
-    return m, m - h, m + h
+    from cdpr_jax._statistics import mean_ci as _mean_ci
 
-
-def _normal_quantile(p: float) -> float:
-    import mpmath
-
-    return float(mpmath.sqrt(2) * mpmath.erfinv(2 * p - 1))
-
-
-def _beta_quantile(q: float, a: float, b: float) -> float:
-    import mpmath
-
-    lo, hi = 0.0, 1.0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if mpmath.betainc(a, b, 0, mid, regularized=True) < q:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
+    return _mean_ci(x, level)
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float, float]:
     """Proportion k / n and its exact (Clopper-Pearson) binomial interval (p, lo, hi)."""
+    from cdpr_jax._statistics import clopper_pearson as _clopper_pearson
+
     if n <= 0:
         return math.nan, math.nan, math.nan
-    alpha = 1.0 - level
-    lo = 0.0 if k == 0 else _beta_quantile(alpha / 2, k, n - k + 1)
-    hi = 1.0 if k == n else _beta_quantile(1 - alpha / 2, k + 1, n - k)
+    lo, hi = _clopper_pearson(k, n, level)
     return k / n, lo, hi
 
 

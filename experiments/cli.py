@@ -7,6 +7,7 @@ certification or a report failed). JAX is imported inside the commands only.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -164,6 +165,20 @@ def bench(json_output: Annotated[bool, typer.Option("--json", help="JSON output"
     raise typer.Exit(int(code or 0))
 
 
+def _cpu_flags() -> None:
+    """Before JAX starts: one XLA host device per core (the Monte-Carlo engine shards its
+    samples over them) and no YNNPACK fusions; the measurements behind both are in
+    cdpr_jax/_xla_flags.py (not imported here: it would import JAX and slow --help down)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if "--xla_force_host_platform_device_count" not in flags:
+        flags += f" --xla_force_host_platform_device_count={max(1, cores or 1)}"
+    if "--xla_cpu_experimental_ynn_fusion_type" not in flags:
+        flags += " --xla_cpu_experimental_ynn_fusion_type="
+    os.environ["XLA_FLAGS"] = flags.strip()
+
+
 def main() -> None:
     """Entry point of the `cdpr-mc` script."""
+    _cpu_flags()
     app()
