@@ -81,12 +81,21 @@ def _band(ax, b, scale: float, label: str, color: str):
     ax.plot(t, scale * b["q50"], lw=1, color=color, label=f"{label} median")
 
 
-def figure_error_bands(bands, path: Path, n_samples: int | None = None) -> Path:
-    """Figure 1 over the samples: position error quantile bands (mm) over time."""
+def figure_error_bands(bands, path: Path, n_samples: int | None = None, nominal=None) -> Path:
+    """Figure 1 over the samples: position error quantile bands (mm) over time, and the
+    run without uncertainty when given."""
     plt = _plt()
     b = bands[bands["signal"] == "position_error_m"].sort_values("t_s")
     fig, ax = plt.subplots(figsize=(7, 3.5))
     _band(ax, b, 1e3, "error", "C0")
+    if nominal is not None:
+        ax.plot(
+            nominal["t_s"],
+            1e3 * nominal["position_error_m"],
+            lw=1,
+            color="k",
+            label="without uncertainty",
+        )
     ax.set_xlabel("time (s)")
     ax.set_ylabel("position error (mm)")
     ax.set_title("Positioning error" + (f" over {n_samples} samples" if n_samples else ""))
@@ -95,13 +104,19 @@ def figure_error_bands(bands, path: Path, n_samples: int | None = None) -> Path:
     return _save(fig, path)
 
 
-def figure_tension_bands(bands, optimal, path: Path, cable: int = 1, t_max: float = 3.0):
-    """Figure 2 over the samples: one cable's tension bands vs its optimal tension."""
+def figure_tension_bands(
+    bands, optimal, path: Path, cable: int = 1, t_max: float = 3.0, nominal=None
+):
+    """Figure 2 over the samples: one cable's tension bands vs its optimal tension, and the
+    tension without uncertainty when given."""
     plt = _plt()
     b = bands[(bands["signal"] == f"tension_{cable}_N") & (bands["t_s"] <= t_max)]
     b = b.sort_values("t_s")
     fig, ax = plt.subplots(figsize=(7, 3.5))
     _band(ax, b, 1.0, "tension", "C1")
+    if nominal is not None and f"tension_{cable}_N" in nominal:
+        n = nominal[nominal["t_s"] <= t_max]
+        ax.plot(n["t_s"], n[f"tension_{cable}_N"], lw=1, color="C2", label="without uncertainty")
     col = f"optimal_tension_{cable}_N"
     if optimal is not None and col in optimal:
         o = optimal[optimal["t_s"] <= t_max]

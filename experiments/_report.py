@@ -24,7 +24,7 @@ from ._figures import (
     figure_tension,
     figure_tension_bands,
 )
-from ._stats import clopper_pearson, describe
+from ._stats import clopper_pearson, describe, mean_ci
 from ._store import Results, load
 
 __all__ = ["make_report"]
@@ -189,6 +189,31 @@ def _report_mc(doc: _Doc, res: Results, fig_dir: Path, prefix: str = "") -> None
     cols = [c for c in HEADLINE if c in ps]
     doc.p("Mean with its 95 % normal confidence interval, and quantiles over the samples (SI).")
     doc.table(describe(ps, cols))
+    nominal_path = Path(res.path) / "nominal_metrics.json"
+    if nominal_path.exists():
+        import json
+
+        import pandas as pd
+
+        nom = json.loads(nominal_path.read_text())
+        rows = []
+        for c in cols:
+            mean, lo, hi = mean_ci(ps[c])
+            rows.append(
+                {
+                    "metric": HEADLINE[c],
+                    "without uncertainty": nom[c],
+                    "with uncertainty: mean": mean,
+                    "95 % CI": f"[{lo:.4g}, {hi:.4g}]",
+                    "ratio": mean / nom[c] if nom[c] else float("nan"),
+                }
+            )
+        doc.h(3, "The paper's comparison: without vs with uncertainty")
+        doc.p(
+            "The same trajectory and controller without uncertainty (real stiffness = assumed, "
+            "no measurement error) next to the Monte-Carlo mean over the samples."
+        )
+        doc.table(pd.DataFrame(rows))
     slack = slack_table(ps)
     if len(slack):
         doc.h(3, "Slack probability per cable (exact 95 % Clopper-Pearson intervals)")
@@ -199,12 +224,18 @@ def _report_mc(doc: _Doc, res: Results, fig_dir: Path, prefix: str = "") -> None
         )
     if "bands" in res:
         doc.fig(
-            figure_error_bands(res["bands"], fig_dir / f"{prefix}error_bands.png", n),
-            "Positioning error over time: median, 5-95 % band and 99 % quantile",
+            figure_error_bands(
+                res["bands"], fig_dir / f"{prefix}error_bands.png", n, res.tables.get("nominal")
+            ),
+            "Positioning error over time: median, 5-95 % band and 99 % quantile, and the run "
+            "without uncertainty",
         )
         doc.fig(
             figure_tension_bands(
-                res["bands"], res.tables.get("optimal"), fig_dir / f"{prefix}tension_bands.png"
+                res["bands"],
+                res.tables.get("optimal"),
+                fig_dir / f"{prefix}tension_bands.png",
+                nominal=res.tables.get("nominal"),
             ),
             "Cable 1 tension bands and its optimal tension over the first 3 s",
         )

@@ -172,10 +172,33 @@ def run_mc(config: StudyConfig, folder: Path, *, progress: bool = True) -> dict[
     )
     wall = time.perf_counter() - t0
     write_mc_result(config, folder, result, wall)
+    _write_nominal(cdpr_jax, b, folder)
     summary = headline(result.per_sample)
     if config.certification.enabled:
         summary["certification"] = certify_folder(folder, config)
     return summary
+
+
+def _write_nominal(cdpr_jax, b, folder: Path) -> None:
+    """The same trajectory without uncertainty (real stiffness = assumed, no measurement
+    error): the reference line of the paper's figure 1 next to the Monte-Carlo bands."""
+    import numpy as np
+
+    k = b.robot.stiffness if b.stiffness_assumed is None else b.stiffness_assumed
+    k = np.broadcast_to(np.asarray(k, dtype=float), (b.robot.n_cables,))
+    nominal = cdpr_jax.simulate(
+        b.robot,
+        b.trajectory,
+        b.settings,
+        stiffness=k,
+        stiffness_assumed=k,
+        gains=b.gains,
+        thresholds=b.thresholds,
+    )
+    ts = nominal.timeseries
+    cols = ["t_s", "position_error_m"] + [c for c in ts.columns if c.startswith("tension_")]
+    write_table(folder / "nominal.parquet", ts[cols])
+    write_json(folder / "nominal_metrics.json", nominal.metrics)
 
 
 def write_mc_result(config: StudyConfig, folder: Path, result, wall_s: float) -> None:
