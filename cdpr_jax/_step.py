@@ -95,7 +95,14 @@ class StepOutput(NamedTuple):
 
 
 def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol):
-    """`n_iter` undamped Newton iterations from a warm start; residual and PD flag at the end."""
+    """`n_iter` undamped Newton iterations from a warm start, then the residual at the end.
+
+    Positive definiteness and the condition estimate come from the Cholesky factor of the
+    last iteration (at a pose within the last, round-off-sized, Newton step of the returned
+    one), so the end pose costs a residual evaluation only: the stiffness matrix there is
+    never formed (XLA drops it), which saves a third of the work with 2 iterations.
+    """
+    factor, ok = None, None
     for _ in range(n_iter):
         terms = static_terms(robot, l0, k, pose)
         h = 0.5 * (terms.hessian + terms.hessian.T)
@@ -103,8 +110,8 @@ def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol):
         dx = jnp.where(ok, cholesky_solve(factor, terms.residual), 0.0)
         pose = apply_increment(pose, dx)
     terms = static_terms(robot, l0, k, pose)
-    h = 0.5 * (terms.hessian + terms.hessian.T)
-    factor, ok = spd_factor(h)
+    if factor is None:
+        factor, ok = spd_factor(0.5 * (terms.hessian + terms.hessian.T))
     diag = jnp.abs(jnp.diagonal(factor))
     cond = jnp.where(ok, (jnp.max(diag) / jnp.min(diag)) ** 2, jnp.inf)
     rnorm = jnp.linalg.norm(terms.residual)
