@@ -7,8 +7,9 @@ samples, full-resolution traces of a few chosen samples, and a bounded buffer of
 steps. Memory is O(samples x chunk), independent of the trajectory length.
 
 Reproducibility: sample i draws everything from `fold_in(key, i)` (stiffness from its
-fold_in 0, measurement errors from its fold_in 1), so its result does not depend on the
-number of samples, the block size, the chunk size or the device count.
+fold_in 0, measurement errors from its fold_in 1), so its draws do not depend on the number
+of samples, the block size, the chunk size or the device count; its results are bit-identical
+across chunk sizes and device counts at equal per-device block size (see `run_montecarlo`).
 """
 
 from __future__ import annotations
@@ -198,8 +199,11 @@ def run_montecarlo(
     Args:
         study: the `Study`. n_samples: number of samples. key: a `jax.random.key`.
         chunk_steps: inner periods per compiled time chunk (memory ~ samples x chunk).
-        block_size: samples per compiled block (default 128 per device: the cache-sized
-            batch that runs fastest on CPU). Results do not depend on it.
+        block_size: samples per device in one compiled block (default 128: the cache-sized
+            batch that runs fastest on CPU; fewer when there are fewer samples). Results are
+            bit-identical for any chunk size and any device count at equal block_size (each
+            device then runs the same program on the same samples); another block_size
+            changes XLA's vectorisation and so the rounding (differences ~1e-11 relative).
         trace_samples: sample ids whose full-resolution traces are kept.
         record_capacity: the most flagged-step records kept (counts are always complete).
         band_stride: quantile bands every `band_stride` inner periods.
@@ -224,9 +228,11 @@ def run_montecarlo(
     m = robot.n_cables
     devices = jax.local_devices() if devices is None else list(devices)
     n_dev = len(devices)
-    block = block_size or 128 * n_dev
-    block = max(n_dev, min(block, math.ceil(n_samples / n_dev) * n_dev))
-    block = math.ceil(block / n_dev) * n_dev
+    per_device = block_size or 128
+    if per_device < 1:
+        raise ValueError(f"block_size: must be >= 1 sample per device, got {block_size}")
+    per_device = min(per_device, math.ceil(n_samples / n_dev))
+    block = per_device * n_dev
     n_blocks = math.ceil(n_samples / block)
     padded = n_blocks * block
     t0 = time.perf_counter()
@@ -372,7 +378,7 @@ def run_montecarlo(
         "run_s": run_s,
         "sample_steps_per_s": steps_total / max(run_s - compile_s, 1e-9),
         "devices": [str(d) for d in devices],
-        "block_size": block,
+        "block_size": per_device,
     }
     flag_counts = {
         "flagged_steps": int(n_flagged),

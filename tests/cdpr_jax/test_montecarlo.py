@@ -131,7 +131,8 @@ def test_two_host_devices_give_the_same_numbers(base):
         check=True,
     )
     two = np.array(json.loads(out.stdout.strip().splitlines()[-1]))
-    np.testing.assert_allclose(two, base.per_sample.to_numpy(float), rtol=2e-11, atol=1e-15)
+    # the same 16 samples per device and block: the same program per device, identical bits
+    np.testing.assert_array_equal(two, base.per_sample.to_numpy(float))
 
 
 def test_flags_and_replay_records(base):
