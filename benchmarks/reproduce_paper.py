@@ -15,11 +15,14 @@ paper (smallest mean |log10(ours / paper)| over its four figures) is the setting
 unit {mm, cm, m} x mode {fresh, bias} x location {feedback, encoder}, min-max over the seeds.
 Case 2 is also run at our default setting (P, Kp = 100 1/s, 10 s quintic) for comparison.
 
-For the default and the best case-1 settings the positioning and tension errors are also given
-under other definitions, computed from the time series: sampled only at the high-level
-instants k dt1 (where the pose the command aimed at is the desired pose), the distance to the
-circle (the path error, blind to a lag along the path), and the tension deviation from the
-optimal tensions at the actual pose instead of the desired one.
+For the default and the best case-1 settings, and for the velocity law on a 60 s
+constant-speed circle, the errors are also given under other definitions, computed from the
+time series: sampled only at the high-level instants k dt1 (where the pose the command aimed
+at is the desired pose), the distance to the circle (the path error, blind to a lag along the
+path) with the tension deviation from the optimal tensions at the actual pose instead of the
+desired one, and the standard definition after the start-up transient (t > 0.5 s).
+Runs whose forward kinematics diverged (NaN pose) are counted as lost and left out.
+`--render PATH` reprints the table of a saved --json file without simulating.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from cdpr_jax._uncertainty import MeasurementErrorModel
 
 ROOT = Path(__file__).resolve().parents[1]
 CENTRE, RADIUS = (0.0, 0.0, 2.0), 1.0
+SETTLE = 0.5  # s, start-up transient left out by the "after the transient" definition
 K_REAL = (1050.0, 900.0, 950.0, 1020.0, 1010.0, 1000.0, 1040.0, 980.0)
 PAPER = {
     1: dict(max_pos=2.275e-5, mean_pos=3.66e-6, max_dT=2.21e-4, mean_dT=1e-4),
@@ -100,6 +104,10 @@ class Setting:
 
 
 DEFAULT = Setting()
+# the constant-speed reading whose start-up transient dominates its maximum error
+CONSTANT_SPEED = Setting(
+    law="velocity", gain=1.0, measure_every="inner", period=60.0, time_law="constant"
+)
 
 
 class Runner:
@@ -140,7 +148,9 @@ class Runner:
         )
 
     def figures(self, res) -> dict:
-        return {f: float(np.asarray(res.metrics[METRIC_KEYS[f]])) for f in FIGURES}
+        fig = {f: float(np.asarray(res.metrics[METRIC_KEYS[f]])) for f in FIGURES}
+        fig["not_converged"] = int(np.asarray(res.metrics["not_converged_steps"]))
+        return fig
 
     def other_definitions(self, res, s: Setting) -> dict[str, dict]:
         """The errors of one run under the alternative definitions (see the module doc)."""
@@ -155,6 +165,7 @@ class Runner:
         dev = np.abs(tau - opt)
         pct = 100.0 * dev / opt  # optimal tensions are > 0 on this circle
         hl = (np.arange(len(ts)) + 1) % ratio == 0  # rows at t = k dt1
+        settled = ts["t_s"].to_numpy() > SETTLE
         c = np.asarray(CENTRE)
         path = np.hypot(np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) - RADIUS, p[:, 2] - c[2])
         rot = np.asarray(res.outputs.rotation)
@@ -192,7 +203,24 @@ class Runner:
         return {
             "at high-level instants k dt1": row(err[hl], dev[hl], pct[hl]),
             "distance to the path; dT vs optimum at actual pose": row(path, dev_a, pct_a),
+            f"after the start-up transient (t > {SETTLE:g} s)": row(
+                err[settled], dev[settled], pct[settled]
+            ),
         }
+
+
+def definition_rows(runner: Runner, res, s: Setting) -> list[dict]:
+    """Table rows of one case-1 run under the alternative error definitions."""
+    return [
+        {
+            "case": "ours 1",
+            "setting": s.label(),
+            "definition": name,
+            **summarise([fig]),
+            "score": score(fig),
+        }
+        for name, fig in runner.other_definitions(res, s).items()
+    ]
 
 
 def score(fig: dict, case: int = 1) -> float:
@@ -245,9 +273,9 @@ def markdown(rows: list[dict]) -> str:
     head = (
         "| case | controller, trajectory | l0 error unit | mode | location | error definition"
         " | max pos. err (m) | mean pos. err (m) | max dT (N) | mean dT (N) | max % | mean %"
-        " | CC changes | log10 dist. |"
+        " | CC changes | lost runs | log10 dist. |"
     )
-    lines = [head, "|" + "---|" * 14]
+    lines = [head, "|" + "---|" * 15]
     for r in rows:
         cells = [
             r["case"],
@@ -260,17 +288,35 @@ def markdown(rows: list[dict]) -> str:
         for f in FIGURES:
             lo, hi = r.get("min", {}).get(f), r.get("max", {}).get(f)
             cells.append(fmt_range(lo, hi, f) if lo is not None else "-")
+        cells.append(f"{r['lost']}/{r['n_runs']}" if r.get("n_runs") else "-")
         cells.append(f"{r['score']:.2f}" if r.get("score") is not None else "-")
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
     return "\n".join(lines)
 
 
+def lost(fig: dict) -> bool:
+    """A run is lost when its FK diverged (NaN pose from then on); its figures are not used."""
+    return math.isnan(fig["max_pos"])
+
+
 def summarise(figs: list[dict]) -> dict:
+    """Min and max of every figure over the runs that were not lost."""
+    ok = [d for d in figs if not lost(d)]
+    nan = float("nan")
     return {
-        "min": {f: min(d[f] for d in figs) for f in FIGURES},
-        "max": {f: max(d[f] for d in figs) for f in FIGURES},
+        "min": {f: min((d[f] for d in ok), default=nan) for f in FIGURES},
+        "max": {f: max((d[f] for d in ok), default=nan) for f in FIGURES},
+        "lost": len(figs) - len(ok),
+        "n_runs": len(figs),
         "runs": figs,
     }
+
+
+def case2_score(figs: list[dict]) -> float | None:
+    ok = [d for d in figs if not lost(d)]
+    if not ok:
+        return None
+    return score({f: float(np.median([d[f] for d in ok])) for f in FIGURES}, 2)
 
 
 def main(argv=None) -> int:
@@ -278,7 +324,19 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--case1-only", action="store_true", help="skip case 2")
+    ap.add_argument("--render", type=Path, help="only print the table of a saved --json file")
     args = ap.parse_args(argv)
+    if args.render:
+        saved = json.loads(args.render.read_text())
+        rows = []
+        for r in saved["rows"]:
+            if "runs" in r:
+                r = {**r, **summarise(r["runs"])}
+                if r["case"] == "ours 2":
+                    r["score"] = case2_score(r["runs"])
+            rows.append(r)
+        print(markdown(rows))
+        return 0
     t_start = time.perf_counter()
     runner = Runner()
     rows: list[dict] = []
@@ -313,18 +371,9 @@ def main(argv=None) -> int:
     best_setting = best["_setting"]
     for row in case1:
         rows.append(row)
-    for s in dict.fromkeys([DEFAULT, best_setting]):
+    for s in dict.fromkeys([DEFAULT, best_setting, CONSTANT_SPEED]):
         res = next(r["_result"] for r in case1 if r["_setting"] == s)
-        for name, fig in runner.other_definitions(res, s).items():
-            rows.append(
-                {
-                    "case": "ours 1",
-                    "setting": s.label(),
-                    "definition": name,
-                    **summarise([fig]),
-                    "score": score(fig),
-                }
-            )
+        rows.extend(definition_rows(runner, res, s))
 
     # ---- case 2: uncertainties, at the best case-1 setting and at our default
     if not args.case1_only:
@@ -340,7 +389,6 @@ def main(argv=None) -> int:
                             for seed in args.seeds
                         ]
                         summ = summarise(figs)
-                        mid = {f: float(np.median([d[f] for d in figs])) for f in FIGURES}
                         rows.append(
                             {
                                 "case": "ours 2",
@@ -349,7 +397,7 @@ def main(argv=None) -> int:
                                 "mode": mode,
                                 "location": location,
                                 **summ,
-                                "score": score(mid, 2),
+                                "score": case2_score(figs),
                             }
                         )
                         print(
