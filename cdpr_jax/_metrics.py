@@ -11,8 +11,12 @@ Definitions (over the end states of all inner periods, t = dt2 .. duration):
   are left out).
 - slack_fraction (per cable): fraction of the duration the cable is slack (event times
   inside periods included).
-- configuration_changes: number of cable-configuration changes (each cable's change counts).
+- configuration_changes: number of cable-configuration changes (each cable's change counts;
+  at most one per cable and inner period, the first, is counted and located).
 - not_converged_steps, flagged_steps: periods whose FK missed its tolerance / were flagged.
+- lost_steps: periods whose pose is not finite: the FK found no equilibrium from the previous
+  pose (e.g. too few taut cables to hold the platform), after which the run is lost and its
+  maxima are NaN. A lost sample is reported, never averaged in silently.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ class MetricAccumulator(NamedTuple):
     changes: jnp.ndarray  # (m,)
     not_converged: jnp.ndarray
     flagged: jnp.ndarray
+    lost: jnp.ndarray
 
 
 def init_metrics(n_samples: int, m: int) -> MetricAccumulator:
@@ -60,6 +65,7 @@ def init_metrics(n_samples: int, m: int) -> MetricAccumulator:
         jnp.zeros((n_samples, m)),
         jnp.zeros((n_samples, m)),
         jnp.zeros((n_samples, m), jnp.int64),
+        zi,
         zi,
         zi,
     )
@@ -90,6 +96,7 @@ def update_metrics(acc: MetricAccumulator, out) -> MetricAccumulator:
         changes=acc.changes + (out.event_direction != 0),
         not_converged=acc.not_converged + (~out.converged),
         flagged=acc.flagged + (out.flags != 0),
+        lost=acc.lost + ~jnp.isfinite(out.position_error),
     )
 
 
@@ -114,4 +121,5 @@ def finalize_metrics(acc: MetricAccumulator, duration: float) -> dict[str, np.nd
         "configuration_changes_per_cable": a["changes"],
         "not_converged_steps": a["not_converged"],
         "flagged_steps": a["flagged"],
+        "lost_steps": a["lost"],
     }

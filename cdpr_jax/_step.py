@@ -21,13 +21,21 @@ from ._kinematics import Pose, cable_vectors
 from ._linalg import cholesky_solve, spd_factor
 from ._robot import Robot
 from ._schedule import CommandSchedule, ControllerSettings
-from ._statics import apply_increment, solve_equilibrium, static_terms
+from ._statics import apply_increment, residual, solve_equilibrium, static_terms
 from ._uncertainty import MeasurementErrorModel, measured_rest_length, measurement_error
 from ._uncertainty import real_rest_length as _real_rest_length
 
 __all__ = ["SampleParams", "SimState", "StepOutput", "FlagThresholds", "init_state", "step"]
 
 CC_CHANGE, NEAR_SLACK, NOT_CONVERGED, ILL_CONDITIONED = 1, 2, 4, 8
+# Samples re-solved together by the damped solver when the fixed Newton iterations miss.
+RESCUE_GROUP = 8
+# Newton iterations given to a missed sample before the damped solver is tried.
+EXTRA_ITERATIONS = 4
+# Backtracking Newton iterations for the equilibrium after a jump of the real rest lengths:
+# measured on the paper's case 2 (cm, fresh, encoder), 93 % of the jumps converge in 6
+# against 25 % for 2 plain iterations; the rest go to the rescue.
+JUMP_ITERATIONS = 6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,22 +127,93 @@ def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol):
     return pose, terms, rnorm, converged, cond
 
 
-def _solve_batch(robot, l0, k, pose: Pose, settings: ControllerSettings):
-    """FK for a batch: fixed Newton, then the damped solver for the samples that missed."""
+_BACKTRACK = (1.0, 0.5, 0.25, 0.125)
+
+
+def _newton_backtracking(robot, l0, k, pose: Pose, n_iter: int, tol):
+    """Newton iterations with a short backtracking on |residual| (4 trial steps, residuals
+    only): robust across cable-configuration changes, where the undamped iteration can cycle
+    between two configurations. Same outputs as `_newton_fixed`."""
+    for _ in range(n_iter):
+        terms = static_terms(robot, l0, k, pose)
+        h = 0.5 * (terms.hessian + terms.hessian.T)
+        factor, ok = spd_factor(h)
+        # not positive definite at this iterate: a Levenberg-shifted step instead
+        shifted, _ = spd_factor(h + (jnp.trace(jnp.abs(h)) / 6.0) * jnp.eye(6))
+        dx = jnp.where(
+            ok, cholesky_solve(factor, terms.residual), cholesky_solve(shifted, terms.residual)
+        )
+        r0 = jnp.linalg.norm(terms.residual)
+        trials = [apply_increment(pose, s * dx) for s in _BACKTRACK]
+        norms = jnp.stack([jnp.linalg.norm(residual(robot, l0, k, p)) for p in trials])
+        better = norms < (1.0 - 1e-4 * jnp.asarray(_BACKTRACK)) * r0
+        pick = jnp.where(jnp.any(better), jnp.argmax(better), jnp.argmin(norms))
+        pose = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs)[pick], *trials)
+    return _newton_fixed(robot, l0, k, pose, 0, tol)
+
+
+def _solve_batch(robot, l0, k, pose: Pose, settings: ControllerSettings, jump: bool = False):
+    """FK for a batch: fixed Newton, then the damped solver for the samples that missed.
+
+    `jump`: the rest lengths jumped (a measurement moved the real cable): the warm start is
+    far and configuration changes are frequent, so use JUMP_ITERATIONS backtracking Newton
+    iterations instead of the plain fixed ones."""
     tol = settings.newton_tol
-    fixed = jax.vmap(lambda a, b, p: _newton_fixed(robot, a, b, p, settings.newton_iterations, tol))
+    if jump:
+        fixed = jax.vmap(lambda a, b, p: _newton_backtracking(robot, a, b, p, JUMP_ITERATIONS, tol))
+    else:
+        fixed = jax.vmap(
+            lambda a, b, p: _newton_fixed(robot, a, b, p, settings.newton_iterations, tol)
+        )
     new_pose, terms, rnorm, conv, cond = fixed(l0, k, pose)
 
-    def rescue(args):
-        def one(a, b, p0):
-            eq = solve_equilibrium(robot, a, p0, b, tol=tol, rtol=0.0, max_iter=60)
-            return _newton_fixed(robot, a, b, Pose(eq.position, eq.rotation), 1, tol)
+    def damped(a, b, p0):
+        eq = solve_equilibrium(robot, a, p0, b, tol=tol, rtol=0.0, max_iter=60)
+        return _newton_fixed(robot, a, b, Pose(eq.position, eq.rotation), 1, tol)
 
-        redo = jax.vmap(one)(l0, k, pose)
-        ok = args[3]
-        return jax.tree_util.tree_map(lambda x, y: _select(ok, x, y), args, redo)
+    def more_newton(a, b, p1):
+        return _newton_fixed(robot, a, b, p1, EXTRA_ITERATIONS, tol)
+
+    n = l0.shape[0]
+    group = min(RESCUE_GROUP, n)
+
+    def rescue(args):
+        # The missed samples are gathered in groups of `group` (the cost follows their number,
+        # not the batch size). Each group first gets more Newton iterations from where the
+        # fixed ones stopped (a configuration change usually needs one or two more); the
+        # damped solver, from the start pose, runs only if some sample of the group still
+        # misses.
+        def body(carry):
+            out, todo = carry
+            (idx,) = jnp.nonzero(todo, size=group, fill_value=n)  # n: an empty slot
+            take = jnp.minimum(idx, n - 1)
+            sub = (l0[take], k[take])
+            p0 = jax.tree_util.tree_map(lambda x: x[take], pose)
+            p1 = jax.tree_util.tree_map(lambda x: x[take], out[0])
+            redo = jax.vmap(more_newton)(*sub, p1)
+            redo = jax.lax.cond(
+                jnp.all(redo[3] | (idx == n)),
+                lambda r: r,
+                lambda r: jax.tree_util.tree_map(
+                    lambda x, y: _select(r[3], x, y), r, jax.vmap(damped)(*sub, p0)
+                ),
+                redo,
+            )
+            out = jax.tree_util.tree_map(lambda o, r: o.at[idx].set(r, mode="drop"), out, redo)
+            return out, todo.at[idx].set(False, mode="drop")
+
+        # a sample whose pose is already lost (not finite: no equilibrium was found before)
+        # is not retried at every period
+        finite = jnp.all(jnp.isfinite(pose.position), axis=-1)
+        out, _ = jax.lax.while_loop(lambda c: jnp.any(c[1]), body, (args, ~args[3] & finite))
+        return out
 
     return jax.lax.cond(jnp.all(conv), lambda a: a, rescue, (new_pose, terms, rnorm, conv, cond))
+
+
+def real_length_jumps(model: MeasurementErrorModel) -> bool:
+    """Whether the real rest length jumps at measurements: a fresh error at the encoder."""
+    return model.distribution != "none" and model.mode == "fresh" and model.location == "encoder"
 
 
 def _select(mask, a, b):
@@ -265,12 +344,28 @@ def step(
 
     pose = Pose(state.position, state.rotation)
     l0_start = jax.vmap(lambda s, o, e: _rest_lengths(model, s, o, u, 0.0, e))(state, order, error)
-    g_prev = jax.vmap(lambda p, a: _event_function(robot, p, a))(pose, l0_start)
     taut_prev = state.taut
     event_time = jnp.full(state.l0.shape, jnp.nan)
     event_dir = jnp.zeros(state.l0.shape, jnp.int64)
     slack_time = jnp.zeros(state.l0.shape)
     converged = jnp.ones(state.l0.shape[:1], bool)
+    if real_length_jumps(model):
+        # A fresh error between encoder and cable moves the real rest length at every
+        # measurement: the quasi-static platform jumps with it at t. Solve the equilibrium
+        # after the jump, so that the period starts (and its replay record starts) from a
+        # consistent state; configuration changes of the jump are events at t.
+        pose, terms0, _, conv0, _ = _solve_batch(
+            robot, l0_start, params.stiffness, pose, settings, jump=True
+        )
+        converged = converged & conv0
+        jump = terms0.taut != taut_prev
+        event_time = jnp.where(jump, t, event_time)
+        event_dir = jnp.where(jump, jnp.where(terms0.taut, 1, -1), event_dir)
+        taut_prev = terms0.taut
+        g_prev = terms0.lengths - l0_start
+    else:
+        g_prev = jax.vmap(lambda p, a: _event_function(robot, p, a))(pose, l0_start)
+    start = state._replace(position=pose.position, rotation=pose.rotation, taut=taut_prev)
     for sub in range(n_sub):
         s_a, s_b = sub * h, (sub + 1) * h
         l0_real = jax.vmap(lambda s, o, e: _rest_lengths(model, s, o, u, s_b, e))(
@@ -354,6 +449,6 @@ def step(
         tension_deviation=dev,
         tension_deviation_pct=pct,
         flags=flags,
-        start=state,
+        start=start,
     )
     return new_state, out
