@@ -115,7 +115,8 @@ def _init_block(robot, schedule, params, *, model, settings):
 
 
 @functools.partial(
-    jax.jit, static_argnames=("settings", "model", "thresholds", "n_steps", "capacity")
+    jax.jit,
+    static_argnames=("settings", "model", "thresholds", "n_steps", "capacity", "band_stride"),
 )
 def _run_chunk(
     robot,
@@ -126,7 +127,9 @@ def _run_chunk(
     l_start,
     sample_ids,
     real,
+    trace_idx,
     *,
+    band_stride,
     settings,
     model,
     thresholds,
@@ -165,10 +168,14 @@ def _run_chunk(
     flags = flat
     picked = jax.tree_util.tree_map(lambda x: x[step_i, samp_i], rec)
     bits = jnp.stack([jnp.sum((flat & b) != 0) for b in (1, 2, 4, 8)])
+    # only what the host needs leaves the compiled program: the band rows (every
+    # band_stride-th period; chunks start on a multiple of it) and the traced samples
+    band = signals[band_stride - 1 :: band_stride]
+    traces = signals[:, jnp.clip(trace_idx, 0, signals.shape[1] - 1)]
     return (
         state,
         acc,
-        signals,
+        (band, traces),
         {
             "valid": idx >= 0,
             "step": ls[step_i],
@@ -224,6 +231,10 @@ def run_montecarlo(
         raise ValueError(f"chunk_steps: must be >= 1, got {chunk_steps}")
     if band_stride < 1:
         raise ValueError(f"band_stride: must be >= 1, got {band_stride}")
+    if chunk_steps % band_stride:
+        raise ValueError(
+            f"chunk_steps: must be a multiple of band_stride ({band_stride}), got {chunk_steps}"
+        )
     robot = study.robot
     m = robot.n_cables
     devices = jax.local_devices() if devices is None else list(devices)
@@ -275,8 +286,10 @@ def run_montecarlo(
     t_run = time.perf_counter()
     traced = [i for i in trace_samples if 0 <= i < n_samples]
     for c, (l_start, n_steps) in enumerate(chunks):
-        sig_all = []
+        sig_all, trace_all = [], {}
         for b, (p_b, st_b, acc_b, id_b, real_b) in enumerate(blocks):
+            local = [i - b * block for i in traced]
+            trace_idx = jnp.asarray([j if 0 <= j < block else -1 for j in local] or [-1])
             tc = time.perf_counter()
             st_b, acc_b, sig, buf = _run_chunk(
                 robot,
@@ -287,6 +300,8 @@ def run_montecarlo(
                 jnp.asarray(l_start),
                 id_b,
                 real_b,
+                trace_idx,
+                band_stride=band_stride,
                 settings=settings,
                 model=study.error_model,
                 thresholds=study.thresholds,
@@ -297,9 +312,12 @@ def run_montecarlo(
                 jax.block_until_ready(st_b)
                 compile_s = time.perf_counter() - tc
             blocks[b][1], blocks[b][2] = st_b, acc_b
-            sig = np.asarray(sig)  # (n_steps, block, 1 + m)
+            band, trace = (np.asarray(x) for x in sig)  # (rows, block, 1 + m), (n, T, 1 + m)
             real = min(block, n_samples - b * block)
-            sig_all.append(sig[:, :real])
+            sig_all.append(band[:, :real])
+            for j, i in enumerate(traced):
+                if 0 <= i - b * block < block:
+                    trace_all[i] = trace[:, j]
             counts += np.asarray(buf["bits"])
             n_flagged += int(buf["n_flag"])
             _take_records(
@@ -316,16 +334,16 @@ def run_montecarlo(
             )
         sig_all = np.concatenate(sig_all, axis=1)
         t_steps = (l_start + np.arange(n_steps) + 1) * settings.dt2
-        keep = ((l_start + np.arange(n_steps) + 1) % band_stride) == 0
-        if np.any(keep):
-            q = np.quantile(sig_all[keep], QUANTILES, axis=1)  # (4, k, 1 + m)
-            mean = sig_all[keep].mean(axis=1)
+        t_band = t_steps[band_stride - 1 :: band_stride]
+        if len(t_band):
+            q = np.quantile(sig_all, QUANTILES, axis=1)  # (4, rows, 1 + m)
+            mean = sig_all.mean(axis=1)
             names = ["position_error_m"] + [f"tension_{i + 1}_N" for i in range(m)]
             for j, name in enumerate(names):
                 band_rows.append(
                     pd.DataFrame(
                         {
-                            "t_s": t_steps[keep],
+                            "t_s": t_band,
                             "signal": name,
                             "mean": mean[:, j],
                             **{
@@ -341,8 +359,8 @@ def run_montecarlo(
                     {
                         "sample_id": i,
                         "t_s": t_steps,
-                        "position_error_m": sig_all[:, i, 0],
-                        **{f"tension_{c_ + 1}_N": sig_all[:, i, 1 + c_] for c_ in range(m)},
+                        "position_error_m": trace_all[i][:, 0],
+                        **{f"tension_{c_ + 1}_N": trace_all[i][:, 1 + c_] for c_ in range(m)},
                     }
                 )
             )

@@ -7,6 +7,7 @@ and batched over samples with np.linalg.solve on stacked systems), with the rati
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -62,6 +63,14 @@ def _numpy_rate(robot, n_samples, n_steps, batched):
     return n_samples * n_steps / (time.perf_counter() - t0)
 
 
+def _timed(cj, study, n, chunk_steps) -> float:
+    import jax
+
+    t0 = time.perf_counter()
+    cj.run_montecarlo(study, n, jax.random.key(1), chunk_steps=chunk_steps, progress=False)
+    return n * study.settings.n_inner / (time.perf_counter() - t0)
+
+
 def measure(sample_counts=(1, 1024, 8192), duration=0.5, chunk_steps=250) -> dict:
     """Run the benchmark and return its figures (see the module docstring)."""
     import jax
@@ -73,11 +82,22 @@ def measure(sample_counts=(1, 1024, 8192), duration=0.5, chunk_steps=250) -> dic
     study = cj.Study(robot, traj, settings, cj.StiffnessModel("uniform_pct", fraction=0.05), errors)
     rates, compile_s = {}, None
     for n in sample_counts:
-        r = cj.run_montecarlo(study, n, jax.random.key(0), chunk_steps=chunk_steps, progress=False)
-        # the first chunk of the first block includes compilation: time the rest
-        rates[str(n)] = r.timings["sample_steps_per_s"]
+        # a first run compiles (its first chunk is the compile figure); the second, with
+        # other samples, is timed on the wall clock, setup included (command schedule,
+        # sampling, initial states)
+        first = cj.run_montecarlo(
+            study, n, jax.random.key(0), chunk_steps=chunk_steps, progress=False
+        )
         if compile_s is None:
-            compile_s = r.timings["compile_s"]
+            compile_s = first.timings["compile_s"]
+        rates[str(n)] = _timed(cj, study, n, chunk_steps)
+    # the reading of docs/reproduction.md that moves the real cable at every measurement
+    # (fresh error at the encoder, cm): every period starts with a jump of the equilibrium
+    jump_study = dataclasses.replace(
+        study, error_model=dataclasses.replace(errors, unit="cm", location="encoder")
+    )
+    cj.run_montecarlo(jump_study, 1024, jax.random.key(0), chunk_steps=chunk_steps, progress=False)
+    jump_rate = _timed(cj, jump_study, 1024, chunk_steps)
     loop = _numpy_rate(robot, 4, 50, batched=False)
     batched = _numpy_rate(robot, 1024, 20, batched=True)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -88,9 +108,11 @@ def measure(sample_counts=(1, 1024, 8192), duration=0.5, chunk_steps=250) -> dic
         "platform": platform.processor() or platform.machine(),
         "jax_version": jax.__version__,
         "numpy_version": np.__version__,
-        "case": "paper case 2 (CoGiRo, K=1000 N/m +-5 %, l0 error U[-0.01, 0.1] mm fresh)",
+        "case": "paper case 2 step (CoGiRo paper variant, K = 1000 N/m +-5 %, l0 error "
+        "U[-0.01, 0.1] mm fresh in the feedback path, P law, 0.5 s of the 10 s circle)",
         "steps_per_sample": settings.n_inner,
         "sample_steps_per_s": rates,
+        "jump_reading_1024_sample_steps_per_s": jump_rate,
         "numpy_loop_sample_steps_per_s": loop,
         "numpy_batched_sample_steps_per_s": batched,
         "ratio_vs_numpy_loop": top / loop,
@@ -114,6 +136,10 @@ def main(json_output: bool = False) -> int:
     print(f"  device {fig['device']}, jax {fig['jax_version']}, numpy {fig['numpy_version']}")
     for n, r in fig["sample_steps_per_s"].items():
         print(f"  JAX, {n:>5} samples: {r:12.4g} sample-steps/s")
+    print(
+        f"  JAX, 1024 samples, l0 error at the encoder (jumps), cm: "
+        f"{fig['jump_reading_1024_sample_steps_per_s']:.4g} sample-steps/s"
+    )
     print(f"  NumPy per-sample loop: {fig['numpy_loop_sample_steps_per_s']:12.4g} sample-steps/s")
     print(
         f"  NumPy batched (1024):  {fig['numpy_batched_sample_steps_per_s']:12.4g} sample-steps/s"
