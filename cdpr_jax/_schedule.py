@@ -54,6 +54,11 @@ class ControllerSettings:
             second reaches round-off; measured on the paper's case 2, no sample needs more); samples
             that miss the tolerance are re-solved by the damped solver.
         newton_tol: N, residual tolerance of the FK.
+        branch_radius: m, the farthest the platform may move in one FK solve (one inner
+            period or substep) and still count as the same kinematic branch. An
+            equilibrium found farther away is another branch (the quasi-static model cannot
+            say how the platform would get there): the sample is then lost (NaN pose,
+            `not_converged`, `lost_steps`), never continued on a silently different branch.
         locate_events: locate every cable-configuration change in time by a safeguarded
             secant on the event function (True), or by linear interpolation of it between
             the FK solves (False: cheaper, first order in dt2).
@@ -74,9 +79,18 @@ class ControllerSettings:
     newton_iterations: int = 2
     newton_tol: float = 1e-9
     locate_events: bool = True
+    branch_radius: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("dt1", "dt2", "duration", "time_constant", "velocity_limit", "newton_tol"):
+        for name in (
+            "dt1",
+            "dt2",
+            "duration",
+            "time_constant",
+            "velocity_limit",
+            "newton_tol",
+            "branch_radius",
+        ):
             v = float(getattr(self, name))
             if not v > 0 or math.isnan(v):
                 raise ValueError(f"{name}: must be positive, got {v}")

@@ -208,7 +208,25 @@ def _solve_batch(robot, l0, k, pose: Pose, settings: ControllerSettings, jump: b
         out, _ = jax.lax.while_loop(lambda c: jnp.any(c[1]), body, (args, ~args[3] & finite))
         return out
 
-    return jax.lax.cond(jnp.all(conv), lambda a: a, rescue, (new_pose, terms, rnorm, conv, cond))
+    solved = jax.lax.cond(jnp.all(conv), lambda a: a, rescue, (new_pose, terms, rnorm, conv, cond))
+    return _stay_on_branch(solved, pose, settings.branch_radius)
+
+
+def _stay_on_branch(solved, pose_before: Pose, radius: float):
+    """Refuse an equilibrium farther than `radius` from the previous pose: another branch.
+    Such a sample is lost: NaN pose and tensions, not converged."""
+    new_pose, terms, rnorm, conv, cond = solved
+    moved = jnp.linalg.norm(new_pose.position - pose_before.position, axis=-1)
+    far = ~(moved <= radius)  # also true for a lost (NaN) pose: it stays lost, tensions NaN
+    nan = jnp.nan
+    new_pose = Pose(
+        _select(far, jnp.full_like(new_pose.position, nan), new_pose.position),
+        _select(far, jnp.full_like(new_pose.rotation, nan), new_pose.rotation),
+    )
+    terms = terms._replace(
+        tensions=_select(far, jnp.full_like(terms.tensions, nan), terms.tensions)
+    )
+    return new_pose, terms, rnorm, conv & ~far, cond
 
 
 def real_length_jumps(model: MeasurementErrorModel) -> bool:

@@ -1,52 +1,44 @@
 # When does discrete-time control stop prohibiting tension control? Sweep of the nominal
-# cable stiffness K (N/m, every cable, log-spaced 1e3 .. 1e5; the controller assumes the
-# nominal K) with the +-10 % spread and the measurement error of case 2 (the paper reading of
-# docs/reproduction.md). 256 samples, 2 s per point. Results: docs/findings.md.
+# cable stiffness K (N/m, every cable, log-spaced 1e3 .. 1e5) with the +-5 % spread and the
+# measurement error of case 2: stiffer cables turn the same l0 error into larger tension
+# errors and more slack/taut changes. 256 samples, 2 s per point. Base: the P law of the
+# paper's example on a 10 s circle with the mm reading of the l0 error in the feedback path
+# (a noisy sensor, no cable motion), the set-up of the answer in docs/findings.md.
 # Run: cdpr-mc sweep configs/sweep_cable_stiffness.yaml --out results/sweep_k
 name: sweep_cable_stiffness
 description: tension control against cable stiffness
 robot: cogiro_paper
 trajectory:
   kind: circle
-  centre: [0.0, 0.0, 2.0]      # m
-  radius: 1.0                  # m
-  # The paper states neither the speed nor the time law of its circle. One revolution in 60 s
-  # with a rest-to-rest quintic time law is the reading that reproduces its case 1 best
-  # (docs/reproduction.md; 10-30 s circles give errors 10-300 times larger).
-  period: 60.0                 # s
+  centre: [0.0, 0.0, 2.0]
+  radius: 1.0
+  # Not stated in the paper: one revolution in 10 s, quintic (rest-to-rest) time law.
+  period: 10.0
   time_law: quintic
   revolutions: 1
 controller:
-  dt1: 0.005                   # s
-  dt2: 0.001                   # s
-  look_ahead: 2                # the high level aims at the pose of (k + 2) dt1
-  # Section 5's inner loop, Vc + kp (Vc - Vm), with l0m and Vm measured every dt2: with
-  # kp = 2 it reproduces case 1 within a factor 2.5 on every figure; the example's
-  # Kp (l0c - l0m) law does not at any gain we tried (docs/reproduction.md).
-  law: velocity
-  measure_every: inner
-  velocity_gain: 2.0
-  time_constant: 0.1           # s, actuator U
-  tau_min: 0.0                 # N
-  duration: 2.0              # s
-  # many slack/taut changes per run: locate them by interpolation in the batched engine
-  # (the flagged periods are then verified rigorously by certify)
-  locate_events: false
+  dt1: 0.005
+  dt2: 0.001
+  look_ahead: 2
+  law: proportional
+  measure_every: outer
+  time_constant: 0.1
+  tau_min: 0.0
+  duration: 2.0              # s (a short study)
+  locate_events: false       # configuration changes by interpolation (certify checks them)
 uncertainty:
   stiffness:
-    kind: uniform_pct           # K = K_nominal (1 + U(-0.1, 0.1)) per cable and sample
-    fraction: 0.1
+    kind: uniform_pct           # K = 1000 (1 + U(-0.05, 0.05)) per cable and sample
+    fraction: 0.05
   measurement_error:
     distribution: uniform
     low: -0.01
     high: 0.1
-    # The paper gives no unit for this range. "cm", drawn afresh at every measurement, between
-    # encoder and cable (the loop tracks its encoder; the real rest length differs by e), is
-    # the reading that reproduces its case-2 maxima and the slack/taut oscillation of its
-    # figure 2 (docs/reproduction.md); "mm" is far too small, "m" moves the platform by 0.3 m.
-    unit: cm
-    mode: fresh
-    location: encoder
+    # The paper gives no unit for this range; "mm" is our default reading (see
+    # docs/reproduction.md and cdpr_jax/_uncertainty.py for the cm / m alternatives).
+    unit: mm
+    mode: fresh                 # a new error at each measurement (the paper does not say)
+    location: feedback          # the loop reads l0m = l0 + e
 montecarlo:
   samples: 256
   seed: 0

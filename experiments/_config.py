@@ -362,6 +362,7 @@ def build(config: StudyConfig) -> Built:
         newton_iterations=c.newton_iterations,
         newton_tol=c.newton_tol,
         locate_events=c.locate_events,
+        branch_radius=c.branch_radius,
     )
     kp0, kv0 = cdpr_jax.default_gains(settings)
     gains = (

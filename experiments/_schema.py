@@ -158,6 +158,7 @@ class ControllerConfig(_Model):
     newton_iterations: Annotated[int, Field(ge=1)] = 2
     newton_tol: PosFloat = 1e-9
     locate_events: bool = True
+    branch_radius: PosFloat = 0.05
     proportional_gain: PosFloat | None = None
     velocity_gain: NonNegFloat | None = None
 
