@@ -75,7 +75,8 @@ def update_metrics(acc: MetricAccumulator, out) -> MetricAccumulator:
     """Fold one period's `StepOutput` (leading sample axis) into the accumulator."""
     pct = out.tension_deviation_pct
     valid = ~jnp.isnan(pct)
-    pct0 = jnp.where(valid, pct, 0.0)
+    # cables with tau* = 0 are left out; a lost sample (NaN tensions) makes its figures NaN
+    pct0 = jnp.where(jnp.isnan(out.tension_deviation), jnp.nan, jnp.where(valid, pct, 0.0))
     return MetricAccumulator(
         steps=acc.steps + 1,
         max_position_error=jnp.maximum(acc.max_position_error, out.position_error),
