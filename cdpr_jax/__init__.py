@@ -64,7 +64,9 @@ from ._trajectory import Circle as Circle  # noqa: E402
 from ._trajectory import Line as Line  # noqa: E402
 from ._trajectory import ViaPoints as ViaPoints  # noqa: E402
 from ._trajectory import make_trajectory as make_trajectory  # noqa: E402
+from ._uncertainty import InitialPoseErrorModel as InitialPoseErrorModel  # noqa: E402
 from ._uncertainty import MeasurementErrorModel as MeasurementErrorModel  # noqa: E402
 from ._uncertainty import StiffnessModel as StiffnessModel  # noqa: E402
+from ._uncertainty import initial_pose_offset as initial_pose_offset  # noqa: E402
 from ._uncertainty import measurement_error as measurement_error  # noqa: E402
 from ._uncertainty import sample_stiffness as sample_stiffness  # noqa: E402

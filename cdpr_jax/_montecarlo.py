@@ -7,9 +7,10 @@ samples, full-resolution traces of a few chosen samples, and a bounded buffer of
 steps. Memory is O(samples x chunk), independent of the trajectory length.
 
 Reproducibility: sample i draws everything from `fold_in(key, i)` (stiffness from its
-fold_in 0, measurement errors from its fold_in 1), so its draws do not depend on the number
-of samples, the block size, the chunk size or the device count; its results are bit-identical
-across chunk sizes and device counts at equal per-device block size (see `run_montecarlo`).
+fold_in 0, measurement errors from its fold_in 1, the start-pose offset from its fold_in 2),
+so its draws do not depend on the number of samples, the block size, the chunk size or the
+device count; its results are bit-identical across chunk sizes and device counts at equal
+per-device block size (see `run_montecarlo`).
 """
 
 from __future__ import annotations
@@ -25,12 +26,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._kinematics import Pose
 from ._metrics import finalize_metrics, init_metrics, update_metrics
 from ._robot import Robot
-from ._schedule import ControllerSettings, command_schedule
+from ._schedule import ControllerSettings, WorkspaceError, command_schedule
 from ._simulate import default_gains
+from ._statics import apply_increment
 from ._step import FlagThresholds, SampleParams, init_state, step
-from ._uncertainty import MeasurementErrorModel, StiffnessModel, sample_stiffness
+from ._tension import optimal_tensions
+from ._uncertainty import (
+    InitialPoseErrorModel,
+    MeasurementErrorModel,
+    StiffnessModel,
+    initial_pose_offset,
+    sample_stiffness,
+)
 
 __all__ = ["Study", "MonteCarloResult", "run_montecarlo", "sample_keys"]
 
@@ -49,6 +59,7 @@ class Study:
     trajectory: `Circle`, `Line`, `ViaPoints`. settings: `ControllerSettings` (static).
     stiffness_model: how each sample's real stiffness is drawn. error_model: rest-length
     measurement error. gains: (Kp 1/s, kp -), default `default_gains`. thresholds: flags.
+    initial_pose_error: how far from the trajectory's first pose each sample starts.
     """
 
     robot: Robot
@@ -59,11 +70,17 @@ class Study:
     gains: tuple[float, float] | None = None
     thresholds: FlagThresholds = FlagThresholds()
     stiffness_assumed: Any = None
+    initial_pose_error: InitialPoseErrorModel = InitialPoseErrorModel()
 
 
 @dataclasses.dataclass
 class MonteCarloResult:
-    """Results of `run_montecarlo` (pandas DataFrames, SI units)."""
+    """Results of `run_montecarlo` (pandas DataFrames, SI units).
+
+    timings: setup_s, compile_s (first chunk), run_s, sample_steps_per_s, devices,
+    block_size (samples per device), chunk_memory_bytes (arguments, outputs and temporaries of
+    one compiled chunk over all devices: what the engine holds besides the host results).
+    """
 
     per_sample: Any
     bands: Any
@@ -96,28 +113,29 @@ def _params_for(study: Study, keys, settings):
     )
     nominal = jnp.broadcast_to(nominal, (study.robot.n_cables,))
     return _sample_params(
-        keys, nominal, jnp.asarray(float(kp)), jnp.asarray(float(kv)), model=study.stiffness_model
+        keys,
+        nominal,
+        jnp.asarray(float(kp)),
+        jnp.asarray(float(kv)),
+        model=study.stiffness_model,
+        pose_model=study.initial_pose_error,
     )
 
 
-@functools.partial(jax.jit, static_argnames=("model",))
-def _sample_params(keys, nominal, kp, kv, *, model):
+@functools.partial(jax.jit, static_argnames=("model", "pose_model"))
+def _sample_params(keys, nominal, kp, kv, *, model, pose_model):
     def one(k):
         stiff = sample_stiffness(model, jax.random.fold_in(k, 0), nominal)
-        return SampleParams(stiff, jax.random.fold_in(k, 1), kp, kv)
+        offset = initial_pose_offset(pose_model, jax.random.fold_in(k, 2))
+        return SampleParams(stiff, jax.random.fold_in(k, 1), kp, kv, offset)
 
     return jax.vmap(one)(keys)
 
 
-@functools.partial(jax.jit, static_argnames=("model", "settings"))
-def _init_block(robot, schedule, params, *, model, settings):
-    return jax.vmap(lambda p: init_state(robot, schedule, p, model, settings))(params)
+def _init_block(robot, schedule, params, *, model, settings, perturbed):
+    return jax.vmap(lambda p: init_state(robot, schedule, p, model, settings, perturbed))(params)
 
 
-@functools.partial(
-    jax.jit,
-    static_argnames=("settings", "model", "thresholds", "n_steps", "capacity", "band_stride"),
-)
 def _run_chunk(
     robot,
     schedule,
@@ -136,7 +154,10 @@ def _run_chunk(
     n_steps,
     capacity,
 ):
-    """Advance a block of samples by n_steps inner periods from period l_start."""
+    """Advance the samples of one device by n_steps inner periods from period l_start.
+
+    Runs inside `shard_map`: every argument with a sample axis is this device's part, and the
+    per-device results (traces, record buffer, counts) get a leading device axis of 1."""
 
     def body(carry, l):
         st, ac = carry
@@ -165,26 +186,75 @@ def _run_chunk(
     n_flag = jnp.sum(flat != 0)
     safe = jnp.maximum(idx, 0)
     step_i, samp_i = safe // flags.shape[1], safe % flags.shape[1]
-    flags = flat
     picked = jax.tree_util.tree_map(lambda x: x[step_i, samp_i], rec)
     bits = jnp.stack([jnp.sum((flat & b) != 0) for b in (1, 2, 4, 8)])
     # only what the host needs leaves the compiled program: the band rows (every
     # band_stride-th period; chunks start on a multiple of it) and the traced samples
     band = signals[band_stride - 1 :: band_stride]
-    traces = signals[:, jnp.clip(trace_idx, 0, signals.shape[1] - 1)]
-    return (
-        state,
-        acc,
-        (band, traces),
-        {
-            "valid": idx >= 0,
-            "step": ls[step_i],
-            "sample": sample_ids[samp_i],
-            "flags": flat[safe],
-            "rec": picked,
-            "n_flag": n_flag,
-            "bits": bits,
-        },
+    local = trace_idx[0]  # this device's sample index of each trace (-1: another device)
+    traces = signals[:, jnp.clip(local, 0, signals.shape[1] - 1)]
+    buf = {
+        "valid": idx >= 0,
+        "step": ls[step_i],
+        "sample": sample_ids[samp_i],
+        "flags": flat[safe],
+        "rec": picked,
+        "n_flag": n_flag,
+        "bits": bits,
+    }
+    per_device = jax.tree_util.tree_map(lambda x: x[None], (traces, buf))
+    return state, acc, band, per_device
+
+
+@jax.jit
+def _start_admissible(robot, schedule, offsets, tau_min, tau_max):
+    pose0 = Pose(schedule.desired_position[0], schedule.desired_rotation[0])
+
+    def one(offset):
+        pose = apply_increment(pose0, offset)
+        return optimal_tensions(robot, pose, tau_min, tau_max).feasible
+
+    return jax.vmap(one)(offsets)
+
+
+def _check_start_poses(robot, schedule, settings, offsets) -> None:
+    """Refuse a study in which some sample would start outside the static workspace."""
+    ok = np.asarray(
+        _start_admissible(
+            robot,
+            schedule,
+            offsets,
+            jnp.asarray(float(settings.tau_min)),
+            jnp.asarray(float(settings.tau_max)),
+        )
+    )
+    if not ok.all():
+        bad = np.nonzero(~ok)[0]
+        off = np.round(np.asarray(offsets[bad[0]]), 6).tolist()
+        raise WorkspaceError(
+            f"initial_pose_error: {bad.size} of {ok.size} samples start outside the static "
+            f"workspace (no admissible tensions), e.g. sample {int(bad[0])} with offset "
+            f"(dp m, dtheta rad) {off}; reduce the position/orientation spread"
+        )
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled(kind: str, devices: tuple, **static):
+    """The jitted per-device program (`shard_map` over the sample axis of `devices`), cached
+    per device set and static settings so that every run reuses the compiled program."""
+    mesh = jax.sharding.Mesh(np.array(devices), ("samples",))
+    s_, r_ = jax.sharding.PartitionSpec("samples"), jax.sharding.PartitionSpec()
+    if kind == "init":
+        fn = functools.partial(_init_block, **static)
+        in_specs, out_specs = (r_, r_, s_), s_
+    else:
+        fn = functools.partial(_run_chunk, **static)
+        in_specs = (r_, r_, s_, s_, s_, r_, s_, s_, s_)
+        out_specs = (s_, s_, jax.sharding.PartitionSpec(None, "samples"), s_)
+    # every device runs the same program on its own samples, with no communication: a
+    # batch-level branch (the rescue of missed samples) is decided per device
+    return jax.jit(
+        jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
     )
 
 
@@ -252,28 +322,32 @@ def run_montecarlo(
     params = _params_for(study, keys, settings)
     ids = np.arange(padded)
     ids_dev = jnp.asarray(np.minimum(ids, n_samples - 1))
-    if n_dev > 1:
-        mesh = jax.sharding.Mesh(np.array(devices), ("samples",))
-        shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
-    else:
-        shard = None
+    devices = tuple(devices)
+    mesh = jax.sharding.Mesh(np.array(devices), ("samples",))
+    shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
+
+    replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
 
     def put(tree):
-        if shard is None:
-            return tree
         return jax.tree_util.tree_map(lambda x: jax.device_put(x, shard), tree)
 
+    # everything a chunk reads is placed on the devices once: an argument left elsewhere
+    # would be copied at every call, behind the computations already queued
+    robot_d, schedule_d = jax.device_put((robot, schedule), replicated)
+
     blocks = []
-
-    def init(p):
-        return _init_block(robot, schedule, p, model=study.error_model, settings=settings)
-
+    perturbed = study.initial_pose_error.active
+    if perturbed:
+        _check_start_poses(robot, schedule, settings, params.initial_offset[:n_samples])
+    init = _compiled(
+        "init", devices, model=study.error_model, settings=settings, perturbed=perturbed
+    )
     for b in range(n_blocks):
         sl = slice(b * block, (b + 1) * block)
-        p_b = jax.tree_util.tree_map(lambda x: x[sl], params)
-        p_b = put(p_b)
+        p_b = put(jax.tree_util.tree_map(lambda x: x[sl], params))
         real_b = put(jnp.asarray(ids[sl] < n_samples))
-        blocks.append([p_b, init(p_b), put(init_metrics(block, m)), put(ids_dev[sl]), real_b])
+        st_b, _ = init(robot_d, schedule_d, p_b)
+        blocks.append([p_b, st_b, put(init_metrics(block, m)), put(ids_dev[sl]), real_b])
     setup_s = time.perf_counter() - t0
 
     n_total = settings.n_inner
@@ -282,56 +356,100 @@ def run_montecarlo(
     counts = np.zeros(4, np.int64)
     n_flagged = 0
     bar = _progress(len(chunks), progress)
-    compile_s = 0.0
+    compile_s, chunk_bytes = 0.0, {}
     t_run = time.perf_counter()
     traced = [i for i in trace_samples if 0 <= i < n_samples]
-    for c, (l_start, n_steps) in enumerate(chunks):
-        sig_all, trace_all = [], {}
+    # each device's sample index of each traced sample (-1: not on that device)
+    trace_local = []
+    for b in range(n_blocks):
+        rows = np.full((n_dev, max(len(traced), 1)), -1, np.int64)
+        for j, i in enumerate(traced):
+            if 0 <= i - b * block < block:
+                rows[(i - b * block) // per_device, j] = (i - b * block) % per_device
+        trace_local.append(put(jnp.asarray(rows)))
+
+    def dispatch(c):
+        """Start chunk c on every block (asynchronously); returns its pending outputs."""
+        nonlocal compile_s, chunk_bytes
+        l_start, n_steps = chunks[c]
+        chunk_fn = _compiled(
+            "chunk",
+            devices,
+            band_stride=band_stride,
+            settings=settings,
+            model=study.error_model,
+            thresholds=study.thresholds,
+            n_steps=n_steps,
+            capacity=min(CHUNK_RECORDS, n_steps * per_device),
+        )
+        l_start_d = jax.device_put(np.int64(l_start), replicated)
+        pending = []
         for b, (p_b, st_b, acc_b, id_b, real_b) in enumerate(blocks):
-            local = [i - b * block for i in traced]
-            trace_idx = jnp.asarray([j if 0 <= j < block else -1 for j in local] or [-1])
             tc = time.perf_counter()
-            st_b, acc_b, sig, buf = _run_chunk(
-                robot,
-                schedule,
+            args = (
+                robot_d,
+                schedule_d,
                 p_b,
                 st_b,
                 acc_b,
-                jnp.asarray(l_start),
+                l_start_d,
                 id_b,
                 real_b,
-                trace_idx,
-                band_stride=band_stride,
-                settings=settings,
-                model=study.error_model,
-                thresholds=study.thresholds,
-                n_steps=n_steps,
-                capacity=min(CHUNK_RECORDS, n_steps * block),
+                trace_local[b],
             )
+            out = chunk_fn(*args)
             if c == 0 and b == 0:
-                jax.block_until_ready(st_b)
+                jax.block_until_ready(out[0])
                 compile_s = time.perf_counter() - tc
-            blocks[b][1], blocks[b][2] = st_b, acc_b
-            band, trace = (np.asarray(x) for x in sig)  # (rows, block, 1 + m), (n, T, 1 + m)
+                # the memory one compiled chunk needs (all devices; the program is cached)
+                stats = chunk_fn.lower(*args).compile().memory_analysis()
+                chunk_bytes = {
+                    "arguments": int(stats.argument_size_in_bytes),
+                    "outputs": int(stats.output_size_in_bytes),
+                    "temporaries": int(stats.temp_size_in_bytes),
+                }
+            blocks[b][1], blocks[b][2] = out[0], out[1]
+            pending.append(out)
+        return pending
+
+    # all blocks of chunk c + 1 are dispatched before the results of chunk c are read: the
+    # devices keep working while the host folds them in (bands, traces, records)
+    pending = dispatch(0) if chunks else []
+    for c, (l_start, n_steps) in enumerate(chunks):
+        upcoming = dispatch(c + 1) if c + 1 < len(chunks) else []
+        sig_all, trace_all = [], {}
+        for b, (_, _, band, (trace, buf)) in enumerate(pending):
+            # only what is needed comes back to the host (each transfer has a fixed cost):
+            # the traces of the blocks that hold a traced sample, the records until the
+            # buffer is full; the band rows and flag counts always
+            mine = [(j, i - b * block) for j, i in enumerate(traced) if 0 <= i - b * block < block]
+            want = {"band": band, "bits": buf["bits"], "n_flag": buf["n_flag"]}
+            if mine:
+                want["trace"] = trace
+            if len(records) < record_capacity:
+                want["rec"] = {k: v for k, v in buf.items() if k not in ("bits", "n_flag")}
+            got = jax.tree_util.tree_map(np.asarray, want)
             real = min(block, n_samples - b * block)
-            sig_all.append(band[:, :real])
-            for j, i in enumerate(traced):
-                if 0 <= i - b * block < block:
-                    trace_all[i] = trace[:, j]
-            counts += np.asarray(buf["bits"])
-            n_flagged += int(buf["n_flag"])
-            _take_records(
-                buf,
-                records,
-                record_capacity,
-                robot,
-                settings,
-                study,
-                p_b,
-                b * block,
-                n_samples,
-                StepRecord,
-            )
+            sig_all.append(got["band"][:, :real])  # (rows, block, 1 + m)
+            for j, i_local in mine:
+                trace_all[traced[j]] = got["trace"][i_local // per_device, :, j]
+            counts += got["bits"].sum(axis=0)
+            n_flagged += int(got["n_flag"].sum())
+            if "rec" in got:
+                # device-major: the order of a run on one device with the same per-device block
+                rec = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), got["rec"])
+                _take_records(
+                    rec,
+                    records,
+                    record_capacity,
+                    robot,
+                    settings,
+                    study,
+                    blocks[b][0],
+                    b * block,
+                    n_samples,
+                    StepRecord,
+                )
         sig_all = np.concatenate(sig_all, axis=1)
         t_steps = (l_start + np.arange(n_steps) + 1) * settings.dt2
         t_band = t_steps[band_stride - 1 :: band_stride]
@@ -365,6 +483,7 @@ def run_montecarlo(
                 )
             )
         bar.update(1)
+        pending = upcoming
     bar.close()
     run_s = time.perf_counter() - t_run
 
@@ -397,6 +516,7 @@ def run_montecarlo(
         "sample_steps_per_s": steps_total / max(run_s - compile_s, 1e-9),
         "devices": [str(d) for d in devices],
         "block_size": per_device,
+        "chunk_memory_bytes": chunk_bytes,
     }
     flag_counts = {
         "flagged_steps": int(n_flagged),

@@ -61,8 +61,9 @@ def terms(a_pts, b_pts, mass_g, l0, k, p, rot):
     return res, 0.5 * (h + np.swapaxes(h, 1, 2)), tau
 
 
-def inner_step(robot_np, state, l0c, k, gain, u, dt2, new_cmd, n_newton=3):
-    """One inner period for a batch; state = (p, rot, l0, v, l0m)."""
+def inner_step(robot_np, state, l0c, k, gain, u, dt2, new_cmd, n_newton):
+    """One inner period for a batch; state = (p, rot, l0, v, l0m); n_newton fixed Newton
+    iterations (the JAX kernel's `newton_iterations`)."""
     a_pts, b_pts, mass_g = robot_np
     p, rot, l0, v, l0m = state
     l0m = np.where(new_cmd, l0, l0m)

@@ -136,6 +136,7 @@ class CommandSchedule(NamedTuple):
     desired_position (L+1, 3) m, desired_rotation (L+1, 3, 3): desired pose at l dt2.
     optimal_tension (L+1, m) N: optimal tensions at the desired pose at l dt2.
     initial_l0 (m,) m: rest lengths at t = 0 (the robot at rest in its optimal tensions).
+    stiffness_assumed (m,) N/m: the stiffness the high level assumes in its commands.
     """
 
     l0c: jnp.ndarray
@@ -144,6 +145,7 @@ class CommandSchedule(NamedTuple):
     desired_rotation: jnp.ndarray
     optimal_tension: jnp.ndarray
     initial_l0: jnp.ndarray
+    stiffness_assumed: jnp.ndarray
 
 
 @jax.jit
@@ -202,6 +204,7 @@ def command_schedule(
         desired_rotation=jnp.asarray(rot_i),
         optimal_tension=sol_i.tensions,
         initial_l0=initial_l0,
+        stiffness_assumed=jnp.broadcast_to(jnp.asarray(k_assumed, jnp.float64), initial_l0.shape),
     )
 
 

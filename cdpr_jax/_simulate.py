@@ -10,10 +10,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._kinematics import Pose
 from ._metrics import finalize_metrics, init_metrics, update_metrics
 from ._robot import Robot
-from ._schedule import CommandSchedule, ControllerSettings, command_schedule
+from ._schedule import CommandSchedule, ControllerSettings, WorkspaceError, command_schedule
+from ._statics import apply_increment
 from ._step import FlagThresholds, SampleParams, init_state, step
+from ._tension import optimal_tensions
 from ._uncertainty import MeasurementErrorModel
 
 __all__ = ["SimResult", "simulate", "default_gains", "sample_params"]
@@ -28,13 +31,20 @@ def default_gains(settings: ControllerSettings) -> tuple[float, float]:
     return 1.0 / (settings.look_ahead * settings.dt1), 1.0
 
 
-def sample_params(robot: Robot, settings, stiffness=None, key=None, gains=None) -> SampleParams:
+def sample_params(
+    robot: Robot, settings, stiffness=None, key=None, gains=None, initial_offset=None
+) -> SampleParams:
     kp, kv = default_gains(settings) if gains is None else gains
     k = robot.stiffness if stiffness is None else jnp.asarray(stiffness, jnp.float64)
     if k.shape != (robot.n_cables,) or not bool(jnp.all(k > 0)):
         raise ValueError(f"stiffness: need {robot.n_cables} positive values (N/m), got {k}")
     key = jax.random.key(0) if key is None else key
-    return SampleParams(k, key, jnp.asarray(float(kp)), jnp.asarray(float(kv)))
+    offset = jnp.zeros(6) if initial_offset is None else jnp.asarray(initial_offset, jnp.float64)
+    if offset.shape != (6,) or not bool(jnp.all(jnp.isfinite(offset))):
+        raise ValueError(
+            f"initial_offset: need 6 finite values (dp m, dtheta rad), got {initial_offset}"
+        )
+    return SampleParams(k, key, jnp.asarray(float(kp)), jnp.asarray(float(kv)), offset)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,9 +60,11 @@ class SimResult:
     schedule: CommandSchedule
 
 
-@functools.partial(jax.jit, static_argnames=("settings", "model", "thresholds"))
-def _run(robot, schedule, params, settings, model, thresholds):
-    state0 = jax.vmap(lambda p: init_state(robot, schedule, p, model, settings))(params)
+@functools.partial(jax.jit, static_argnames=("settings", "model", "thresholds", "perturbed"))
+def _run(robot, schedule, params, settings, model, thresholds, perturbed):
+    state0, admissible = jax.vmap(
+        lambda p: init_state(robot, schedule, p, model, settings, perturbed)
+    )(params)
     n = params.stiffness.shape[0]
 
     def body(carry, l):
@@ -63,7 +75,7 @@ def _run(robot, schedule, params, settings, model, thresholds):
     (state, acc), outs = jax.lax.scan(
         body, (state0, init_metrics(n, robot.n_cables)), jnp.arange(settings.n_inner)
     )
-    return state0, acc, outs
+    return state0, admissible, acc, outs
 
 
 def simulate(
@@ -78,6 +90,7 @@ def simulate(
     gains: tuple[float, float] | None = None,
     thresholds: FlagThresholds | None = None,
     schedule: CommandSchedule | None = None,
+    initial_offset=None,
 ) -> SimResult:
     """Simulate one run of the discrete-time two-loop controller (float64, exact actuator).
 
@@ -91,6 +104,8 @@ def simulate(
         key: PRNG key of the measurement errors.
         gains: (Kp 1/s, kp -) inner-loop gains (default `default_gains`).
         schedule: a precomputed `command_schedule` (reused across runs).
+        initial_offset: (6,) offset (dp m, dtheta rad) of the start pose from the trajectory's
+            first pose (see `InitialPoseErrorModel`; default: the platform starts on it).
 
     Returns:
         A `SimResult`.
@@ -102,9 +117,22 @@ def simulate(
     thresholds = FlagThresholds() if thresholds is None else thresholds
     if schedule is None:
         schedule = command_schedule(robot, trajectory, settings, stiffness_assumed)
-    params = sample_params(robot, settings, stiffness, key, gains)
+    params = sample_params(robot, settings, stiffness, key, gains, initial_offset)
+    if initial_offset is not None:
+        start = apply_increment(
+            Pose(schedule.desired_position[0], schedule.desired_rotation[0]),
+            params.initial_offset,
+        )
+        if not bool(optimal_tensions(robot, start, settings.tau_min, settings.tau_max).feasible):
+            raise WorkspaceError(
+                f"initial_offset: the start pose {np.round(np.asarray(initial_offset), 6)}"
+                " (offset from the trajectory's first pose) is outside the static workspace"
+                " (no admissible tensions there)"
+            )
     params = jax.tree_util.tree_map(lambda x: x[None], params)
-    _, acc, outs = _run(robot, schedule, params, settings, model, thresholds)
+    _, _, acc, outs = _run(
+        robot, schedule, params, settings, model, thresholds, initial_offset is not None
+    )
     metrics = {k: v[0].tolist() for k, v in finalize_metrics(acc, settings.duration).items()}
     outs = jax.tree_util.tree_map(lambda x: np.asarray(x[:, 0]), outs)
     m = robot.n_cables

@@ -22,6 +22,7 @@ from ._linalg import cholesky_solve, spd_factor
 from ._robot import Robot
 from ._schedule import CommandSchedule, ControllerSettings
 from ._statics import apply_increment, residual, solve_equilibrium, static_terms
+from ._tension import optimal_tensions, rest_length_command
 from ._uncertainty import MeasurementErrorModel, measured_rest_length, measurement_error
 from ._uncertainty import real_rest_length as _real_rest_length
 
@@ -56,13 +57,16 @@ class SampleParams(NamedTuple):
     """Per-sample traced parameters (leading sample axis in a batch).
 
     stiffness (m,) N/m real cable stiffness; error_key: PRNG key of the measurement errors;
-    proportional_gain 1/s, velocity_gain (-): inner-loop gains.
+    proportional_gain 1/s, velocity_gain (-): inner-loop gains; initial_offset (6,): offset
+    (dp m, dtheta rad) of the start pose (see `InitialPoseErrorModel`; used only when
+    `init_state` is told the start is perturbed).
     """
 
     stiffness: jnp.ndarray
     error_key: jnp.ndarray
     proportional_gain: jnp.ndarray
     velocity_gain: jnp.ndarray
+    initial_offset: jnp.ndarray
 
 
 class SimState(NamedTuple):
@@ -292,20 +296,33 @@ def init_state(
     params: SampleParams,
     model,
     settings: ControllerSettings,
-) -> SimState:
-    """State at t = 0 of one sample: the actuators at rest on the initial rest lengths and the
-    platform in the equilibrium they give with the real stiffness (damped FK from the desired
-    initial pose)."""
+    perturbed: bool = False,
+):
+    """State at t = 0 of one sample, and whether its start is admissible.
+
+    The actuators are at rest on the initial rest lengths and the platform in the equilibrium
+    they give with the real stiffness (damped FK from the desired initial pose). `perturbed`
+    (static): the platform starts off the trajectory, at the desired initial pose moved by
+    `params.initial_offset`, with the rest lengths the high level would command there
+    (`InitialPoseErrorModel`); admissible is False when no admissible tensions exist at that
+    pose (outside the static workspace)."""
+    pose0 = Pose(schedule.desired_position[0], schedule.desired_rotation[0])
     l0_state = schedule.initial_l0
+    admissible = jnp.asarray(True)
+    if perturbed:
+        pose0 = apply_increment(pose0, params.initial_offset)
+        sol = optimal_tensions(robot, pose0, settings.tau_min, settings.tau_max)
+        l0_state = rest_length_command(robot, pose0, sol.tensions, schedule.stiffness_assumed)
+        admissible = sol.feasible
     m = l0_state.shape[0]
     e0 = measurement_error(model, params.error_key, 0, m)
     l0_real = _real_rest_length(model, l0_state, e0)
-    pose0 = Pose(schedule.desired_position[0], schedule.desired_rotation[0])
     eq = solve_equilibrium(
         robot, l0_real, pose0, params.stiffness, tol=settings.newton_tol, rtol=0.0
     )
     zeros = jnp.zeros_like(l0_state)
-    return SimState(eq.position, eq.rotation, l0_state, zeros, l0_state, zeros, eq.taut)
+    state = SimState(eq.position, eq.rotation, l0_state, zeros, l0_state, zeros, eq.taut)
+    return state, admissible
 
 
 def _rotation_angle(r):

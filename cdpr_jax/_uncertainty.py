@@ -239,3 +239,54 @@ def real_rest_length(model: MeasurementErrorModel, l0_state: ArrayLike, error: A
     """
     l0_state = jnp.asarray(l0_state)
     return l0_state if model.location == "feedback" else l0_state - error
+
+
+POSE_ERROR_DISTRIBUTIONS = ("none", "uniform", "normal")
+
+
+@dataclasses.dataclass(frozen=True)
+class InitialPoseErrorModel:
+    """Error of the pose the platform starts from: it is not where the trajectory starts.
+
+    Each sample draws an offset ``(dp, dtheta)``: a translation ``dp`` (m) and a world-frame
+    rotation vector ``dtheta`` (rad), every component independently ``"uniform"`` on
+    ``[-position, position]`` / ``[-orientation, orientation]`` or ``"normal"`` with those
+    standard deviations (``"none"``: no offset). The platform starts at rest at
+    ``p0 + dp``, ``exp([dtheta]x) R0`` (``p0, R0``: the trajectory's first pose) with the
+    actuators holding the rest lengths the high level would command for that pose
+    (``rho - tau* / K_assumed`` with the optimal tensions there); the equilibrium with the
+    sample's real stiffness is then solved from it, as for the nominal start. The controller
+    is not told: its first command aims at the trajectory.
+
+    Attributes:
+        distribution: one of :data:`POSE_ERROR_DISTRIBUTIONS`.
+        position: m, half-width (uniform) or standard deviation (normal) per axis, >= 0.
+        orientation: rad, the same for each rotation-vector component, >= 0.
+    """
+
+    distribution: str = "none"
+    position: float = 0.0
+    orientation: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_choice("distribution", self.distribution, POSE_ERROR_DISTRIBUTIONS)
+        for name in ("position", "orientation"):
+            v = _finite(name, getattr(self, name))
+            if v < 0.0:
+                raise ValueError(f"{name}: must be >= 0, got {v}")
+            object.__setattr__(self, name, v)
+
+    @property
+    def active(self) -> bool:
+        """Whether the start pose is perturbed at all."""
+        return self.distribution != "none" and (self.position > 0 or self.orientation > 0)
+
+
+def initial_pose_offset(model: InitialPoseErrorModel, key: Array) -> Array:
+    """The offset ``(dp (m), dtheta (rad))`` of one sample's start pose, shape ``(6,)``."""
+    scale = jnp.asarray([model.position] * 3 + [model.orientation] * 3, jnp.float64)
+    if not model.active:
+        return jnp.zeros((6,), jnp.float64)
+    if model.distribution == "uniform":
+        return scale * jax.random.uniform(key, (6,), jnp.float64, -1.0, 1.0)
+    return scale * jax.random.normal(key, (6,), jnp.float64)

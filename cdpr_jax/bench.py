@@ -34,33 +34,64 @@ def _case2():
     return robot, traj, errors
 
 
-def _numpy_rate(robot, n_samples, n_steps, batched):
+def numpy_start(robot, traj, n_samples, seed=0):
+    """The start of the NumPy baseline: the robot at rest at the start of the case-2 circle
+    (equilibrium of the initial rest lengths), per-sample stiffness +-5 %, and the command of
+    the first high-level period. Returns (state, l0c, k) as NumPy arrays."""
+    import cdpr_jax as cj
+
+    settings = cj.ControllerSettings(duration=0.01)
+    schedule = cj.command_schedule(robot, traj, settings)
+    l0 = np.asarray(schedule.initial_l0)
+    start = cj.make_pose(schedule.desired_position[0], schedule.desired_rotation[0])
+    eq = cj.solve_equilibrium(robot, schedule.initial_l0, start)
+    if not bool(eq.converged):
+        raise RuntimeError("NumPy baseline: no equilibrium at the start of the trajectory")
+    rng = np.random.default_rng(seed)
+    m = l0.shape[0]
+    k = np.asarray(robot.stiffness) * (1 + rng.uniform(-0.05, 0.05, (n_samples, m)))
+    p0 = np.tile(np.asarray(eq.position), (n_samples, 1))
+    rot0 = np.tile(np.asarray(eq.rotation), (n_samples, 1, 1))
+    l0s = np.tile(l0, (n_samples, 1))
+    state = (p0, rot0, l0s, np.zeros_like(l0s), l0s)
+    return state, np.tile(np.asarray(schedule.l0c[0]), (n_samples, 1)), k
+
+
+def _numpy_rate(robot, traj, n_samples, n_steps, batched, n_newton, repeats=2):
+    """Best of `repeats` timings of the NumPy step (the same Newton iteration count as the
+    JAX kernel, the P law with Kp = 100 1/s, U = 0.1 s, dt2 = 1 ms), sample-steps per s."""
     from ._numpy_step import inner_step
 
     a = np.asarray(robot.exit_points)
     b = np.asarray(robot.platform_points)
     mg = float(robot.mass * robot.gravity)
-    rng = np.random.default_rng(0)
-    m = a.shape[0]
-    k = 1000.0 * (1 + rng.uniform(-0.05, 0.05, (n_samples, m)))
-    p0 = np.tile([0.0, 0.0, 2.0], (n_samples, 1))
-    rot0 = np.tile(np.eye(3), (n_samples, 1, 1))
-    rho = np.linalg.norm(a - p0[0] - b, axis=1)
-    l0 = np.tile(rho - 0.4 / 1000.0, (n_samples, 1))
-    state = (p0, rot0, l0, np.zeros_like(l0), l0)
-    l0c = l0 + 1e-5
-    t0 = time.perf_counter()
-    if batched:
-        for i in range(n_steps):
-            state, _ = inner_step((a, b, mg), state, l0c, k, 100.0, 0.1, 0.001, i % 5 == 0)
-    else:
-        for s in range(n_samples):
-            st = tuple(x[s : s + 1] for x in state)
+    state0, l0c, k = numpy_start(robot, traj, n_samples)
+    best = 0.0
+    for _ in range(repeats):
+        state = state0
+        t0 = time.perf_counter()
+        if batched:
             for i in range(n_steps):
-                st, _ = inner_step(
-                    (a, b, mg), st, l0c[s : s + 1], k[s : s + 1], 100.0, 0.1, 0.001, i % 5 == 0
+                state, _ = inner_step(
+                    (a, b, mg), state, l0c, k, 100.0, 0.1, 0.001, i % 5 == 0, n_newton
                 )
-    return n_samples * n_steps / (time.perf_counter() - t0)
+        else:
+            for s in range(n_samples):
+                st = tuple(x[s : s + 1] for x in state)
+                for i in range(n_steps):
+                    st, _ = inner_step(
+                        (a, b, mg),
+                        st,
+                        l0c[s : s + 1],
+                        k[s : s + 1],
+                        100.0,
+                        0.1,
+                        0.001,
+                        i % 5 == 0,
+                        n_newton,
+                    )
+        best = max(best, n_samples * n_steps / (time.perf_counter() - t0))
+    return best
 
 
 def _timed(cj, study, n, chunk_steps) -> float:
@@ -71,8 +102,18 @@ def _timed(cj, study, n, chunk_steps) -> float:
     return n * study.settings.n_inner / (time.perf_counter() - t0)
 
 
-def measure(sample_counts=(1, 1024, 8192), duration=0.5, chunk_steps=250) -> dict:
-    """Run the benchmark and return its figures (see the module docstring)."""
+def measure(
+    sample_counts=(1, 1024, 8192),
+    duration=2.0,
+    chunk_steps=250,
+    numpy_counts=(1024, 8192),
+    jump_samples=1024,
+) -> dict:
+    """Run the benchmark and return its figures (see the module docstring).
+
+    JAX runs `duration` s of the trajectory for each of `sample_counts` (wall clock of a
+    second run, setup included); the reading with jumps runs `jump_samples`; batched NumPy
+    runs each of `numpy_counts` (best of 2) with the JAX kernel's Newton iteration count."""
     import jax
 
     import cdpr_jax as cj
@@ -96,10 +137,17 @@ def measure(sample_counts=(1, 1024, 8192), duration=0.5, chunk_steps=250) -> dic
     jump_study = dataclasses.replace(
         study, error_model=dataclasses.replace(errors, unit="cm", location="encoder")
     )
-    cj.run_montecarlo(jump_study, 1024, jax.random.key(0), chunk_steps=chunk_steps, progress=False)
-    jump_rate = _timed(cj, jump_study, 1024, chunk_steps)
-    loop = _numpy_rate(robot, 4, 50, batched=False)
-    batched = _numpy_rate(robot, 1024, 20, batched=True)
+    cj.run_montecarlo(
+        jump_study, jump_samples, jax.random.key(0), chunk_steps=chunk_steps, progress=False
+    )
+    jump_rate = _timed(cj, jump_study, jump_samples, chunk_steps)
+    n_newton = settings.newton_iterations
+    loop = _numpy_rate(robot, traj, 4, 50, batched=False, n_newton=n_newton)
+    batched_by_n = {
+        str(n): _numpy_rate(robot, traj, n, max(2, 20480 // n), batched=True, n_newton=n_newton)
+        for n in numpy_counts
+    }
+    batched = max(batched_by_n.values())  # the strongest NumPy figure
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     top = rates[str(max(sample_counts))]
     return {
@@ -109,12 +157,16 @@ def measure(sample_counts=(1, 1024, 8192), duration=0.5, chunk_steps=250) -> dic
         "jax_version": jax.__version__,
         "numpy_version": np.__version__,
         "case": "paper case 2 step (CoGiRo paper variant, K = 1000 N/m +-5 %, l0 error "
-        "U[-0.01, 0.1] mm fresh in the feedback path, P law, 0.5 s of the 10 s circle)",
+        "U[-0.01, 0.1] mm fresh in the feedback path, P law, the first "
+        f"{duration:g} s of the 10 s circle)",
         "steps_per_sample": settings.n_inner,
         "sample_steps_per_s": rates,
-        "jump_reading_1024_sample_steps_per_s": jump_rate,
+        "jump_reading_samples": jump_samples,
+        "jump_reading_sample_steps_per_s": jump_rate,
         "numpy_loop_sample_steps_per_s": loop,
         "numpy_batched_sample_steps_per_s": batched,
+        "numpy_batched_by_samples": batched_by_n,
+        "numpy_newton_iterations": n_newton,
         "ratio_vs_numpy_loop": top / loop,
         "ratio_vs_numpy_batched": top / batched,
         "compile_s": compile_s,
@@ -137,16 +189,15 @@ def main(json_output: bool = False) -> int:
     for n, r in fig["sample_steps_per_s"].items():
         print(f"  JAX, {n:>5} samples: {r:12.4g} sample-steps/s")
     print(
-        f"  JAX, 1024 samples, l0 error at the encoder (jumps), cm: "
-        f"{fig['jump_reading_1024_sample_steps_per_s']:.4g} sample-steps/s"
+        f"  JAX, {fig['jump_reading_samples']} samples, l0 error at the encoder (jumps), cm: "
+        f"{fig['jump_reading_sample_steps_per_s']:.4g} sample-steps/s"
     )
     print(f"  NumPy per-sample loop: {fig['numpy_loop_sample_steps_per_s']:12.4g} sample-steps/s")
-    print(
-        f"  NumPy batched (1024):  {fig['numpy_batched_sample_steps_per_s']:12.4g} sample-steps/s"
-    )
+    for n, r in fig["numpy_batched_by_samples"].items():
+        print(f"  NumPy batched, {n:>5} samples: {r:12.4g} sample-steps/s")
     print(
         f"  ratios at the largest batch: x{fig['ratio_vs_numpy_loop']:.0f} vs loop, "
-        f"x{fig['ratio_vs_numpy_batched']:.1f} vs batched NumPy"
+        f"x{fig['ratio_vs_numpy_batched']:.1f} vs the best batched NumPy"
     )
     print(f"  compile {fig['compile_s']:.1f} s, peak RSS {fig['peak_rss_mb']:.0f} MB")
     return 0

@@ -328,6 +328,7 @@ class Built:
     thresholds: Any
     gains: tuple[float, float]
     stiffness_assumed: Any
+    pose_error_model: Any = None
 
 
 def trajectory_of(config: StudyConfig):
@@ -340,7 +341,7 @@ def trajectory_of(config: StudyConfig):
 def build(config: StudyConfig) -> Built:
     """The cdpr_jax objects of a validated study: robot, trajectory, ControllerSettings,
     StiffnessModel, MeasurementErrorModel, FlagThresholds, gains (Kp, kp), assumed stiffness
-    (``None``: the robot's)."""
+    (``None``: the robot's), InitialPoseErrorModel."""
     import numpy as np
 
     import cdpr_jax
@@ -388,6 +389,8 @@ def build(config: StudyConfig) -> Built:
         mode=e.mode,
         location=e.location,
     )
+    pe = u.initial_pose_error
+    pose_error_model = cdpr_jax.InitialPoseErrorModel(pe.distribution, pe.position, pe.orientation)
     f = config.flags
     thresholds = cdpr_jax.FlagThresholds(f.near_slack_tension, f.near_slack_gap, f.condition)
     robot = robot_of(config)
@@ -403,6 +406,7 @@ def build(config: StudyConfig) -> Built:
         thresholds,
         gains,
         assumed,
+        pose_error_model,
     )
 
 

@@ -81,6 +81,10 @@ def run_single(config: StudyConfig, folder: Path) -> dict[str, Any]:
     nominal_k = b.robot.stiffness if b.stiffness_assumed is None else b.stiffness_assumed
     stiffness = cdpr_jax.sample_stiffness(b.stiffness_model, key_k, nominal_k)
     schedule = cdpr_jax.command_schedule(b.robot, b.trajectory, b.settings, b.stiffness_assumed)
+    offset = None
+    if b.pose_error_model.active:  # its own key: the other draws stay those of the seed
+        key_x = jax.random.fold_in(jax.random.key(config.seed), 2)
+        offset = cdpr_jax.initial_pose_offset(b.pose_error_model, key_x)
     common = dict(
         stiffness_assumed=b.stiffness_assumed,
         gains=b.gains,
@@ -94,9 +98,14 @@ def run_single(config: StudyConfig, folder: Path) -> dict[str, Any]:
         stiffness=stiffness,
         error_model=b.error_model,
         key=key_e,
+        initial_offset=offset,
         **common,
     )
-    uncertain = b.stiffness_model.kind != "nominal" or b.error_model.distribution != "none"
+    uncertain = (
+        b.stiffness_model.kind != "nominal"
+        or b.error_model.distribution != "none"
+        or offset is not None
+    )
     nominal = cdpr_jax.simulate(b.robot, b.trajectory, b.settings, **common) if uncertain else res
     elapsed = time.perf_counter() - t0
     write_json(folder / "metrics.json", res.metrics)
@@ -118,6 +127,7 @@ def run_single(config: StudyConfig, folder: Path) -> dict[str, Any]:
         seed=config.seed,
         stiffness_N_per_m=np.asarray(stiffness).tolist(),
         stiffness_assumed_N_per_m=np.asarray(nominal_k).tolist(),
+        initial_offset=None if offset is None else np.asarray(offset).tolist(),
         gains={"proportional_gain": b.gains[0], "velocity_gain": b.gains[1]},
         timings={"simulate_s": elapsed},
         n_events=len(res.events),
@@ -158,6 +168,7 @@ def run_mc(config: StudyConfig, folder: Path, *, progress: bool = True) -> dict[
         gains=b.gains,
         thresholds=b.thresholds,
         stiffness_assumed=b.stiffness_assumed,
+        initial_pose_error=b.pose_error_model,
     )
     t0 = time.perf_counter()
     result = run_montecarlo(

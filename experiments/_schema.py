@@ -208,12 +208,24 @@ class MeasurementErrorConfig(_Model):
         return self
 
 
+class InitialPoseErrorConfig(_Model):
+    """``cdpr_jax.InitialPoseErrorModel``: the platform starts off the trajectory's first pose
+    by a translation (``position``, m) and a rotation vector (``orientation``, rad) per
+    component: half-widths for ``uniform``, standard deviations for ``normal``."""
+
+    distribution: Literal["none", "uniform", "normal"] = "none"
+    position: NonNegFloat = 0.0
+    orientation: NonNegFloat = 0.0
+
+
 class UncertaintyConfig(_Model):
-    """Real stiffness, the controller's assumed stiffness and the measurement error."""
+    """Real stiffness, the controller's assumed stiffness, the measurement error and the
+    error of the start pose."""
 
     stiffness: StiffnessConfig = StiffnessConfig()
     stiffness_assumed: float | list[float] | None = None
     measurement_error: MeasurementErrorConfig = MeasurementErrorConfig()
+    initial_pose_error: InitialPoseErrorConfig = InitialPoseErrorConfig()
 
     @field_validator("stiffness_assumed")
     @classmethod

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 import cdpr_jax as cj
-from cdpr_jax import _montecarlo
 from tests.helpers import ROBOTS, ROOT, solve
 
 ROBOT = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
@@ -176,20 +175,25 @@ def test_record_buffer_is_bounded_but_counts_are_complete(base):
 
 
 def test_memory_does_not_grow_with_the_trajectory():
-    """The compiled chunk (the only program that touches time) is the same whatever the
-    duration: what is resident is the per-sample state and one chunk of signals."""
+    """A compiled chunk holds the per-sample state and one chunk of signals: a trajectory three
+    times longer needs the same temporaries and outputs; only the (sample-independent) command
+    schedule among the arguments grows with the duration."""
     longer = cj.Study(
         ROBOT, CIRCLE, dataclasses.replace(SETTINGS, duration=0.3), STUDY.stiffness_model, ERRORS
     )
-    cj.run_montecarlo(STUDY, 16, jax.random.key(0), chunk_steps=50, block_size=16, progress=False)
-    n_programs = _montecarlo._run_chunk._cache_size()
-    r = cj.run_montecarlo(
-        longer, 16, jax.random.key(0), chunk_steps=50, block_size=16, progress=False
-    )
-    # one new program only because the (static) settings differ; the resident signals of a
-    # chunk are (chunk, block, 1 + m) whatever the duration
-    assert _montecarlo._run_chunk._cache_size() <= n_programs + 1
-    assert r.per_sample.shape[0] == 16 and len(r.traces) == longer.settings.n_inner
+    runs = [
+        cj.run_montecarlo(s, 16, jax.random.key(0), chunk_steps=50, block_size=16, progress=False)
+        for s in (STUDY, longer)
+    ]
+    short_mem, long_mem = (r.timings["chunk_memory_bytes"] for r in runs)
+    assert short_mem["temporaries"] == long_mem["temporaries"] > 0
+    assert short_mem["outputs"] == long_mem["outputs"] > 0
+    # the arguments grow by at most the schedule's growth (XLA drops the arrays a law does not
+    # read, e.g. the target times of the proportional law)
+    schedules = [cj.command_schedule(ROBOT, CIRCLE, s.settings) for s in (STUDY, longer)]
+    sizes = [sum(x.nbytes for x in sch) for sch in schedules]
+    assert 0 < long_mem["arguments"] - short_mem["arguments"] <= sizes[1] - sizes[0]
+    assert runs[1].per_sample.shape[0] == 16 and len(runs[1].traces) == longer.settings.n_inner
 
 
 def test_standard_error_falls_like_inverse_sqrt_n(base):

@@ -141,3 +141,17 @@ def test_shipped_configs_are_valid():
     assert len(files) >= 8
     for f in files:
         load_config(f, workspace=False)
+
+
+def test_initial_pose_error(tmp_path):
+    text = (
+        GOOD + "  initial_pose_error: {distribution: uniform, position: 0.01, orientation: 0.002}\n"
+    )
+    c = load_config(write(tmp_path, text), workspace=False)
+    pe = c.uncertainty.initial_pose_error
+    assert (pe.distribution, pe.position, pe.orientation) == ("uniform", 0.01, 0.002)
+    bad = GOOD + "  initial_pose_error: {distribution: uniform, position: -0.01}\n"
+    path = write(tmp_path, bad, "bad.yaml")
+    (issue,) = errors(path).issues
+    assert issue.path == "uncertainty.initial_pose_error.position"
+    assert issue.line == 14
