@@ -199,8 +199,8 @@ def _run_chunk(
         "sample": sample_ids[samp_i],
         "flags": flat[safe],
         "rec": picked,
-        "n_flag": n_flag,
-        "bits": bits,
+        # flagged steps, then the count of each flag bit: one array, one transfer
+        "counts": jnp.concatenate([n_flag[None], bits]),
     }
     per_device = jax.tree_util.tree_map(lambda x: x[None], (traces, buf))
     return state, acc, band, per_device
@@ -423,18 +423,19 @@ def run_montecarlo(
             # the traces of the blocks that hold a traced sample, the records until the
             # buffer is full; the band rows and flag counts always
             mine = [(j, i - b * block) for j, i in enumerate(traced) if 0 <= i - b * block < block]
-            want = {"band": band, "bits": buf["bits"], "n_flag": buf["n_flag"]}
+            block_counts = np.asarray(buf["counts"]).sum(axis=0)  # (n_dev, 5) -> (5,)
+            n_flagged += int(block_counts[0])
+            counts += block_counts[1:]
+            want = {"band": band}
             if mine:
                 want["trace"] = trace
-            if len(records) < record_capacity:
-                want["rec"] = {k: v for k, v in buf.items() if k not in ("bits", "n_flag")}
+            if len(records) < record_capacity and block_counts[0] > 0:
+                want["rec"] = {k: v for k, v in buf.items() if k != "counts"}
             got = jax.tree_util.tree_map(np.asarray, want)
             real = min(block, n_samples - b * block)
             sig_all.append(got["band"][:, :real])  # (rows, block, 1 + m)
             for j, i_local in mine:
                 trace_all[traced[j]] = got["trace"][i_local // per_device, :, j]
-            counts += got["bits"].sum(axis=0)
-            n_flagged += int(got["n_flag"].sum())
             if "rec" in got:
                 # device-major: the order of a run on one device with the same per-device block
                 rec = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), got["rec"])

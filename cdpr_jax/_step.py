@@ -79,6 +79,7 @@ class SimState(NamedTuple):
     l0m_held: jnp.ndarray  # (m,) m measurement held over the high-level period
     vm_held: jnp.ndarray  # (m,) m/s
     taut: jnp.ndarray  # (m,) bool cable configuration
+    increment: jnp.ndarray  # (6,) (dp m, dtheta rad) of the last FK solve: the predictor
 
 
 class StepOutput(NamedTuple):
@@ -156,13 +157,17 @@ def _newton_backtracking(robot, l0, k, pose: Pose, n_iter: int, tol):
     return _newton_fixed(robot, l0, k, pose, 0, tol)
 
 
-def _solve_batch(robot, l0, k, pose: Pose, settings: ControllerSettings, jump: bool = False):
+def _solve_batch(
+    robot, l0, k, pose: Pose, settings: ControllerSettings, jump: bool = False, guess=None
+):
     """FK for a batch: fixed Newton, then the damped solver for the samples that missed.
 
-    `jump`: the rest lengths jumped (a measurement moved the real cable): the warm start is
-    far and configuration changes are frequent, so use JUMP_ITERATIONS backtracking Newton
-    iterations instead of the plain fixed ones."""
+    `pose`: the previous pose (the branch guard measures the motion from it); `guess`: the
+    warm start (default `pose`). `jump`: the rest lengths jumped (a measurement moved the real
+    cable): the warm start is far and configuration changes are frequent, so use
+    JUMP_ITERATIONS backtracking Newton iterations instead of the plain fixed ones."""
     tol = settings.newton_tol
+    previous, pose = pose, (pose if guess is None else guess)
     if jump:
         fixed = jax.vmap(lambda a, b, p: _newton_backtracking(robot, a, b, p, JUMP_ITERATIONS, tol))
     else:
@@ -213,7 +218,7 @@ def _solve_batch(robot, l0, k, pose: Pose, settings: ControllerSettings, jump: b
         return out
 
     solved = jax.lax.cond(jnp.all(conv), lambda a: a, rescue, (new_pose, terms, rnorm, conv, cond))
-    return _stay_on_branch(solved, pose, settings.branch_radius)
+    return _stay_on_branch(solved, previous, settings.branch_radius)
 
 
 def _stay_on_branch(solved, pose_before: Pose, radius: float):
@@ -321,8 +326,21 @@ def init_state(
         robot, l0_real, pose0, params.stiffness, tol=settings.newton_tol, rtol=0.0
     )
     zeros = jnp.zeros_like(l0_state)
-    state = SimState(eq.position, eq.rotation, l0_state, zeros, l0_state, zeros, eq.taut)
+    state = SimState(
+        eq.position, eq.rotation, l0_state, zeros, l0_state, zeros, eq.taut, jnp.zeros(6)
+    )
     return state, admissible
+
+
+def _increment(before: Pose, after: Pose):
+    """(dp, dtheta) with after ~ (p + dp, exp([dtheta]x) R): the motion of one solve, for the
+    predictor (a warm start only: dtheta from the skew part of the relative rotation, exact
+    to O(theta^3), which is cheaper than the logarithm); zero where it is not finite (a lost
+    sample), so that a predictor never starts from NaN."""
+    rel = after.rotation @ before.rotation.T
+    dtheta = 0.5 * jnp.stack([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
+    dx = jnp.concatenate([after.position - before.position, dtheta])
+    return jnp.where(jnp.all(jnp.isfinite(dx)), dx, 0.0)
 
 
 def _rotation_angle(r):
@@ -401,13 +419,22 @@ def step(
     else:
         g_prev = jax.vmap(lambda p, a: _event_function(robot, p, a))(pose, l0_start)
     start = state._replace(position=pose.position, rotation=pose.rotation, taut=taut_prev)
+    increment, jumped = state.increment, real_length_jumps(model)
     for sub in range(n_sub):
         s_a, s_b = sub * h, (sub + 1) * h
         l0_real = jax.vmap(lambda s, o, e: _rest_lengths(model, s, o, u, s_b, e))(
             state, order, error
         )
         pose_a = pose
-        pose, terms, rnorm, conv, cond = _solve_batch(robot, l0_real, k_real, pose, settings)
+        # warm start: the previous pose moved by the increment of the last solve (a secant
+        # predictor). Near-singular stiffness (a soft rotation mode of a light platform) makes
+        # the plain Newton step from the previous pose overshoot by metres; from the
+        # predicted pose the residual is O(dt^2) and two iterations reach round-off.
+        guess = None if jumped else jax.vmap(apply_increment)(pose, increment)
+        pose, terms, rnorm, conv, cond = _solve_batch(
+            robot, l0_real, k_real, pose, settings, guess=guess
+        )
+        increment = jax.vmap(_increment)(pose_a, pose)
         converged = converged & conv
         g = terms.lengths - l0_real  # the event function at the end of the sub-interval
         changed = terms.taut != taut_prev
@@ -463,7 +490,9 @@ def step(
     )
     l0_end = actuator_rest_length(state.l0, state.velocity, order, u[None, :], dt2)
     v_end = actuator_velocity(state.velocity, order, u[None, :], dt2)
-    new_state = SimState(pose.position, pose.rotation, l0_end, v_end, l0m, vm, terms.taut)
+    new_state = SimState(
+        pose.position, pose.rotation, l0_end, v_end, l0m, vm, terms.taut, increment
+    )
     out = StepOutput(
         position=pose.position,
         rotation=pose.rotation,
