@@ -4,8 +4,6 @@ certification of its flagged steps. Layout of the folders: ``docs/experiments.md
 from __future__ import annotations
 
 import math
-import os
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -13,7 +11,7 @@ from typing import Any
 
 from ._config import build, resolved_dict
 from ._schema import StudyConfig
-from ._store import manifest_base, read_json, write_json, write_jsonl, write_table
+from ._store import manifest_base, publish_folder, read_json, write_json, write_jsonl, write_table
 
 __all__ = ["run_study", "run_into", "run_single", "run_mc", "certify_folder"]
 
@@ -33,25 +31,10 @@ def run_into(out: Path, fn: Callable[[Path], dict[str, Any]], *, force: bool = F
 
     Raises FileExistsError when ``out`` exists and is not empty (unless ``force``).
     """
-    from ._sweep import COMPLETE_MARKER
-
     out = Path(out)
     if out.exists() and any(out.iterdir()) and not force:
         raise FileExistsError(f"{out}: exists and is not empty (use --force to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".tmp-{out.name}-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
-        summary = fn(tmp)
-        (tmp / COMPLETE_MARKER).write_text(f"{time.time()}\n")
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return summary
+    return publish_folder(out, fn)
 
 
 def run_study(config: StudyConfig, folder: Path, *, progress: bool = True) -> dict[str, Any]:

@@ -11,13 +11,38 @@ import dataclasses
 import json
 import os
 import platform
+import shutil
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
 __all__ = ["Results", "load", "write_json", "write_table", "write_jsonl", "manifest_base"]
 
 MANIFEST = "manifest.json"
+# written last into a finished results folder
+COMPLETE_MARKER = "_COMPLETE"
+
+
+def publish_folder(final: Path, fill) -> Any:
+    """Run ``fill(tmp)`` in a temporary sibling ``.tmp-NAME-PID`` of ``final``, write the
+    completion marker, then replace ``final`` by it; on any error the temporary folder is
+    removed and ``final`` is left as it was. Returns what ``fill`` returns."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        result = fill(tmp)
+        (tmp / COMPLETE_MARKER).write_text(f"{time.time()}\n")
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return result
 
 
 def _atomic_write(path: Path, write) -> None:

@@ -9,7 +9,7 @@ Point names are stable: ``p{index:03d}_{label}={value}_...`` with the label the 
 component (the full path when two swept paths end alike), e.g. ``p000_fraction=0.02_dt2=0.001``.
 
 On disk (`run_sweep`): ``ROOT/manifest.json`` and one folder per point. A point is computed
-in a temporary sibling folder ``ROOT/.tmp-NAME``, its completion marker ``_COMPLETE`` is
+in a temporary sibling folder ``ROOT/.tmp-NAME-PID``, its completion marker ``_COMPLETE`` is
 written last, and the folder is moved into place with ``os.replace``: an interrupted run
 leaves no half-written point, and a rerun skips the points whose folder has the marker.
 Points run in order in one process, so points that differ only in traced values (gains,
@@ -21,7 +21,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import itertools
-import os
 import re
 import shutil
 import time
@@ -30,10 +29,9 @@ from pathlib import Path
 from typing import Any
 
 from ._schema import StudyConfig
+from ._store import COMPLETE_MARKER
 
 __all__ = ["SweepPoint", "expand_sweep", "run_sweep", "COMPLETE_MARKER"]
-
-COMPLETE_MARKER = "_COMPLETE"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,7 +185,7 @@ def run_sweep(
     Returns the sweep manifest.
     """
     from ._config import resolved_dict, validate_data
-    from ._store import manifest_base, write_json
+    from ._store import manifest_base, publish_folder, write_json
 
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
@@ -220,23 +218,17 @@ def run_sweep(
         pconfig = validate_data(
             apply_overrides(raw, point.overrides), config.source or "<sweep>", workspace=False
         )
-        tmp = root / f".tmp-{point.name}"
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir()
         t0 = time.perf_counter()
-        try:
+
+        def fill(tmp, point=point, pconfig=pconfig):
             summary = run_point(pconfig, tmp)
             write_json(
                 tmp / "point.json",
                 {"point": dataclasses.asdict(point), "config": resolved_dict(pconfig)},
             )
-            (tmp / COMPLETE_MARKER).write_text(f"{time.time()}\n")
-            if final.exists():
-                shutil.rmtree(final)
-            os.replace(tmp, final)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+            return summary
+
+        summary = publish_folder(final, fill)
         entry["status"] = "complete"
         entry["seconds"] = time.perf_counter() - t0
         entry["summary"] = summary
