@@ -77,9 +77,10 @@ class Study:
 class MonteCarloResult:
     """Results of `run_montecarlo` (pandas DataFrames, SI units).
 
-    timings: setup_s, compile_s (first chunk), run_s, sample_steps_per_s, devices,
-    block_size (samples per device), chunk_memory_bytes (arguments, outputs and temporaries of
-    one compiled chunk over all devices: what the engine holds besides the host results).
+    timings: setup_s, compile_s (of the chunk program, one compile per device, summed), run_s,
+    sample_steps_per_s (run_s less compile_s), devices, block_size (samples per device),
+    chunk_memory_bytes (arguments, outputs and temporaries of one compiled chunk, summed over
+    the devices: what the engine holds besides the host results).
     """
 
     per_sample: Any
@@ -213,15 +214,14 @@ def _run_chunk(
 ):
     """Advance the samples of one device by n_steps inner periods from period l_start.
 
-    Runs inside `shard_map`: every argument with a sample axis is this device's part, and the
-    per-device results (traces, record buffer, counts) get a leading device axis of 1.
+    Runs on one device: every argument with a sample axis is this device's part of a block,
+    and `trace_idx` holds this device's sample index of each traced sample (-1: elsewhere).
 
     Nothing of size samples x periods is formed: the carry folds each period into the metric
     accumulators, the flag counts, the record buffer (the first `capacity` flagged
     (period, sample) pairs of the chunk, period-major) and the band rows (every
     `band_stride`-th period; chunks start on a multiple of it); the scan's output is the traces
     of the traced samples only."""
-    local = trace_idx[0]  # this device's sample index of each trace (-1: another device)
     n_rows = n_steps // band_stride
     m = robot.n_cables
 
@@ -236,7 +236,7 @@ def _run_chunk(
         # period i ends row i // band_stride when (i + 1) is a multiple of band_stride; the
         # rows of an incomplete last stride go to a spare row that is dropped
         band = jax.lax.dynamic_update_index_in_dim(band, signals, i // band_stride, 0)
-        traces = signals[jnp.clip(local, 0, signals.shape[0] - 1)]
+        traces = signals[jnp.clip(trace_idx, 0, signals.shape[0] - 1)]
         return (st_new, update_metrics(ac, out), buf, bits, band), traces
 
     carry = (
@@ -257,8 +257,7 @@ def _run_chunk(
         # flagged steps, then the count of each flag bit: one array, one transfer
         "counts": jnp.concatenate([n_flag[None], bits]),
     }
-    per_device = jax.tree_util.tree_map(lambda x: x[None], (traces, out_buf))
-    return state, acc, band[:n_rows], per_device
+    return state, acc, band[:n_rows], (traces, out_buf)
 
 
 @jax.jit
@@ -294,23 +293,17 @@ def _check_start_poses(robot, schedule, settings, offsets) -> None:
 
 
 @functools.lru_cache(maxsize=64)
-def _compiled(kind: str, devices: tuple, **static):
-    """The jitted per-device program (`shard_map` over the sample axis of `devices`), cached
-    per device set and static settings so that every run reuses the compiled program."""
-    mesh = jax.sharding.Mesh(np.array(devices), ("samples",))
-    s_, r_ = jax.sharding.PartitionSpec("samples"), jax.sharding.PartitionSpec()
-    if kind == "init":
-        fn = functools.partial(_init_block, **static)
-        in_specs, out_specs = (r_, r_, s_), s_
-    else:
-        fn = functools.partial(_run_chunk, **static)
-        in_specs = (r_, r_, s_, s_, s_, r_, s_, s_, s_)
-        out_specs = (s_, s_, jax.sharding.PartitionSpec(None, "samples"), s_)
-    # every device runs the same program on its own samples, with no communication: a
-    # batch-level branch (the rescue of missed samples) is decided per device
-    return jax.jit(
-        jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
-    )
+def _program(kind: str, **static):
+    """The jitted one-device program (initial states or one time chunk), cached per static
+    settings so that every run reuses it.
+
+    Each device runs its own copy (jit compiles it once per device, on the device's first
+    call). One-device calls are dispatched asynchronously, so every device works through its
+    own queue of blocks while the host folds in the previous chunk; a multi-device program
+    (`shard_map`) runs synchronously on the CPU client and makes each device wait for the
+    slowest at every block (see docs/performance.md)."""
+    fn = _init_block if kind == "init" else _run_chunk
+    return jax.jit(functools.partial(fn, **static))
 
 
 def run_montecarlo(
@@ -378,31 +371,61 @@ def run_montecarlo(
     ids = np.arange(padded)
     ids_dev = jnp.asarray(np.minimum(ids, n_samples - 1))
     devices = tuple(devices)
-    mesh = jax.sharding.Mesh(np.array(devices), ("samples",))
-    shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
+    # a block's sample axis is sharded over the devices: device d holds its samples
+    # d * per_device .. (d + 1) * per_device - 1, and runs its own program on them
+    shard = jax.sharding.NamedSharding(
+        jax.sharding.Mesh(np.array(devices), ("samples",)), jax.sharding.PartitionSpec("samples")
+    )
 
-    replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    def split(tree):
+        """Each device's part of a block (in device order): the slice of the sample axis that
+        shard gives the device, as a one-device array there."""
+        return [
+            jax.tree_util.tree_map(
+                lambda x: jax.device_put(x[shard.devices_indices_map(x.shape)[dev]], dev), tree
+            )
+            for dev in devices
+        ]
 
-    def put(tree):
-        return jax.tree_util.tree_map(lambda x: jax.device_put(x, shard), tree)
+    def on(d, tree):
+        return jax.tree_util.tree_map(lambda x: jax.device_put(x, devices[d]), tree)
 
-    # everything a chunk reads is placed on the devices once: an argument left elsewhere
+    # everything a chunk reads is placed on its device once: an argument left elsewhere
     # would be copied at every call, behind the computations already queued
-    robot_d, schedule_d = jax.device_put((robot, schedule), replicated)
+    fixed = [on(d, (robot, schedule)) for d in range(n_dev)]
 
-    blocks = []
+    blocks = []  # blocks[b][d]: the state of block b on device d
     perturbed = study.initial_pose_error.active
     if perturbed:
         _check_start_poses(robot, schedule, settings, params.initial_offset[:n_samples])
-    init = _compiled(
-        "init", devices, model=study.error_model, settings=settings, perturbed=perturbed
-    )
+    init = _program("init", model=study.error_model, settings=settings, perturbed=perturbed)
+    traced = [i for i in trace_samples if 0 <= i < n_samples]
     for b in range(n_blocks):
         sl = slice(b * block, (b + 1) * block)
-        p_b = put(jax.tree_util.tree_map(lambda x: x[sl], params))
-        real_b = put(jnp.asarray(ids[sl] < n_samples))
-        st_b, _ = init(robot_d, schedule_d, p_b)
-        blocks.append([p_b, st_b, put(init_metrics(block, m)), put(ids_dev[sl]), real_b])
+        p_b = split(jax.tree_util.tree_map(lambda x: x[sl], params))
+        parts = zip(
+            p_b,
+            split(init_metrics(block, m)),
+            split(ids_dev[sl]),
+            split(jnp.asarray(ids[sl] < n_samples)),
+            strict=True,
+        )
+        row = []
+        for d, (p_bd, acc_bd, ids_bd, real_bd) in enumerate(parts):
+            lo = b * block + d * per_device
+            # this device's sample index of each traced sample (-1: not on this device)
+            local = [i - lo if lo <= i < lo + per_device else -1 for i in traced] or [-1]
+            row.append(
+                {
+                    "params": p_bd,
+                    "state": init(*fixed[d], p_bd)[0],
+                    "acc": acc_bd,
+                    "ids": ids_bd,
+                    "real": real_bd,
+                    "trace": on(d, jnp.asarray(local, jnp.int64)),
+                }
+            )
+        blocks.append(row)
     setup_s = time.perf_counter() - t0
 
     n_total = settings.n_inner
@@ -410,26 +433,18 @@ def run_montecarlo(
     band_rows, trace_rows, records = [], [], []
     counts = np.zeros(4, np.int64)
     n_flagged = 0
+    stiff = np.asarray(params.stiffness)
     bar = _progress(len(chunks), progress)
     compile_s, chunk_bytes = 0.0, {}
     t_run = time.perf_counter()
-    traced = [i for i in trace_samples if 0 <= i < n_samples]
-    # each device's sample index of each traced sample (-1: not on that device)
-    trace_local = []
-    for b in range(n_blocks):
-        rows = np.full((n_dev, max(len(traced), 1)), -1, np.int64)
-        for j, i in enumerate(traced):
-            if 0 <= i - b * block < block:
-                rows[(i - b * block) // per_device, j] = (i - b * block) % per_device
-        trace_local.append(put(jnp.asarray(rows)))
 
     def dispatch(c):
-        """Start chunk c on every block (asynchronously); returns its pending outputs."""
+        """Queue chunk c of every block on its devices (asynchronously); returns the pending
+        outputs, pending[b][d]."""
         nonlocal compile_s, chunk_bytes
         l_start, n_steps = chunks[c]
-        chunk_fn = _compiled(
+        chunk_fn = _program(
             "chunk",
-            devices,
             band_stride=band_stride,
             settings=settings,
             model=study.error_model,
@@ -437,72 +452,74 @@ def run_montecarlo(
             n_steps=n_steps,
             capacity=min(CHUNK_RECORDS, n_steps * per_device),
         )
-        l_start_d = jax.device_put(np.int64(l_start), replicated)
+        l_start_d = [jax.device_put(np.int64(l_start), dev) for dev in devices]
         pending = []
-        for b, (p_b, st_b, acc_b, id_b, real_b) in enumerate(blocks):
-            tc = time.perf_counter()
-            args = (
-                robot_d,
-                schedule_d,
-                p_b,
-                st_b,
-                acc_b,
-                l_start_d,
-                id_b,
-                real_b,
-                trace_local[b],
-            )
-            out = chunk_fn(*args)
-            if c == 0 and b == 0:
-                jax.block_until_ready(out[0])
-                compile_s = time.perf_counter() - tc
-                # the memory one compiled chunk needs (all devices; the program is cached)
-                stats = chunk_fn.lower(*args).compile().memory_analysis()
-                chunk_bytes = {
-                    "arguments": int(stats.argument_size_in_bytes),
-                    "outputs": int(stats.output_size_in_bytes),
-                    "temporaries": int(stats.temp_size_in_bytes),
-                }
-            blocks[b][1], blocks[b][2] = out[0], out[1]
-            pending.append(out)
+        for b, row in enumerate(blocks):
+            outs = []
+            for d, blk in enumerate(row):
+                args = (
+                    *fixed[d],
+                    blk["params"],
+                    blk["state"],
+                    blk["acc"],
+                    l_start_d[d],
+                    blk["ids"],
+                    blk["real"],
+                    blk["trace"],
+                )
+                if c == 0 and b == 0:
+                    # the first block compiles each device's copy of the program (ahead of
+                    # the call, which then finds it in jit's cache; the devices served before
+                    # run their first block meanwhile) and measures the memory it needs
+                    tc = time.perf_counter()
+                    stats = chunk_fn.lower(*args).compile().memory_analysis()
+                    compile_s += time.perf_counter() - tc
+                    for k_, v in (
+                        ("arguments", stats.argument_size_in_bytes),
+                        ("outputs", stats.output_size_in_bytes),
+                        ("temporaries", stats.temp_size_in_bytes),
+                    ):
+                        chunk_bytes[k_] = chunk_bytes.get(k_, 0) + int(v)
+                out = chunk_fn(*args)
+                blk["state"], blk["acc"] = out[0], out[1]
+                outs.append(out)
+            pending.append(outs)
         return pending
 
-    # all blocks of chunk c + 1 are dispatched before the results of chunk c are read: the
+    def fetch(parts):
+        """The devices' parts of one block's output (device-major), on the host."""
+        return jax.tree_util.tree_map(lambda *x: np.concatenate([np.asarray(v) for v in x]), *parts)
+
+    # all blocks of chunk c + 1 are queued before the results of chunk c are read: the
     # devices keep working while the host folds them in (bands, traces, records)
     pending = dispatch(0) if chunks else []
     for c, (l_start, n_steps) in enumerate(chunks):
         upcoming = dispatch(c + 1) if c + 1 < len(chunks) else []
         sig_all, trace_all = [], {}
-        for b, (_, _, band, (trace, buf)) in enumerate(pending):
+        for b, outs in enumerate(pending):
             # only what is needed comes back to the host (each transfer has a fixed cost):
             # the traces of the blocks that hold a traced sample, the records until the
             # buffer is full; the band rows and flag counts always
             mine = [(j, i - b * block) for j, i in enumerate(traced) if 0 <= i - b * block < block]
-            block_counts = np.asarray(buf["counts"]).sum(axis=0)  # (n_dev, 5) -> (5,)
+            block_counts = sum(np.asarray(o[3][1]["counts"]) for o in outs)
             n_flagged += int(block_counts[0])
             counts += block_counts[1:]
-            want = {"band": band}
-            if mine:
-                want["trace"] = trace
-            if len(records) < record_capacity and block_counts[0] > 0:
-                want["rec"] = {k: v for k, v in buf.items() if k != "counts"}
-            got = jax.tree_util.tree_map(np.asarray, want)
             real = min(block, n_samples - b * block)
-            sig_all.append(got["band"][:, :real])  # (rows, block, 1 + m)
+            band = np.concatenate([np.asarray(o[2]) for o in outs], axis=1)
+            sig_all.append(band[:, :real])  # (rows, block, 1 + m)
             for j, i_local in mine:
-                trace_all[traced[j]] = got["trace"][i_local // per_device, :, j]
-            if "rec" in got:
+                trace = outs[i_local // per_device][3][0]  # (n_steps, traced, 1 + m)
+                trace_all[traced[j]] = np.asarray(trace)[:, j]
+            if len(records) < record_capacity and block_counts[0] > 0:
                 # device-major: the order of a run on one device with the same per-device block
-                rec = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), got["rec"])
+                rec = fetch([{k: v for k, v in o[3][1].items() if k != "counts"} for o in outs])
                 _take_records(
                     rec,
                     records,
                     record_capacity,
                     robot,
                     settings,
-                    study,
-                    blocks[b][0],
-                    b * block,
+                    stiff,
                     n_samples,
                     StepRecord,
                 )
@@ -544,10 +561,10 @@ def run_montecarlo(
     run_s = time.perf_counter() - t_run
 
     per = {}
-    accs = [finalize_metrics(a, settings.duration) for (_, _, a, _, _) in blocks]
+    accs = [finalize_metrics(blk["acc"], settings.duration) for row in blocks for blk in row]
     for k_ in accs[0]:
         per[k_] = np.concatenate([a[k_] for a in accs], axis=0)[:n_samples]
-    stiff = np.asarray(params.stiffness)[:n_samples]
+    stiff = stiff[:n_samples]
     cols: dict[str, Any] = {"sample_id": np.arange(n_samples)}
     for k_, v in per.items():
         if v.ndim == 1:
@@ -595,17 +612,16 @@ def run_montecarlo(
     )
 
 
-def _take_records(
-    buf, records, capacity, robot, settings, study, p_b, offset, n_samples, record_cls
-) -> int:
+def _take_records(buf, records, capacity, robot, settings, stiff, n_samples, record_cls) -> None:
+    """Append the valid rows of one block's record buffer to `records` as `record_cls`
+    (`certify.StepRecord`), up to `capacity` in all; stiff: every sample's real stiffness."""
     valid = np.asarray(buf["valid"])
     if not valid.any():
-        return 0
+        return
     sample = np.asarray(buf["sample"])
     step_ = np.asarray(buf["step"])
     flags = np.asarray(buf["flags"])
     rec = [np.asarray(x) for x in buf["rec"]]
-    stiff = np.asarray(p_b.stiffness)
     a, bpts = np.asarray(robot.exit_points), np.asarray(robot.platform_points)
     u = np.full(robot.n_cables, settings.time_constant)
     seen = set()
@@ -627,7 +643,7 @@ def _take_records(
                 mass=float(robot.mass),
                 centre_of_mass=np.asarray(robot.centre_of_mass),
                 gravity=float(robot.gravity),
-                stiffness=stiff[sid - offset],
+                stiffness=stiff[sid],
                 position_start=rec[0][j],
                 rotation_start=rec[1][j],
                 taut_start=rec[2][j],

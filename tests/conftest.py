@@ -20,3 +20,23 @@ def key():
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+def _memory_maps() -> int:
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:  # not Linux
+        return 0
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Drop JAX's compiled programs after a test module once the process holds many memory
+    mappings. Every XLA CPU executable holds mappings of its own; one process running the
+    whole suite came within 13 % of Linux's default limit of 65,530 per process
+    (vm.max_map_count), past which a compile aborts the process. Clearing only past half the
+    limit keeps the programs that later modules reuse in the common case."""
+    yield
+    if _memory_maps() > 30_000:
+        jax.clear_caches()
