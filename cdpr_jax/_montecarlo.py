@@ -297,9 +297,10 @@ def _program(kind: str, **static):
     """The jitted one-device program (initial states or one time chunk), cached per static
     settings so that every run reuses it.
 
-    Each device runs its own copy (jit compiles it once per device, on the device's first
-    call). One-device calls are dispatched asynchronously, so every device works through its
-    own queue of blocks while the host folds in the previous chunk; a multi-device program
+    Each device runs its own copy (jit compiles it once per device: the chunk program ahead
+    of the first block, see `run_montecarlo`; the init program on the first call).
+    One-device calls are dispatched asynchronously, so every device works through its own
+    queue of blocks while the host folds in the previous chunk; a multi-device program
     (`shard_map`) runs synchronously on the CPU client and makes each device wait for the
     slowest at every block (see docs/performance.md)."""
     fn = _init_block if kind == "init" else _run_chunk
