@@ -6,7 +6,8 @@ Two versions, both batched over a leading sample axis (S may be 1 for the per-sa
   closed-form actuator, and the FK by a fixed number of Newton iterations with the analytic
   stiffness matrix (the algorithm of the JAX kernel), and nothing else.
 - `full_step` with `run_full`: the step the JAX engine times, written in NumPy: the same core
-  plus the measurement errors, the secant predictor of the warm start, the convergence test,
+  plus the measurement errors, the secant predictor of the warm start, the convergence test
+  and the extra iterations of the samples that missed it,
   the condition estimate, the branch guard, the event estimate and slack time, the flags, the
   errors against the desired trajectory, the metric accumulators, and per chunk the quantile
   bands, the traces and the flagged-step buffer of the engine. Only the rare rescue path is
@@ -135,6 +136,7 @@ class FullSettings(NamedTuple):
     gain: float
     velocity_limit: float
     newton_iterations: int
+    newton_extra_iterations: int
     newton_tol: float
     branch_radius: float
     near_slack_tension: float
@@ -206,7 +208,15 @@ def full_step(robot_np, schedule, cfg: FullSettings, state: FullState, k, l, fre
     p, rot, rho, taut, tau, rnorm, conv, cond = _newton(
         robot_np, l0_real, k, p, rot, cfg.newton_iterations, cfg.newton_tol
     )
-    (miss,) = np.nonzero(~conv & np.all(np.isfinite(p0), axis=-1))
+    finite = np.all(np.isfinite(p0), axis=-1)
+    for _ in range(cfg.newton_extra_iterations):  # one more iteration for those that missed
+        (miss,) = np.nonzero(~conv & finite)
+        if not miss.size:
+            break
+        redo = _newton(robot_np, l0_real[miss], k[miss], p[miss], rot[miss], 1, cfg.newton_tol)
+        for full, part in zip((p, rot, rho, taut, tau, rnorm, conv, cond), redo, strict=True):
+            full[miss] = part
+    (miss,) = np.nonzero(~conv & finite)
     if miss.size:  # the rare rescue: more iterations for the samples that missed
         redo = _newton(
             robot_np, l0_real[miss], k[miss], p[miss], rot[miss], EXTRA_ITERATIONS, cfg.newton_tol

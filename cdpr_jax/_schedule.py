@@ -49,10 +49,17 @@ class ControllerSettings:
         tau_min, tau_max: N, bounds of the tension distribution.
         substeps: FK solves per inner period (>= 1); the intermediate solves detect and locate
             configuration changes inside the period (states are reported at period ends).
-        newton_iterations: fixed Newton iterations per FK solve from the warm start (2: from
-            the previous period's pose the first iteration leaves an error of order (dl0)^2, the
-            second reaches round-off; measured on the paper's case 2, no sample needs more); samples
-            that miss the tolerance are re-solved by the damped solver.
+        newton_iterations: Newton iterations every FK solve gets from the warm start (1: the
+            secant predictor starts within O(dt2^2) of the equilibrium and one iteration meets
+            `newton_tol`; measured on the paper's case 2, 256 samples x 10 s, no solve needed
+            more, and the run metrics moved by at most 1e-13 m, 1e-13 rad and 1e-10 N against
+            2 iterations).
+        newton_extra_iterations: further Newton iterations, one at a time, while some sample
+            of a batch misses `newton_tol` (>= 0; only the samples that missed take them, so a
+            sample's result does not depend on the others). Samples that still miss go to the
+            rescue (more iterations in small groups, then the damped solver). The event search
+            (`locate_events`) runs newton_iterations + newton_extra_iterations iterations per
+            FK solve.
         newton_tol: N, residual tolerance of the FK.
         branch_radius: m, the farthest the platform may move in one FK solve (one inner
             period or substep) and still count as the same kinematic branch. An
@@ -76,7 +83,8 @@ class ControllerSettings:
     tau_min: float = 0.0
     tau_max: float = math.inf
     substeps: int = 1
-    newton_iterations: int = 2
+    newton_iterations: int = 1
+    newton_extra_iterations: int = 3
     newton_tol: float = 1e-9
     locate_events: bool = True
     branch_radius: float = 0.05
@@ -110,6 +118,10 @@ class ControllerSettings:
             raise ValueError(f"look_ahead: must be >= 1 high-level period, got {self.look_ahead}")
         if int(self.substeps) < 1 or int(self.newton_iterations) < 1:
             raise ValueError("substeps and newton_iterations: must be >= 1")
+        if int(self.newton_extra_iterations) < 0:
+            raise ValueError(
+                f"newton_extra_iterations: must be >= 0, got {self.newton_extra_iterations}"
+            )
         if not (0 <= self.tau_min < self.tau_max):
             raise ValueError(
                 f"tau_min/tau_max: need 0 <= tau_min < tau_max, got {self.tau_min}, {self.tau_max}"

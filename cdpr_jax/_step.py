@@ -161,7 +161,9 @@ def _newton_backtracking(robot, l0, k, pose: Pose, n_iter: int, tol):
 def _solve_batch(
     robot, l0, k, pose: Pose, settings: ControllerSettings, jump: bool = False, guess=None
 ):
-    """FK for a batch: fixed Newton, then the damped solver for the samples that missed.
+    """FK for a batch: `newton_iterations` Newton iterations, up to `newton_extra_iterations`
+    more while some sample misses the tolerance, then the rescue of the samples that still
+    missed (more iterations in groups, then the damped solver).
 
     `pose`: the previous pose (the branch guard measures the motion from it); `guess`: the
     warm start (default `pose`). `jump`: the rest lengths jumped (a measurement moved the real
@@ -175,7 +177,9 @@ def _solve_batch(
         fixed = jax.vmap(
             lambda a, b, p: _newton_fixed(robot, a, b, p, settings.newton_iterations, tol)
         )
-    new_pose, terms, rnorm, conv, cond = fixed(l0, k, pose)
+    solved = fixed(l0, k, pose)
+    if not jump and settings.newton_extra_iterations > 0:
+        solved = _more_iterations(robot, l0, k, solved, previous, settings)
 
     def damped(a, b, p0):
         eq = solve_equilibrium(robot, a, p0, b, tol=tol, rtol=0.0, max_iter=60)
@@ -218,8 +222,33 @@ def _solve_batch(
         out, _ = jax.lax.while_loop(lambda c: jnp.any(c[1]), body, (args, ~args[3] & finite))
         return out
 
-    solved = jax.lax.cond(jnp.all(conv), lambda a: a, rescue, (new_pose, terms, rnorm, conv, cond))
+    solved = jax.lax.cond(jnp.all(solved[3]), lambda a: a, rescue, solved)
     return _stay_on_branch(solved, previous, settings.branch_radius)
+
+
+def _more_iterations(robot, l0, k, solved, previous: Pose, settings: ControllerSettings):
+    """Up to `settings.newton_extra_iterations` more Newton iterations, one at a time, while
+    some sample of the batch misses the tolerance (a batch-level `while_loop`: a period where
+    every sample converged pays one test). Each iteration runs on the whole batch, and only
+    the samples that missed take its result: a sample's result is the same whatever batch it
+    is in. A sample whose pose is already lost (not finite before the solve) never starts an
+    iteration."""
+    tol = settings.newton_tol
+    finite = jnp.all(jnp.isfinite(previous.position), axis=-1)
+    one = jax.vmap(lambda a, b, p: _newton_fixed(robot, a, b, p, 1, tol))
+
+    def missing(carry):
+        out, i = carry
+        return (i < settings.newton_extra_iterations) & jnp.any(~out[3] & finite)
+
+    def iterate(carry):
+        out, i = carry
+        redo = one(l0, k, out[0])
+        todo = ~out[3]
+        return jax.tree_util.tree_map(lambda x, y: _select(todo, x, y), redo, out), i + 1
+
+    solved, _ = jax.lax.while_loop(missing, iterate, (solved, jnp.asarray(0)))
+    return solved
 
 
 def _stay_on_branch(solved, pose_before: Pose, radius: float):
@@ -266,9 +295,8 @@ def _locate(robot, model, settings, params, state, order, u, error, s_a, s_b, po
     def fk_at(s):  # s (m,) per cable -> g (m,) cable i evaluated at s_i
         def one(si, i):
             l0_real = _rest_lengths(model, state, order, u, si, error)
-            pose, _, _, _, _ = _newton_fixed(
-                robot, l0_real, params.stiffness, pose_a, settings.newton_iterations + 2, 0.0
-            )
+            n_iter = settings.newton_iterations + settings.newton_extra_iterations
+            pose, _, _, _, _ = _newton_fixed(robot, l0_real, params.stiffness, pose_a, n_iter, 0.0)
             return _event_function(robot, pose, l0_real)[i]
 
         return jax.vmap(one)(s, jnp.arange(s.shape[0]))

@@ -96,6 +96,7 @@ def numpy_full_start(robot, traj, n_samples, settings, seed=0, schedule=None):
         default_gains(settings)[0],
         settings.velocity_limit,
         settings.newton_iterations,
+        settings.newton_extra_iterations,
         settings.newton_tol,
         settings.branch_radius,
         th.near_slack_tension,

@@ -361,6 +361,7 @@ def build(config: StudyConfig) -> Built:
         tau_max=c.tau_max,
         substeps=c.substeps,
         newton_iterations=c.newton_iterations,
+        newton_extra_iterations=c.newton_extra_iterations,
         newton_tol=c.newton_tol,
         locate_events=c.locate_events,
         branch_radius=c.branch_radius,

@@ -1,6 +1,7 @@
 """The two-loop controller on a trajectory: events, substeps, convergence, bad settings."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -108,6 +109,8 @@ def test_tracking_error_converges_with_the_control_periods():
         ({"duration": 0.0123}, "duration"),
         ({"look_ahead": 0}, "look_ahead"),
         ({"tau_min": 2.0, "tau_max": 1.0}, "tau_min"),
+        ({"newton_iterations": 0}, "newton_iterations"),
+        ({"newton_extra_iterations": -1}, "newton_extra_iterations"),
     ],
 )
 def test_bad_settings_name_the_field(kwargs, field):
@@ -147,3 +150,46 @@ def test_orientation_error_is_the_rotation_angle(angle):
     # the sine branch (small angles) is exact to round-off relative to the angle; the cosine
     # branch (large angles) to about 1e-15 / sin(angle) rad absolute
     assert got == pytest.approx(angle, rel=1e-9, abs=1e-13)
+
+
+def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
+    """A batch where one sample starts at its equilibrium's neighbourhood and one far from it:
+    with 1 Newton iteration and up to 3 extra, both end within the tolerance; the near sample's
+    result is bit-identical alone and in the batch (the extra iterations ran for the far one
+    only), and the far sample's equals that of 1 + j plain iterations for some j <= 3."""
+    from cdpr_jax._kinematics import Pose
+    from cdpr_jax._step import _more_iterations, _newton_fixed
+
+    settings = cj.ControllerSettings(newton_iterations=1, newton_extra_iterations=3)
+    start = cj.make_pose([0.0, 0.0, 2.0])
+    l0 = cj.inverse_kinematics(ROBOT, start) - 0.4e-3
+    k = ROBOT.stiffness
+    eq = cj.solve_equilibrium(ROBOT, l0, start)
+    near = cj.make_pose(np.asarray(eq.position) + 1e-7, eq.rotation)
+    far = cj.make_pose(np.asarray(eq.position) + np.array([2e-4, -1e-4, 3e-4]), eq.rotation)
+    assert not bool(_newton_fixed(ROBOT, l0, k, far, 1, settings.newton_tol)[3])
+
+    @jax.jit
+    def solve_batch(a, b, p):  # the fixed iteration, then the extra ones (before any rescue)
+        tol = settings.newton_tol
+        fixed = jax.vmap(lambda a1, b1, p1: _newton_fixed(ROBOT, a1, b1, p1, 1, tol))(a, b, p)
+        return _more_iterations(ROBOT, a, b, fixed, p, settings)
+
+    def batch(*poses):
+        p = Pose(jnp.stack([q.position for q in poses]), jnp.stack([q.rotation for q in poses]))
+        n = len(poses)
+        return solve_batch(jnp.tile(l0, (n, 1)), jnp.tile(k, (n, 1)), p)
+
+    pose2, _, rnorm2, conv2, _ = batch(near, far)
+    pose1, _, rnorm1, conv1, _ = batch(near)
+    assert bool(conv2.all()) and bool(conv1.all())
+    assert float(rnorm2.max()) <= settings.newton_tol
+    np.testing.assert_array_equal(pose2.position[0], pose1.position[0])
+    np.testing.assert_array_equal(pose2.rotation[0], pose1.rotation[0])
+    assert float(rnorm2[0]) == float(rnorm1[0])
+    ends = jax.jit(
+        lambda p: [_newton_fixed(ROBOT, l0, k, p, n, settings.newton_tol)[0] for n in (2, 3, 4)]
+    )(far)
+    gaps = [float(np.max(np.abs(e.position - pose2.position[1]))) for e in ends]
+    assert min(gaps) <= 1e-15, gaps
+    np.testing.assert_allclose(pose2.position[1], eq.position, atol=1e-11)
