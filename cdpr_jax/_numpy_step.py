@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ._montecarlo import QUANTILES
-from ._step import CC_CHANGE, EXTRA_ITERATIONS, ILL_CONDITIONED, NEAR_SLACK, NOT_CONVERGED
+from ._step import CC_CHANGE, ILL_CONDITIONED, NEAR_SLACK, NOT_CONVERGED, RESCUE_ITERATIONS
 
 
 def robot_arrays(robot):
@@ -219,7 +219,7 @@ def full_step(robot_np, schedule, cfg: FullSettings, state: FullState, k, l, fre
     (miss,) = np.nonzero(~conv & finite)
     if miss.size:  # the rare rescue: more iterations for the samples that missed
         redo = _newton(
-            robot_np, l0_real[miss], k[miss], p[miss], rot[miss], EXTRA_ITERATIONS, cfg.newton_tol
+            robot_np, l0_real[miss], k[miss], p[miss], rot[miss], RESCUE_ITERATIONS, cfg.newton_tol
         )
         for full, part in zip((p, rot, rho, taut, tau, rnorm, conv, cond), redo, strict=True):
             full[miss] = part

@@ -29,10 +29,11 @@ from ._uncertainty import real_rest_length as _real_rest_length
 __all__ = ["SampleParams", "SimState", "StepOutput", "FlagThresholds", "init_state", "step"]
 
 CC_CHANGE, NEAR_SLACK, NOT_CONVERGED, ILL_CONDITIONED = 1, 2, 4, 8
-# Samples re-solved together by the damped solver when the fixed Newton iterations miss.
+# The rescue of the samples that missed the tolerance after the Newton iterations of the
+# settings (newton_iterations + newton_extra_iterations): gathered in groups of RESCUE_GROUP,
+# they get RESCUE_ITERATIONS more Newton iterations, then the damped solver if some still miss.
 RESCUE_GROUP = 8
-# Newton iterations given to a missed sample before the damped solver is tried.
-EXTRA_ITERATIONS = 4
+RESCUE_ITERATIONS = 4
 # Backtracking Newton iterations for the equilibrium after a jump of the real rest lengths:
 # measured on the paper's case 2 (cm, fresh, encoder), 93 % of the jumps converge in 6
 # against 25 % for 2 plain iterations; the rest go to the rescue.
@@ -186,7 +187,7 @@ def _solve_batch(
         return _newton_fixed(robot, a, b, Pose(eq.position, eq.rotation), 1, tol)
 
     def more_newton(a, b, p1):
-        return _newton_fixed(robot, a, b, p1, EXTRA_ITERATIONS, tol)
+        return _newton_fixed(robot, a, b, p1, RESCUE_ITERATIONS, tol)
 
     n = l0.shape[0]
     group = min(RESCUE_GROUP, n)
