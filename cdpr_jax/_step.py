@@ -169,7 +169,8 @@ def _solve_batch(
     `pose`: the previous pose (the branch guard measures the motion from it); `guess`: the
     warm start (default `pose`). `jump`: the rest lengths jumped (a measurement moved the real
     cable): the warm start is far and configuration changes are frequent, so use
-    JUMP_ITERATIONS backtracking Newton iterations instead of the plain fixed ones."""
+    JUMP_ITERATIONS backtracking Newton iterations instead of the plain ones (and no extra
+    ones: the samples they leave go straight to the rescue)."""
     tol = settings.newton_tol
     previous, pose = pose, (pose if guess is None else guess)
     if jump:
