@@ -19,6 +19,7 @@ from ._actuator import actuator_rest_length, actuator_velocity, clip_order
 from ._inner_loop import model_inversion_order
 from ._kinematics import Pose, cable_vectors
 from ._linalg import cholesky_solve, spd_factor
+from ._newton_rows import newton_rows
 from ._robot import Robot
 from ._schedule import CommandSchedule, ControllerSettings
 from ._statics import apply_increment, residual, solve_equilibrium, static_terms
@@ -116,6 +117,10 @@ def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol):
     last iteration (at a pose within the last, round-off-sized, Newton step of the returned
     one), so the end pose costs a residual evaluation only: the stiffness matrix there is
     never formed (XLA drops it), which saves a third of the work with 2 iterations.
+
+    This is the readable per-sample kernel (under `vmap` for the rescue, the event search and
+    the tests); the batch's fixed and extra iterations run the same mathematics laid out on
+    rows of samples, `newton_rows`, which XLA vectorises.
     """
     factor, ok = None, None
     for _ in range(n_iter):
@@ -174,12 +179,12 @@ def _solve_batch(
     tol = settings.newton_tol
     previous, pose = pose, (pose if guess is None else guess)
     if jump:
-        fixed = jax.vmap(lambda a, b, p: _newton_backtracking(robot, a, b, p, JUMP_ITERATIONS, tol))
-    else:
-        fixed = jax.vmap(
-            lambda a, b, p: _newton_fixed(robot, a, b, p, settings.newton_iterations, tol)
+        backtracking = jax.vmap(
+            lambda a, b, p: _newton_backtracking(robot, a, b, p, JUMP_ITERATIONS, tol)
         )
-    solved = fixed(l0, k, pose)
+        solved = _without_matrix(backtracking(l0, k, pose))
+    else:
+        solved = newton_rows(robot, l0, k, pose, settings.newton_iterations, tol)
     if not jump and settings.newton_extra_iterations > 0:
         solved = _more_iterations(robot, l0, k, solved, previous, settings)
 
@@ -206,12 +211,12 @@ def _solve_batch(
             sub = (l0[take], k[take])
             p0 = jax.tree_util.tree_map(lambda x: x[take], pose)
             p1 = jax.tree_util.tree_map(lambda x: x[take], out[0])
-            redo = jax.vmap(more_newton)(*sub, p1)
+            redo = _without_matrix(jax.vmap(more_newton)(*sub, p1))
             redo = jax.lax.cond(
                 jnp.all(redo[3] | (idx == n)),
                 lambda r: r,
                 lambda r: jax.tree_util.tree_map(
-                    lambda x, y: _select(r[3], x, y), r, jax.vmap(damped)(*sub, p0)
+                    lambda x, y: _select(r[3], x, y), r, _without_matrix(jax.vmap(damped)(*sub, p0))
                 ),
                 redo,
             )
@@ -237,7 +242,9 @@ def _more_iterations(robot, l0, k, solved, previous: Pose, settings: ControllerS
     iteration."""
     tol = settings.newton_tol
     finite = jnp.all(jnp.isfinite(previous.position), axis=-1)
-    one = jax.vmap(lambda a, b, p: _newton_fixed(robot, a, b, p, 1, tol))
+
+    def one(a, b, p):
+        return newton_rows(robot, a, b, p, 1, tol)
 
     def missing(carry):
         out, i = carry
@@ -249,8 +256,15 @@ def _more_iterations(robot, l0, k, solved, previous: Pose, settings: ControllerS
         todo = ~out[3]
         return jax.tree_util.tree_map(lambda x, y: _select(todo, x, y), redo, out), i + 1
 
-    solved, _ = jax.lax.while_loop(missing, iterate, (solved, jnp.asarray(0)))
+    solved, _ = jax.lax.while_loop(missing, iterate, (_without_matrix(solved), jnp.asarray(0)))
     return solved
+
+
+def _without_matrix(solved):
+    """A vmapped solve's outputs shaped as `newton_rows`' (no stiffness matrix at the end
+    pose), so that the two can be merged sample by sample."""
+    pose, terms, rnorm, conv, cond = solved
+    return pose, terms._replace(hessian=None), rnorm, conv, cond
 
 
 def _stay_on_branch(solved, pose_before: Pose, radius: float):

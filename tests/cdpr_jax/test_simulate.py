@@ -158,6 +158,7 @@ def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
     result is bit-identical alone and in the batch (the extra iterations ran for the far one
     only), and the far sample's equals that of 1 + j plain iterations for some j <= 3."""
     from cdpr_jax._kinematics import Pose
+    from cdpr_jax._newton_rows import newton_rows
     from cdpr_jax._step import _more_iterations, _newton_fixed
 
     settings = cj.ControllerSettings(newton_iterations=1, newton_extra_iterations=3)
@@ -172,7 +173,7 @@ def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
     @jax.jit
     def solve_batch(a, b, p):  # the fixed iteration, then the extra ones (before any rescue)
         tol = settings.newton_tol
-        fixed = jax.vmap(lambda a1, b1, p1: _newton_fixed(ROBOT, a1, b1, p1, 1, tol))(a, b, p)
+        fixed = newton_rows(ROBOT, a, b, p, 1, tol)
         return _more_iterations(ROBOT, a, b, fixed, p, settings)
 
     def batch(*poses):
@@ -187,9 +188,12 @@ def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
     np.testing.assert_array_equal(pose2.position[0], pose1.position[0])
     np.testing.assert_array_equal(pose2.rotation[0], pose1.rotation[0])
     assert float(rnorm2[0]) == float(rnorm1[0])
+    one = Pose(far.position[None], far.rotation[None])
     ends = jax.jit(
-        lambda p: [_newton_fixed(ROBOT, l0, k, p, n, settings.newton_tol)[0] for n in (2, 3, 4)]
-    )(far)
-    gaps = [float(np.max(np.abs(e.position - pose2.position[1]))) for e in ends]
+        lambda p: [
+            newton_rows(ROBOT, l0[None], k[None], p, n, settings.newton_tol)[0] for n in (2, 3, 4)
+        ]
+    )(one)
+    gaps = [float(np.max(np.abs(e.position[0] - pose2.position[1]))) for e in ends]
     assert min(gaps) <= 1e-15, gaps
     np.testing.assert_allclose(pose2.position[1], eq.position, atol=1e-11)

@@ -1,0 +1,82 @@
+"""The engine's Newton iterations on rows of samples (`newton_rows`) against the readable
+per-sample kernel (`_newton_fixed` under `vmap`): taut and slack cables, a stiffness matrix
+that is not positive definite, a lost (NaN) sample."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import cdpr_jax as cj
+from cdpr_jax._kinematics import Pose, rotation_from_vector
+from cdpr_jax._newton_rows import newton_rows
+from cdpr_jax._step import _newton_fixed
+from tests.helpers import ROBOTS
+
+ROBOT = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
+TOL = 1e-9
+
+
+@pytest.fixture(scope="module")
+def batch():
+    """Warm starts 1e-6 m / 1e-6 rad off the equilibria of rest lengths that leave every
+    cable taut (two sets), one cable slack and two slack; then a start where every cable is
+    slack (no cable holds the platform: the stiffness matrix is not positive definite) and a
+    lost sample (NaN pose)."""
+    rng = np.random.default_rng(3)
+    start = cj.make_pose([0.1, -0.2, 2.0])
+    base = np.asarray(cj.inverse_kinematics(ROBOT, start)) - 0.4e-3
+    one_slack = np.eye(8)[1] * 2e-3  # lengthening cable 2 leaves one cable slack
+    sets = [base, base * 0 + base - 0.2e-3 * rng.uniform(-1, 1, 8), base + one_slack]
+    sets.append(base + one_slack + np.eye(8)[6] * 2e-3)  # two slack
+    pos, rot = [], []
+    for l0 in sets:
+        eq = cj.solve_equilibrium(ROBOT, jnp.asarray(l0), start)
+        assert bool(eq.converged) and bool(eq.stable)
+        pos.append(np.asarray(eq.position) + rng.normal(0, 1e-6, 3))
+        rot.append(
+            np.asarray(rotation_from_vector(jnp.asarray(rng.normal(0, 1e-6, 3))) @ eq.rotation)
+        )
+    sets += [base + 0.05, base]
+    pos += [np.asarray(start.position), np.full(3, np.nan)]
+    rot += [np.asarray(start.rotation)] * 2
+    k = np.asarray(ROBOT.stiffness) * rng.uniform(0.95, 1.05, (6, 8))
+    l0 = jnp.asarray(np.stack(sets))
+    return l0, jnp.asarray(k), Pose(jnp.asarray(np.stack(pos)), jnp.asarray(np.stack(rot)))
+
+
+@pytest.mark.parametrize("n_iter", [1, 2])
+def test_rows_equal_the_per_sample_kernel(batch, n_iter):
+    l0, k, pose = batch
+    rows = jax.jit(lambda a, b, p: newton_rows(ROBOT, a, b, p, n_iter, TOL))(l0, k, pose)
+    ref = jax.jit(jax.vmap(lambda a, b, p: _newton_fixed(ROBOT, a, b, p, n_iter, TOL)))(l0, k, pose)
+    (p1, t1, r1, c1, k1), (p2, t2, r2, c2, k2) = rows, ref
+    assert t1.hessian is None
+    np.testing.assert_array_equal(c1, c2)
+    np.testing.assert_array_equal(t1.taut, t2.taut)
+    np.testing.assert_allclose(p1.position, p2.position, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(p1.rotation, p2.rotation, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(t1.lengths, t2.lengths, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(t1.tensions, t2.tensions, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(t1.residual, t2.residual, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(r1, r2, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(k1, k2, rtol=1e-9)
+    # the cases the batch was built for
+    assert np.asarray(t1.taut).sum(axis=1).tolist()[:4] == [8, 8, 7, 6]
+    if n_iter == 2:
+        assert bool(c1[:4].all())  # from 1e-6 off, two iterations reach the tolerance
+    assert not bool(c1[4]) and np.isinf(float(k1[4]))  # not positive definite: no step
+    np.testing.assert_array_equal(p1.position[4], pose.position[4])
+    assert not bool(c1[5]) and np.isnan(np.asarray(p1.position[5])).all()
+    # the lost sample does not disturb the others: bit for bit the same results without it
+    alone = jax.jit(lambda a, b, p: newton_rows(ROBOT, a, b, p, n_iter, TOL))(
+        l0[:5], k[:5], Pose(pose.position[:5], pose.rotation[:5])
+    )
+    np.testing.assert_array_equal(alone[0].position, p1.position[:5])
+    np.testing.assert_array_equal(alone[1].tensions, t1.tensions[:5])
+
+
+def test_rows_need_an_iteration(batch):
+    l0, k, pose = batch
+    with pytest.raises(ValueError, match="n_iter"):
+        newton_rows(ROBOT, l0, k, pose, 0, TOL)
