@@ -205,24 +205,26 @@ def full_step(robot_np, schedule, cfg: FullSettings, state: FullState, k, l, fre
     # warm start: the secant predictor
     p = p0 + state.increment[:, :3]
     rot = _expm(state.increment[:, 3:]) @ r0
-    p, rot, rho, taut, tau, rnorm, conv, cond = _newton(
-        robot_np, l0_real, k, p, rot, cfg.newton_iterations, cfg.newton_tol
-    )
+    solved = _newton(robot_np, l0_real, k, p, rot, cfg.newton_iterations, cfg.newton_tol)
+    p, rot, rho, taut, tau, rnorm, conv, cond = solved
     finite = np.all(np.isfinite(p0), axis=-1)
-    for _ in range(cfg.newton_extra_iterations):  # one more iteration for those that missed
+
+    def iterate_missed(n_iter):
+        """n_iter more iterations for the samples that missed (results written in place);
+        False if none missed."""
         (miss,) = np.nonzero(~conv & finite)
-        if not miss.size:
+        if miss.size:
+            redo = _newton(
+                robot_np, l0_real[miss], k[miss], p[miss], rot[miss], n_iter, cfg.newton_tol
+            )
+            for full, part in zip(solved, redo, strict=True):
+                full[miss] = part
+        return bool(miss.size)
+
+    for _ in range(cfg.newton_extra_iterations):  # one more iteration for those that missed
+        if not iterate_missed(1):
             break
-        redo = _newton(robot_np, l0_real[miss], k[miss], p[miss], rot[miss], 1, cfg.newton_tol)
-        for full, part in zip((p, rot, rho, taut, tau, rnorm, conv, cond), redo, strict=True):
-            full[miss] = part
-    (miss,) = np.nonzero(~conv & finite)
-    if miss.size:  # the rare rescue: more iterations for the samples that missed
-        redo = _newton(
-            robot_np, l0_real[miss], k[miss], p[miss], rot[miss], RESCUE_ITERATIONS, cfg.newton_tol
-        )
-        for full, part in zip((p, rot, rho, taut, tau, rnorm, conv, cond), redo, strict=True):
-            full[miss] = part
+    iterate_missed(RESCUE_ITERATIONS)  # the rare rescue: more iterations for those that missed
     far = ~(np.linalg.norm(p - p0, axis=-1) <= cfg.branch_radius)  # another branch: lost
     p[far], rot[far], tau[far] = np.nan, np.nan, np.nan
     conv = conv & ~far

@@ -185,8 +185,8 @@ def _solve_batch(
         solved = _without_matrix(backtracking(l0, k, pose))
     else:
         solved = newton_rows(robot, l0, k, pose, settings.newton_iterations, tol)
-    if not jump and settings.newton_extra_iterations > 0:
-        solved = _more_iterations(robot, l0, k, solved, previous, settings)
+        if settings.newton_extra_iterations > 0:
+            solved = _more_iterations(robot, l0, k, solved, previous, settings)
 
     def damped(a, b, p0):
         eq = solve_equilibrium(robot, a, p0, b, tol=tol, rtol=0.0, max_iter=60)
@@ -234,17 +234,14 @@ def _solve_batch(
 
 
 def _more_iterations(robot, l0, k, solved, previous: Pose, settings: ControllerSettings):
-    """Up to `settings.newton_extra_iterations` more Newton iterations, one at a time, while
-    some sample of the batch misses the tolerance (a batch-level `while_loop`: a period where
-    every sample converged pays one test). Each iteration runs on the whole batch, and only
-    the samples that missed take its result: a sample's result is the same whatever batch it
-    is in. A sample whose pose is already lost (not finite before the solve) never starts an
-    iteration."""
+    """Up to `settings.newton_extra_iterations` more Newton iterations (`newton_rows`, whose
+    output `solved` is), one at a time, while some sample of the batch misses the tolerance (a
+    batch-level `while_loop`: a period where every sample converged pays one test). Each
+    iteration runs on the whole batch, and only the samples that missed take its result: a
+    sample's result is the same whatever batch it is in. A sample whose pose is already lost
+    (not finite before the solve) never starts an iteration."""
     tol = settings.newton_tol
     finite = jnp.all(jnp.isfinite(previous.position), axis=-1)
-
-    def one(a, b, p):
-        return newton_rows(robot, a, b, p, 1, tol)
 
     def missing(carry):
         out, i = carry
@@ -252,11 +249,11 @@ def _more_iterations(robot, l0, k, solved, previous: Pose, settings: ControllerS
 
     def iterate(carry):
         out, i = carry
-        redo = one(l0, k, out[0])
+        redo = newton_rows(robot, l0, k, out[0], 1, tol)
         todo = ~out[3]
         return jax.tree_util.tree_map(lambda x, y: _select(todo, x, y), redo, out), i + 1
 
-    solved, _ = jax.lax.while_loop(missing, iterate, (_without_matrix(solved), jnp.asarray(0)))
+    solved, _ = jax.lax.while_loop(missing, iterate, (solved, jnp.asarray(0)))
     return solved
 
 
