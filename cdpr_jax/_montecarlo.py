@@ -51,6 +51,15 @@ QUANTILES = (0.05, 0.50, 0.95, 0.99)
 CHUNK_RECORDS = 256
 
 
+def band_quantiles(signals):
+    """QUANTILES of band rows (rows, samples, signals) over the samples: (4, rows, signals).
+    The same values as `np.quantile(signals, QUANTILES, axis=1)`, about twice as fast: the
+    quantiles are taken of contiguous sorted rows (this host work runs beside the devices and
+    competes with them for the CPU)."""
+    ordered = np.sort(np.ascontiguousarray(np.swapaxes(signals, 1, 2)), axis=-1)
+    return np.quantile(ordered, QUANTILES, axis=-1)
+
+
 @dataclasses.dataclass(frozen=True)
 class Study:
     """Everything one Monte-Carlo study needs (see `run_montecarlo`).
@@ -77,7 +86,8 @@ class Study:
 class MonteCarloResult:
     """Results of `run_montecarlo` (pandas DataFrames, SI units).
 
-    timings: setup_s, compile_s (of the chunk program, one compile per device, summed), run_s,
+    timings: setup_s, compile_s (of the chunk program, one compile per device, summed; 0 when
+    an earlier run in the process compiled the same program), run_s,
     sample_steps_per_s (run_s less compile_s), devices, block_size (samples per device),
     chunk_memory_bytes (arguments, outputs and temporaries of one compiled chunk, summed over
     the devices: what the engine holds besides the host results).
@@ -134,7 +144,11 @@ def _sample_params(keys, nominal, kp, kv, *, model, pose_model):
 
 
 def _init_block(robot, schedule, params, *, model, settings, perturbed):
-    return jax.vmap(lambda p: init_state(robot, schedule, p, model, settings, perturbed))(params)
+    """The start states of one device's part of a block and their (zero) metric
+    accumulators, made where they will be used (no transfer)."""
+    init = jax.vmap(lambda p: init_state(robot, schedule, p, model, settings, perturbed))
+    state, _ = init(params)
+    return state, init_metrics(params.stiffness.shape[0], robot.n_cables)
 
 
 def _replay_fields(start, l0_start, order, position, rotation, taut):
@@ -307,6 +321,32 @@ def _program(kind: str, **static):
     return jax.jit(functools.partial(fn, **static))
 
 
+_MEMORY: dict = {}
+
+
+def _chunk_memory(chunk_fn, args, device):
+    """(compile seconds, sizes in bytes) of `chunk_fn`'s program for `args` on `device`:
+    compiled here the first time (0 s afterwards: a later run finds the program in jit's
+    cache, and its memory figures here, without tracing the step again). After
+    `jax.clear_caches()` the program is compiled again at its first call, and that time
+    counts in run_s, not in compile_s."""
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    key = (chunk_fn, device, tree, tuple((x.shape, x.dtype) for x in leaves))
+    if key not in _MEMORY:
+        t0 = time.perf_counter()
+        stats = chunk_fn.lower(*args).compile().memory_analysis()
+        sizes = {
+            "arguments": int(stats.argument_size_in_bytes),
+            "outputs": int(stats.output_size_in_bytes),
+            "temporaries": int(stats.temp_size_in_bytes),
+        }
+        if len(_MEMORY) >= 256:  # as many programs as `_program` keeps, and then some
+            _MEMORY.clear()
+        _MEMORY[key] = (time.perf_counter() - t0, sizes)
+        return _MEMORY[key]
+    return 0.0, _MEMORY[key][1]
+
+
 def run_montecarlo(
     study: Study,
     n_samples: int,
@@ -370,7 +410,7 @@ def run_montecarlo(
     keys = sample_keys(key, padded)
     params = _params_for(study, keys, settings)
     ids = np.arange(padded)
-    ids_dev = jnp.asarray(np.minimum(ids, n_samples - 1))
+    ids_host = np.minimum(ids, n_samples - 1)
     devices = tuple(devices)
     # a block's sample axis is sharded over the devices: device d holds its samples
     # d * per_device .. (d + 1) * per_device - 1, and runs its own program on them
@@ -378,14 +418,27 @@ def run_montecarlo(
         jax.sharding.Mesh(np.array(devices), ("samples",)), jax.sharding.PartitionSpec("samples")
     )
 
+    # the per-sample inputs are sliced into blocks on the host (a slice of a device array is
+    # one dispatched operation per leaf and block), PRNG keys as their raw data
+    key_impl = jax.random.key_impl(params.error_key)
+    params_host = params._replace(error_key=jax.random.key_data(params.error_key))
+    params_host = jax.tree_util.tree_map(np.asarray, params_host)
+
     def split(tree):
         """Each device's part of a block (in device order): the slice of the sample axis that
-        shard gives the device, as a one-device array there."""
+        shard gives the device, as a one-device array there. `tree`: NumPy arrays."""
         return [
             jax.tree_util.tree_map(
                 lambda x: jax.device_put(x[shard.devices_indices_map(x.shape)[dev]], dev), tree
             )
             for dev in devices
+        ]
+
+    def split_params(sl):
+        parts = split(jax.tree_util.tree_map(lambda x: x[sl], params_host))
+        return [
+            p._replace(error_key=jax.random.wrap_key_data(p.error_key, impl=key_impl))
+            for p in parts
         ]
 
     def on(d, tree):
@@ -403,27 +456,26 @@ def run_montecarlo(
     traced = [i for i in trace_samples if 0 <= i < n_samples]
     for b in range(n_blocks):
         sl = slice(b * block, (b + 1) * block)
-        p_b = split(jax.tree_util.tree_map(lambda x: x[sl], params))
         parts = zip(
-            p_b,
-            split(init_metrics(block, m)),
-            split(ids_dev[sl]),
-            split(jnp.asarray(ids[sl] < n_samples)),
+            split_params(sl),
+            split(ids_host[sl]),
+            split(ids[sl] < n_samples),
             strict=True,
         )
         row = []
-        for d, (p_bd, acc_bd, ids_bd, real_bd) in enumerate(parts):
+        for d, (p_bd, ids_bd, real_bd) in enumerate(parts):
             lo = b * block + d * per_device
             # this device's sample index of each traced sample (-1: not on this device)
             local = [i - lo if lo <= i < lo + per_device else -1 for i in traced] or [-1]
+            state_bd, acc_bd = init(*fixed[d], p_bd)
             row.append(
                 {
                     "params": p_bd,
-                    "state": init(*fixed[d], p_bd)[0],
+                    "state": state_bd,
                     "acc": acc_bd,
                     "ids": ids_bd,
                     "real": real_bd,
-                    "trace": on(d, jnp.asarray(local, jnp.int64)),
+                    "trace": on(d, np.asarray(local, np.int64)),
                 }
             )
         blocks.append(row)
@@ -434,7 +486,7 @@ def run_montecarlo(
     band_rows, trace_rows, records = [], [], []
     counts = np.zeros(4, np.int64)
     n_flagged = 0
-    stiff = np.asarray(params.stiffness)
+    stiff = params_host.stiffness
     bar = _progress(len(chunks), progress)
     compile_s, chunk_bytes = 0.0, {}
     t_run = time.perf_counter()
@@ -472,15 +524,10 @@ def run_montecarlo(
                     # the first block compiles each device's copy of the program (ahead of
                     # the call, which then finds it in jit's cache; the devices served before
                     # run their first block meanwhile) and measures the memory it needs
-                    tc = time.perf_counter()
-                    stats = chunk_fn.lower(*args).compile().memory_analysis()
-                    compile_s += time.perf_counter() - tc
-                    for k_, v in (
-                        ("arguments", stats.argument_size_in_bytes),
-                        ("outputs", stats.output_size_in_bytes),
-                        ("temporaries", stats.temp_size_in_bytes),
-                    ):
-                        chunk_bytes[k_] = chunk_bytes.get(k_, 0) + int(v)
+                    seconds, sizes = _chunk_memory(chunk_fn, args, devices[d])
+                    compile_s += seconds
+                    for k_, v in sizes.items():
+                        chunk_bytes[k_] = chunk_bytes.get(k_, 0) + v
                 out = chunk_fn(*args)
                 blk["state"], blk["acc"] = out[0], out[1]
                 outs.append(out)
@@ -528,7 +575,7 @@ def run_montecarlo(
         t_steps = (l_start + np.arange(n_steps) + 1) * settings.dt2
         t_band = t_steps[band_stride - 1 :: band_stride]
         if len(t_band):
-            q = np.quantile(sig_all, QUANTILES, axis=1)  # (4, rows, 1 + m)
+            q = band_quantiles(sig_all)  # (4, rows, 1 + m)
             mean = sig_all.mean(axis=1)
             names = ["position_error_m"] + [f"tension_{i + 1}_N" for i in range(m)]
             for j, name in enumerate(names):

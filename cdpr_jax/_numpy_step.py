@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._montecarlo import QUANTILES
+from ._montecarlo import band_quantiles
 from ._step import CC_CHANGE, ILL_CONDITIONED, NEAR_SLACK, NOT_CONVERGED, RESCUE_ITERATIONS
 
 
@@ -377,6 +377,6 @@ def run_full(
                     }
                 )
         if len(signals):
-            bands.append((np.quantile(signals, QUANTILES, axis=1), signals.mean(axis=1)))
+            bands.append((band_quantiles(signals), signals.mean(axis=1)))
         traces.append(trace)
     return state, acc, bands, traces, records, n_flagged

@@ -225,3 +225,36 @@ def test_clopper_pearson_reference_values():
     assert lo == 0.0 and abs(hi - 0.3084971) < 1e-6  # 1 - 0.025**(1/10)
     lo, hi = cj.clopper_pearson(5, 10)
     assert abs(lo - 0.1870860) < 1e-6 and abs(hi - 0.8129140) < 1e-6
+
+
+def test_band_quantiles_equal_numpy_quantile():
+    """The bands' sorted-row quantiles are np.quantile's values, bit for bit, lost (NaN)
+    samples included."""
+    from cdpr_jax._montecarlo import QUANTILES, band_quantiles
+
+    x = np.random.default_rng(0).normal(size=(5, 301, 9))
+    x[2, 17, 4] = np.nan
+    x[3, :, 1] = 7.0  # ties
+    expected = np.quantile(x, QUANTILES, axis=1)
+    got = band_quantiles(x)
+    assert got.shape == expected.shape == (4, 5, 9)
+    np.testing.assert_array_equal(got, expected)
+    assert np.isnan(got[:, 2, 4]).all() and np.isfinite(np.delete(got, 4, axis=2)).all()
+
+
+def test_a_repeated_run_reuses_the_compiled_program(base):
+    """A second run with the same settings compiles nothing (compile_s 0: its memory figures
+    come from the first compile) and gives the same numbers."""
+    again = cj.run_montecarlo(
+        STUDY,
+        40,
+        jax.random.key(3),
+        chunk_steps=50,
+        block_size=16,
+        trace_samples=(0, 5),
+        progress=False,
+    )
+    assert again.timings["compile_s"] == 0.0
+    assert again.timings["chunk_memory_bytes"] == base.timings["chunk_memory_bytes"]
+    assert base.timings["chunk_memory_bytes"]["temporaries"] > 0
+    np.testing.assert_array_equal(again.per_sample.to_numpy(float), base.per_sample.to_numpy(float))
