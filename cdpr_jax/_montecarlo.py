@@ -32,7 +32,7 @@ from ._robot import Robot
 from ._schedule import ControllerSettings, WorkspaceError, command_schedule
 from ._simulate import default_gains
 from ._statics import apply_increment
-from ._step import FlagThresholds, SampleParams, init_state, step
+from ._step import FlagThresholds, SampleParams, init_batch, step
 from ._tension import optimal_tensions
 from ._uncertainty import (
     InitialPoseErrorModel,
@@ -49,6 +49,9 @@ QUANTILES = (0.05, 0.50, 0.95, 0.99)
 # block-chunk are counted but not recorded (a fixed size keeps record_capacity out of the
 # compiled program).
 CHUNK_RECORDS = 256
+# Samples per device in one compiled block unless told (docs/performance.md: 256 against 128,
+# 384 and 512 at 8192 samples on 2 host devices).
+DEFAULT_BLOCK = 256
 
 
 def band_quantiles(signals):
@@ -146,8 +149,7 @@ def _sample_params(keys, nominal, kp, kv, *, model, pose_model):
 def _init_block(robot, schedule, params, *, model, settings, perturbed):
     """The start states of one device's part of a block and their (zero) metric
     accumulators, made where they will be used (no transfer)."""
-    init = jax.vmap(lambda p: init_state(robot, schedule, p, model, settings, perturbed))
-    state, _ = init(params)
+    state, _ = init_batch(robot, schedule, params, model, settings, perturbed)
     return state, init_metrics(params.stiffness.shape[0], robot.n_cables)
 
 
@@ -365,11 +367,12 @@ def run_montecarlo(
     Args:
         study: the `Study`. n_samples: number of samples. key: a `jax.random.key`.
         chunk_steps: inner periods per compiled time chunk (memory ~ samples x chunk).
-        block_size: samples per device in one compiled block (default 128: the cache-sized
-            batch that runs fastest on CPU; fewer when there are fewer samples). Results are
-            bit-identical for any chunk size and any device count at equal block_size (each
-            device then runs the same program on the same samples); another block_size
-            changes XLA's vectorisation and so the rounding (differences ~1e-11 relative).
+        block_size: samples per device in one compiled block (default 256: measured the
+            fastest on CPU, see docs/performance.md; fewer when there are fewer samples).
+            Results are bit-identical for any chunk size and any device count at equal
+            block_size (each device then runs the same program on the same samples); another
+            block_size changes XLA's vectorisation and so the rounding (differences ~1e-11
+            relative).
         trace_samples: sample ids whose full-resolution traces are kept.
         record_capacity: the most flagged-step records kept (counts are always complete).
         band_stride: quantile bands every `band_stride` inner periods.
@@ -398,7 +401,7 @@ def run_montecarlo(
     m = robot.n_cables
     devices = jax.local_devices() if devices is None else list(devices)
     n_dev = len(devices)
-    per_device = block_size or 128
+    per_device = block_size or DEFAULT_BLOCK
     if per_device < 1:
         raise ValueError(f"block_size: must be >= 1 sample per device, got {block_size}")
     per_device = min(per_device, math.ceil(n_samples / n_dev))

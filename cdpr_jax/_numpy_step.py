@@ -124,6 +124,7 @@ class FullState(NamedTuple):
     taut: np.ndarray  # (S, m) bool
     increment: np.ndarray  # (S, 6) last solve's motion: the predictor
     error: np.ndarray  # (S, m) m error of the last measurement
+    lengths: np.ndarray  # (S, m) m cable lengths at the pose (the event function's rho)
 
 
 class FullSettings(NamedTuple):
@@ -187,7 +188,6 @@ def full_step(robot_np, schedule, cfg: FullSettings, state: FullState, k, l, fre
     (K, m), desired_position (L + 1, 3), desired_rotation (L + 1, 3, 3), optimal_tension
     (L + 1, m); `fresh_error` (S, m) m: the measurement error drawn at this period (used only
     when a measurement is taken, l % ratio == 0)."""
-    a_pts, b_pts, _ = robot_np
     dt2, u = cfg.dt2, cfg.time_constant
     new_cmd = l % cfg.ratio == 0
     error = fresh_error if new_cmd else state.error
@@ -200,8 +200,7 @@ def full_step(robot_np, schedule, cfg: FullSettings, state: FullState, k, l, fre
     l0_real = state.l0 + u * (state.velocity * g + order * (x - g))
     v_end = state.velocity * np.exp(-x) + order * g
     p0, r0 = state.position, state.rotation
-    lever0 = np.einsum("sij,mj->smi", r0, b_pts)
-    g_prev = np.linalg.norm(a_pts[None] - p0[:, None, :] - lever0, axis=-1) - state.l0
+    g_prev = state.lengths - state.l0  # rho carried from the end of the last period
     # warm start: the secant predictor
     p = p0 + state.increment[:, :3]
     rot = _expm(state.increment[:, 3:]) @ r0
@@ -246,9 +245,9 @@ def full_step(robot_np, schedule, cfg: FullSettings, state: FullState, k, l, fre
     pd, rd = schedule.desired_position[l + 1], schedule.desired_rotation[l + 1]
     tau_opt = schedule.optimal_tension[l + 1]
     pos_err = np.linalg.norm(p - pd, axis=-1)
-    c = np.clip((np.sum(rd * rot, axis=(1, 2)) - 1.0) / 2.0, -1.0, 1.0)
-    sn = np.linalg.norm(rot - rd, axis=(1, 2)) / (2.0 * np.sqrt(2.0))
-    ori_err = np.where(c > 0.5, 2.0 * np.arcsin(np.clip(sn, 0.0, 1.0)), np.arccos(c))
+    sin_half = np.linalg.norm(rot - rd, axis=(1, 2)) / (2.0 * np.sqrt(2.0))
+    cos_half = np.sqrt(np.maximum((1.0 + np.sum(rd * rot, axis=(1, 2))) / 4.0, 0.0))
+    ori_err = 2.0 * np.arctan2(sin_half, cos_half)
     dev = np.abs(tau - tau_opt)
     pct = np.where(tau_opt > 0, 100.0 * dev / np.where(tau_opt > 0, tau_opt, 1.0), np.nan)
     near = np.any(
@@ -260,7 +259,8 @@ def full_step(robot_np, schedule, cfg: FullSettings, state: FullState, k, l, fre
         | np.where(conv, 0, NOT_CONVERGED)
         | np.where(cond > cfg.condition, ILL_CONDITIONED, 0)
     )
-    new_state = FullState(p, rot, l0_real, v_end, l0m, taut, increment, error)
+    lengths = np.where(np.all(np.isfinite(p), axis=-1)[:, None], rho, np.nan)  # NaN when lost
+    new_state = FullState(p, rot, l0_real, v_end, l0m, taut, increment, error, lengths)
     out = {
         "position": p,
         "rotation": rot,

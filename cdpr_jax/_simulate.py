@@ -15,7 +15,7 @@ from ._metrics import finalize_metrics, init_metrics, update_metrics
 from ._robot import Robot
 from ._schedule import CommandSchedule, ControllerSettings, WorkspaceError, command_schedule
 from ._statics import apply_increment
-from ._step import FlagThresholds, SampleParams, init_state, step
+from ._step import FlagThresholds, SampleParams, init_batch, step
 from ._tension import optimal_tensions
 from ._uncertainty import MeasurementErrorModel
 
@@ -62,9 +62,7 @@ class SimResult:
 
 @functools.partial(jax.jit, static_argnames=("settings", "model", "thresholds", "perturbed"))
 def _run(robot, schedule, params, settings, model, thresholds, perturbed):
-    state0, admissible = jax.vmap(
-        lambda p: init_state(robot, schedule, p, model, settings, perturbed)
-    )(params)
+    state0, admissible = init_batch(robot, schedule, params, model, settings, perturbed)
     n = params.stiffness.shape[0]
 
     def body(carry, l):

@@ -27,7 +27,15 @@ from ._tension import optimal_tensions, rest_length_command
 from ._uncertainty import MeasurementErrorModel, measured_rest_length, measurement_error
 from ._uncertainty import real_rest_length as _real_rest_length
 
-__all__ = ["SampleParams", "SimState", "StepOutput", "FlagThresholds", "init_state", "step"]
+__all__ = [
+    "SampleParams",
+    "SimState",
+    "StepOutput",
+    "FlagThresholds",
+    "init_state",
+    "init_batch",
+    "step",
+]
 
 CC_CHANGE, NEAR_SLACK, NOT_CONVERGED, ILL_CONDITIONED = 1, 2, 4, 8
 # The rescue of the samples that missed the tolerance after the Newton iterations of the
@@ -83,6 +91,9 @@ class SimState(NamedTuple):
     taut: jnp.ndarray  # (m,) bool cable configuration
     increment: jnp.ndarray  # (6,) (dp m, dtheta rad) of the last FK solve: the predictor
     error: jnp.ndarray  # (m,) m measurement error of the last measurement (held until the next)
+    # (m,) m cable lengths rho at the pose: the event function's rho at the start of the next
+    # period, carried so that a period does not start with an inverse kinematics
+    lengths: jnp.ndarray
 
 
 class StepOutput(NamedTuple):
@@ -337,6 +348,31 @@ def _locate(robot, model, settings, params, state, order, u, error, s_a, s_b, po
     return jnp.where(jnp.abs(fa) < jnp.abs(fb), a, b)
 
 
+def _start_conditions(robot, schedule, params: SampleParams, model, settings, perturbed):
+    """One sample's start pose (desired, or moved by its offset), actuator rest lengths, first
+    measurement error, real rest lengths, and whether the start is admissible."""
+    pose0 = Pose(schedule.desired_position[0], schedule.desired_rotation[0])
+    l0_state = schedule.initial_l0
+    admissible = jnp.asarray(True)
+    if perturbed:
+        pose0 = apply_increment(pose0, params.initial_offset)
+        sol = optimal_tensions(robot, pose0, settings.tau_min, settings.tau_max)
+        l0_state = rest_length_command(robot, pose0, sol.tensions, schedule.stiffness_assumed)
+        admissible = sol.feasible
+    m = l0_state.shape[0]
+    e0 = measurement_error(model, params.error_key, 0, m)
+    return pose0, l0_state, e0, _real_rest_length(model, l0_state, e0), admissible
+
+
+def _start_state(position, rotation, taut, lengths, l0_state, e0):
+    """The state at t = 0: actuators at rest on l0_state, the platform at the equilibrium."""
+    zeros = jnp.zeros_like(l0_state)
+    increment = jnp.zeros(position.shape[:-1] + (6,))
+    return SimState(
+        position, rotation, l0_state, zeros, l0_state, zeros, taut, increment, e0, lengths
+    )
+
+
 def init_state(
     robot: Robot,
     schedule: CommandSchedule,
@@ -352,26 +388,58 @@ def init_state(
     (static): the platform starts off the trajectory, at the desired initial pose moved by
     `params.initial_offset`, with the rest lengths the high level would command there
     (`InitialPoseErrorModel`); admissible is False when no admissible tensions exist at that
-    pose (outside the static workspace)."""
-    pose0 = Pose(schedule.desired_position[0], schedule.desired_rotation[0])
-    l0_state = schedule.initial_l0
-    admissible = jnp.asarray(True)
-    if perturbed:
-        pose0 = apply_increment(pose0, params.initial_offset)
-        sol = optimal_tensions(robot, pose0, settings.tau_min, settings.tau_max)
-        l0_state = rest_length_command(robot, pose0, sol.tensions, schedule.stiffness_assumed)
-        admissible = sol.feasible
-    m = l0_state.shape[0]
-    e0 = measurement_error(model, params.error_key, 0, m)
-    l0_real = _real_rest_length(model, l0_state, e0)
+    pose (outside the static workspace). `init_batch` is the batched form the simulators use."""
+    pose0, l0_state, e0, l0_real, admissible = _start_conditions(
+        robot, schedule, params, model, settings, perturbed
+    )
     eq = solve_equilibrium(
         robot, l0_real, pose0, params.stiffness, tol=settings.newton_tol, rtol=0.0
     )
-    zeros = jnp.zeros_like(l0_state)
-    state = SimState(
-        eq.position, eq.rotation, l0_state, zeros, l0_state, zeros, eq.taut, jnp.zeros(6), e0
-    )
+    state = _start_state(eq.position, eq.rotation, eq.taut, eq.lengths, l0_state, e0)
     return state, admissible
+
+
+# Plain Newton iterations `init_batch` tries first for the start equilibria.
+INIT_NEWTON = 4
+
+
+def init_batch(
+    robot: Robot,
+    schedule: CommandSchedule,
+    params: SampleParams,
+    model,
+    settings: ControllerSettings,
+    perturbed: bool = False,
+):
+    """`init_state` for a batch (leading sample axis of `params`), at a fraction of its cost.
+
+    The start equilibrium is first sought by INIT_NEWTON plain Newton iterations from the
+    start pose (`newton_rows`). A sample keeps that result where it converged with a positive
+    definite stiffness matrix at every iterate (a stable equilibrium: an iterate where it is
+    not would stop the iteration) within the trust region of the damped FK's first step (a
+    quarter of the shortest cable at the start pose, 0.5 rad): the damped FK of `init_state`
+    takes the same Newton steps there and reaches the same equilibrium, to round-off. The
+    other samples, if any, get the damped FK (a batch-level `lax.cond`)."""
+    pose0, l0_state, e0, l0_real, admissible = jax.vmap(
+        lambda p: _start_conditions(robot, schedule, p, model, settings, perturbed)
+    )(params)
+    tol = settings.newton_tol
+    pose, terms, _, conv, _ = newton_rows(robot, l0_real, params.stiffness, pose0, INIT_NEWTON, tol)
+    reach = 0.25 * jnp.min(jax.vmap(lambda p: cable_vectors(robot, p)[1])(pose0), axis=-1)
+    moved = jnp.linalg.norm(pose.position - pose0.position, axis=-1)
+    turned = jax.vmap(_angle_between)(pose0.rotation, pose.rotation)
+    fast = conv & (moved <= reach) & (turned <= 0.5)
+    found = (pose.position, pose.rotation, terms.taut, terms.lengths)
+
+    def damped(found):
+        eq = jax.vmap(lambda a, p0, k: solve_equilibrium(robot, a, p0, k, tol=tol, rtol=0.0))(
+            l0_real, pose0, params.stiffness
+        )
+        slow = (eq.position, eq.rotation, eq.taut, eq.lengths)
+        return tuple(_select(fast, x, y) for x, y in zip(found, slow, strict=True))
+
+    found = jax.lax.cond(jnp.all(fast), lambda f: f, damped, found)
+    return _start_state(*found, l0_state, e0), admissible
 
 
 def _increment(before: Pose, after: Pose):
@@ -386,12 +454,13 @@ def _increment(before: Pose, after: Pose):
 
 
 def _angle_between(rd, r):
-    """Rotation angle of rd^T r, from elementwise products only (no 3x3 product): its cosine
-    from trace(rd^T r) = sum(rd * r), and for small angles (accurate there) its sine from
-    |rd^T r - I|_F = |r - rd|_F = 2 sqrt(2) sin(theta / 2)."""
-    c = jnp.clip((jnp.sum(rd * r) - 1.0) / 2.0, -1.0, 1.0)
-    s = jnp.linalg.norm(r - rd) / (2.0 * jnp.sqrt(2.0))
-    return jnp.where(c > 0.5, 2.0 * jnp.arcsin(jnp.clip(s, 0.0, 1.0)), jnp.arccos(c))
+    """Rotation angle of rd^T r, from elementwise products only (no 3x3 product), as one
+    arctangent of its half-angle sine and cosine: sin(theta / 2) = |rd^T r - I|_F / (2 sqrt(2))
+    = |r - rd|_F / (2 sqrt(2)), accurate for small angles, and cos^2(theta / 2) =
+    (1 + trace(rd^T r)) / 4 = (1 + sum(rd * r)) / 4, accurate for large ones."""
+    sin_half = jnp.linalg.norm(r - rd) / (2.0 * jnp.sqrt(2.0))
+    cos_half = jnp.sqrt(jnp.maximum((1.0 + jnp.sum(rd * r)) / 4.0, 0.0))
+    return 2.0 * jnp.arctan2(sin_half, cos_half)
 
 
 def step(
@@ -471,10 +540,13 @@ def step(
         event_time = jnp.where(jump, t, event_time)
         event_dir = jnp.where(jump, jnp.where(terms0.taut, 1, -1), event_dir)
         taut_prev = terms0.taut
-        g_prev = terms0.lengths - l0_start
+        lengths = terms0.lengths
     else:
-        g_prev = jax.vmap(lambda p, a: _event_function(robot, p, a))(pose, l0_start)
-    start = state._replace(position=pose.position, rotation=pose.rotation, taut=taut_prev)
+        lengths = state.lengths  # at the pose where the last period ended
+    g_prev = lengths - l0_start
+    start = state._replace(
+        position=pose.position, rotation=pose.rotation, taut=taut_prev, lengths=lengths
+    )
     increment, jumped = state.increment, real_length_jumps(model)
     for sub in range(n_sub):
         s_a, s_b = sub * h, (sub + 1) * h
@@ -547,7 +619,17 @@ def step(
     l0_end = actuator_rest_length(state.l0, state.velocity, order, u[None, :], dt2)
     v_end = actuator_velocity(state.velocity, order, u[None, :], dt2)
     new_state = SimState(
-        pose.position, pose.rotation, l0_end, v_end, l0m, vm, terms.taut, increment, error
+        pose.position,
+        pose.rotation,
+        l0_end,
+        v_end,
+        l0m,
+        vm,
+        terms.taut,
+        increment,
+        error,
+        # the lengths at a lost (NaN) pose are NaN, as an inverse kinematics there would give
+        _select(jnp.all(jnp.isfinite(pose.position), axis=-1), terms.lengths, jnp.nan),
     )
     out = StepOutput(
         position=pose.position,

@@ -85,7 +85,7 @@ def numpy_full_start(robot, traj, n_samples, settings, seed=0, schedule=None):
     l0 = np.tile(schedule.initial_l0, (n_samples, 1))
     p = np.tile(schedule.desired_position[0], (n_samples, 1))
     rot = np.tile(schedule.desired_rotation[0], (n_samples, 1, 1))
-    p, rot, _, taut, _, _, conv, _ = _newton(robot_np, l0, k, p, rot, 10, settings.newton_tol)
+    p, rot, rho, taut, _, _, conv, _ = _newton(robot_np, l0, k, p, rot, 10, settings.newton_tol)
     if not conv.all():
         raise RuntimeError("NumPy baseline: no equilibrium for some sample's stiffness")
     th = FlagThresholds()
@@ -104,7 +104,7 @@ def numpy_full_start(robot, traj, n_samples, settings, seed=0, schedule=None):
         th.condition,
     )
     zeros = np.zeros_like(l0)
-    state = FullState(p, rot, l0, zeros, l0, taut, np.zeros((n_samples, 6)), zeros)
+    state = FullState(p, rot, l0, zeros, l0, taut, np.zeros((n_samples, 6)), zeros, rho)
     return robot_np, schedule, cfg, state, k
 
 

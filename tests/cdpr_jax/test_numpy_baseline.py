@@ -95,6 +95,7 @@ def test_the_full_numpy_step_equals_the_engine_step():
                 "taut",
                 "increment",
                 "error",
+                "lengths",
             )
         )
     )
