@@ -432,10 +432,10 @@ def init_batch(
     found = (pose.position, pose.rotation, terms.taut, terms.lengths)
 
     def damped(found):
-        eq = jax.vmap(lambda a, p0, k: solve_equilibrium(robot, a, p0, k, tol=tol, rtol=0.0))(
-            l0_real, pose0, params.stiffness
+        ref, _ = jax.vmap(lambda p: init_state(robot, schedule, p, model, settings, perturbed))(
+            params
         )
-        slow = (eq.position, eq.rotation, eq.taut, eq.lengths)
+        slow = (ref.position, ref.rotation, ref.taut, ref.lengths)
         return tuple(_select(fast, x, y) for x, y in zip(found, slow, strict=True))
 
     found = jax.lax.cond(jnp.all(fast), lambda f: f, damped, found)

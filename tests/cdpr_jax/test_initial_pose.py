@@ -95,11 +95,11 @@ def test_start_outside_the_workspace_is_refused():
 def test_batched_start_equals_the_damped_fk():
     """init_batch (plain Newton from the start pose where it converges to a stable equilibrium
     nearby, the damped FK elsewhere) gives init_state's start states: a +-5 % stiffness spread,
-    with and without start offsets, and one sample whose every other cable is 20 times softer
-    than assumed (a cable goes slack on the way: the plain iterations miss and the sample takes
-    the damped FK)."""
+    start offsets (none for two samples), and one sample whose every other cable is 20 times
+    softer than assumed (a cable goes slack on the way: the plain iterations miss and the
+    sample takes the damped FK)."""
     from cdpr_jax._newton_rows import newton_rows
-    from cdpr_jax._step import INIT_NEWTON, init_batch
+    from cdpr_jax._step import INIT_NEWTON, _start_conditions, init_batch
 
     schedule = cj.command_schedule(ROBOT, CIRCLE, SETTINGS)
     rng = np.random.default_rng(4)
@@ -107,29 +107,25 @@ def test_batched_start_equals_the_damped_fk():
     k = np.asarray(ROBOT.stiffness) * (1 + rng.uniform(-0.05, 0.05, (n, 8)))
     k[3] = np.asarray(ROBOT.stiffness) * np.array([1.0, 0.05] * 4)
     offsets = np.concatenate([rng.uniform(-0.01, 0.01, (n, 3)), np.zeros((n, 3))], axis=1)
+    offsets[[0, 3]] = 0.0
     each = [sample_params(ROBOT, SETTINGS, k[s], initial_offset=offsets[s]) for s in range(n)]
     params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *each)
     model = cj.MeasurementErrorModel()
-    for perturbed in (False, True):
-        ref, ok_ref = jax.vmap(
-            lambda p: init_state(ROBOT, schedule, p, model, SETTINGS, perturbed)
-        )(params)
-        got, ok = jax.jit(lambda p: init_batch(ROBOT, schedule, p, model, SETTINGS, perturbed))(
-            params
-        )
-        np.testing.assert_array_equal(ok, ok_ref)
-        np.testing.assert_allclose(got.position, ref.position, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(got.rotation, ref.rotation, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(got.lengths, ref.lengths, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(got.taut, ref.taut)
-        for name in ("l0", "velocity", "l0m_held", "increment", "error"):
-            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
-        for s in range(n):
-            pose = cj.make_pose(got.position[s], got.rotation[s])
-            assert float(jnp.linalg.norm(cj.residual(ROBOT, got.l0[s], k[s], pose))) < 1e-8
+    ref, ok_ref = jax.vmap(lambda p: init_state(ROBOT, schedule, p, model, SETTINGS, True))(params)
+    got, ok = jax.jit(lambda p: init_batch(ROBOT, schedule, p, model, SETTINGS, True))(params)
+    np.testing.assert_array_equal(ok, ok_ref)
+    np.testing.assert_allclose(got.position, ref.position, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.rotation, ref.rotation, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.lengths, ref.lengths, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(got.taut, ref.taut)
+    for name in ("l0", "velocity", "l0m_held", "increment", "error"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
+    for s in range(n):
+        pose = cj.make_pose(got.position[s], got.rotation[s])
+        assert float(jnp.linalg.norm(cj.residual(ROBOT, got.l0[s], k[s], pose))) < 1e-8
     # the soft sample is one the plain iterations do not solve (the fallback ran)
-    pose0 = cj.make_pose(schedule.desired_position[0], schedule.desired_rotation[0])
-    start = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), pose0)
-    l0 = jnp.broadcast_to(schedule.initial_l0, (n, 8))
-    conv = newton_rows(ROBOT, l0, jnp.asarray(k), start, INIT_NEWTON, SETTINGS.newton_tol)[3]
+    pose0, _, _, l0_real, _ = jax.vmap(
+        lambda p: _start_conditions(ROBOT, schedule, p, model, SETTINGS, True)
+    )(params)
+    conv = newton_rows(ROBOT, l0_real, jnp.asarray(k), pose0, INIT_NEWTON, SETTINGS.newton_tol)[3]
     assert not bool(conv[3]) and bool(np.delete(np.asarray(conv), 3).all())

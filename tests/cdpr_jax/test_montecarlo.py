@@ -30,8 +30,7 @@ SCALARS = [
 ]
 
 
-@pytest.fixture(scope="module")
-def base():
+def _run_base():
     return cj.run_montecarlo(
         STUDY,
         40,
@@ -41,6 +40,11 @@ def base():
         trace_samples=(0, 5),
         progress=False,
     )
+
+
+@pytest.fixture(scope="module")
+def base():
+    return _run_base()
 
 
 def test_one_sample_equals_simulate(base):
@@ -245,15 +249,7 @@ def test_band_quantiles_equal_numpy_quantile():
 def test_a_repeated_run_reuses_the_compiled_program(base):
     """A second run with the same settings compiles nothing (compile_s 0: its memory figures
     come from the first compile) and gives the same numbers."""
-    again = cj.run_montecarlo(
-        STUDY,
-        40,
-        jax.random.key(3),
-        chunk_steps=50,
-        block_size=16,
-        trace_samples=(0, 5),
-        progress=False,
-    )
+    again = _run_base()
     assert again.timings["compile_s"] == 0.0
     assert again.timings["chunk_memory_bytes"] == base.timings["chunk_memory_bytes"]
     assert base.timings["chunk_memory_bytes"]["temporaries"] > 0
