@@ -167,10 +167,12 @@ def _rotate(dtheta, rot, pred):
     )
 
 
-def newton_rows(robot: Robot, l0, stiffness, pose: Pose, n_iter: int, tol):
+def newton_rows(robot: Robot, l0, stiffness, pose: Pose, n_iter: int, tol, increment=None):
     """`jax.vmap` of `_step._newton_fixed` over a batch, computed on rows of samples.
 
-    l0, stiffness: (S, m); pose: positions (S, 3), rotations (S, 3, 3); n_iter >= 1.
+    l0, stiffness: (S, m); pose: positions (S, 3), rotations (S, 3, 3); n_iter >= 1;
+    increment (S, 6), optional: the iterations start from `pose` moved by it (as
+    `apply_increment`: the step's secant predictor).
     Returns (pose, terms, rnorm, converged, cond) shaped as the vmapped kernel's, except that
     terms.hessian is None (the end pose's stiffness matrix is never formed).
     """
@@ -181,6 +183,11 @@ def newton_rows(robot: Robot, l0, stiffness, pose: Pose, n_iter: int, tol):
     rot = jnp.transpose(pose.rotation, (1, 2, 0))
     # any scalar of the data: both branches of a fence give the same values
     pred = l0_rows[0, 0] == l0_rows[0, 0]
+    if increment is not None:
+        inc = increment.T
+        p = jnp.stack([p[i] + inc[i] for i in range(3)])
+        rot = _rotate([inc[3], inc[4], inc[5]], rot, pred)
+        p, rot = _fence((p, rot), pred)
     for _ in range(n_iter):
         res, h, _, _, _ = _terms(robot, l0_rows, k_rows, p, rot, pred)
         dx, ok, diag = _cholesky_step(h, res)

@@ -176,26 +176,27 @@ def _newton_backtracking(robot, l0, k, pose: Pose, n_iter: int, tol):
 
 
 def _solve_batch(
-    robot, l0, k, pose: Pose, settings: ControllerSettings, jump: bool = False, guess=None
+    robot, l0, k, pose: Pose, settings: ControllerSettings, jump: bool = False, increment=None
 ):
     """FK for a batch: `newton_iterations` Newton iterations, up to `newton_extra_iterations`
     more while some sample misses the tolerance, then the rescue of the samples that still
     missed (more iterations in groups, then the damped solver).
 
-    `pose`: the previous pose (the branch guard measures the motion from it); `guess`: the
-    warm start (default `pose`). `jump`: the rest lengths jumped (a measurement moved the real
-    cable): the warm start is far and configuration changes are frequent, so use
-    JUMP_ITERATIONS backtracking Newton iterations instead of the plain ones (and no extra
-    ones: the samples they leave go straight to the rescue)."""
+    `pose`: the previous pose (the branch guard measures the motion from it); `increment`: the
+    warm start is `pose` moved by it (the secant predictor, applied on rows inside
+    `newton_rows`; default: `pose` itself; not with `jump`). `jump`: the rest lengths jumped
+    (a measurement moved the real cable): the warm start is far and configuration changes
+    are frequent, so use JUMP_ITERATIONS backtracking Newton iterations instead of the plain
+    ones (and no extra ones: the samples they leave go straight to the rescue)."""
     tol = settings.newton_tol
-    previous, pose = pose, (pose if guess is None else guess)
+    previous = pose
     if jump:
         backtracking = jax.vmap(
             lambda a, b, p: _newton_backtracking(robot, a, b, p, JUMP_ITERATIONS, tol)
         )
         solved = _without_matrix(backtracking(l0, k, pose))
     else:
-        solved = newton_rows(robot, l0, k, pose, settings.newton_iterations, tol)
+        solved = newton_rows(robot, l0, k, pose, settings.newton_iterations, tol, increment)
         if settings.newton_extra_iterations > 0:
             solved = _more_iterations(robot, l0, k, solved, previous, settings)
 
@@ -210,6 +211,9 @@ def _solve_batch(
     group = min(RESCUE_GROUP, n)
 
     def rescue(args):
+        # the warm start, formed again here (the rescue is rare)
+        start = pose if increment is None else jax.vmap(apply_increment)(pose, increment)
+
         # The missed samples are gathered in groups of `group` (the cost follows their number,
         # not the batch size). Each group first gets more Newton iterations from where the
         # fixed ones stopped (a configuration change usually needs one or two more); the
@@ -220,7 +224,7 @@ def _solve_batch(
             (idx,) = jnp.nonzero(todo, size=group, fill_value=n)  # n: an empty slot
             take = jnp.minimum(idx, n - 1)
             sub = (l0[take], k[take])
-            p0 = jax.tree_util.tree_map(lambda x: x[take], pose)
+            p0 = jax.tree_util.tree_map(lambda x: x[take], start)
             p1 = jax.tree_util.tree_map(lambda x: x[take], out[0])
             redo = _without_matrix(jax.vmap(more_newton)(*sub, p1))
             redo = jax.lax.cond(
@@ -236,7 +240,7 @@ def _solve_batch(
 
         # a sample whose pose is already lost (not finite: no equilibrium was found before)
         # is not retried at every period
-        finite = jnp.all(jnp.isfinite(pose.position), axis=-1)
+        finite = jnp.all(jnp.isfinite(start.position), axis=-1)
         out, _ = jax.lax.while_loop(lambda c: jnp.any(c[1]), body, (args, ~args[3] & finite))
         return out
 
@@ -558,9 +562,8 @@ def step(
         # predictor). Near-singular stiffness (a soft rotation mode of a light platform) makes
         # the plain Newton step from the previous pose overshoot by metres; from the
         # predicted pose the residual is O(dt^2) and two iterations reach round-off.
-        guess = None if jumped else jax.vmap(apply_increment)(pose, increment)
         pose, terms, rnorm, conv, cond = _solve_batch(
-            robot, l0_real, k_real, pose, settings, guess=guess
+            robot, l0_real, k_real, pose, settings, increment=None if jumped else increment
         )
         increment = jax.vmap(_increment)(pose_a, pose)
         converged = converged & conv

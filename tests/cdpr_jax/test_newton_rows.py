@@ -10,6 +10,7 @@ import pytest
 import cdpr_jax as cj
 from cdpr_jax._kinematics import Pose, rotation_from_vector
 from cdpr_jax._newton_rows import newton_rows
+from cdpr_jax._statics import apply_increment
 from cdpr_jax._step import _newton_fixed
 from tests.helpers import ROBOTS
 
@@ -80,3 +81,26 @@ def test_rows_need_an_iteration(batch):
     l0, k, pose = batch
     with pytest.raises(ValueError, match="n_iter"):
         newton_rows(ROBOT, l0, k, pose, 0, TOL)
+
+
+def test_rows_from_a_predicted_start(batch):
+    """With an increment, the iterations start from the pose moved by it (the step's secant
+    predictor, `apply_increment`): the same results as the per-sample kernel from the
+    predicted pose. Increments of 1e-4 m / 1e-4 rad, one of them zero."""
+    l0, k, pose = batch
+    inc = np.random.default_rng(5).normal(0, 1e-4, (6, 6))
+    inc[0] = 0.0
+    inc = jnp.asarray(inc)
+    rows = jax.jit(lambda a, b, p, d: newton_rows(ROBOT, a, b, p, 2, TOL, d))(l0, k, pose, inc)
+    guess = jax.vmap(apply_increment)(pose, inc)
+    ref = jax.jit(jax.vmap(lambda a, b, p: _newton_fixed(ROBOT, a, b, p, 2, TOL)))(l0, k, guess)
+    (p1, t1, _, c1, _), (p2, t2, _, c2, _) = rows, ref
+    np.testing.assert_array_equal(c1, c2)
+    np.testing.assert_array_equal(t1.taut, t2.taut)
+    np.testing.assert_allclose(p1.position, p2.position, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(p1.rotation, p2.rotation, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(t1.tensions, t2.tensions, rtol=1e-9, atol=1e-9)
+    assert bool(c1[:3].all())  # from 1e-4 off, the taut and one-slack cases converge
+    # a zero increment is no increment
+    plain = jax.jit(lambda a, b, p: newton_rows(ROBOT, a, b, p, 2, TOL))(l0, k, pose)
+    np.testing.assert_allclose(p1.position[0], plain[0].position[0], rtol=0, atol=1e-15)
