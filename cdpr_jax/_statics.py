@@ -184,6 +184,17 @@ def _newton_correction(robot, l0, stiffness, pose: Pose) -> Pose:
     return apply_increment(pose_c, dx)
 
 
+# The damped FK's trust region per iteration: the largest orientation change (rad), and by
+# default the largest position change, a quarter of the shortest cable at the start pose.
+MAX_ROTATION = 0.5
+
+
+def default_max_translation(robot, pose0):
+    """m, the damped FK's default largest position change per iteration from `pose0`: a
+    quarter of the shortest cable length there."""
+    return 0.25 * jnp.min(cable_vectors(robot, pose0)[1])
+
+
 def solve_equilibrium(
     robot: Robot,
     l0,
@@ -193,7 +204,7 @@ def solve_equilibrium(
     tol: float = 1e-10,
     rtol: float = 1e-12,
     max_iter: int = 100,
-    max_rotation: float = 0.5,
+    max_rotation: float = MAX_ROTATION,
     max_translation: float | None = None,
 ) -> Equilibrium:
     """Elastic forward kinematics with slack cables, warm-started at `pose0`.
@@ -232,7 +243,7 @@ def solve_equilibrium(
     pose0 = Pose(jnp.asarray(pose0.position, jnp.float64), jnp.asarray(pose0.rotation, jnp.float64))
     threshold = tol + rtol * robot.mass * robot.gravity
     if max_translation is None:
-        max_trans = 0.25 * jnp.min(cable_vectors(robot, pose0)[1])
+        max_trans = default_max_translation(robot, pose0)
     else:
         max_trans = jnp.asarray(max_translation, jnp.float64)
 

@@ -22,7 +22,14 @@ from ._linalg import cholesky_solve, spd_factor
 from ._newton_rows import newton_rows
 from ._robot import Robot
 from ._schedule import CommandSchedule, ControllerSettings
-from ._statics import apply_increment, residual, solve_equilibrium, static_terms
+from ._statics import (
+    MAX_ROTATION,
+    apply_increment,
+    default_max_translation,
+    residual,
+    solve_equilibrium,
+    static_terms,
+)
 from ._tension import optimal_tensions, rest_length_command
 from ._uncertainty import MeasurementErrorModel, measured_rest_length, measurement_error
 from ._uncertainty import real_rest_length as _real_rest_length
@@ -429,10 +436,10 @@ def init_batch(
     )(params)
     tol = settings.newton_tol
     pose, terms, _, conv, _ = newton_rows(robot, l0_real, params.stiffness, pose0, INIT_NEWTON, tol)
-    reach = 0.25 * jnp.min(jax.vmap(lambda p: cable_vectors(robot, p)[1])(pose0), axis=-1)
+    reach = jax.vmap(lambda p: default_max_translation(robot, p))(pose0)
     moved = jnp.linalg.norm(pose.position - pose0.position, axis=-1)
     turned = jax.vmap(_angle_between)(pose0.rotation, pose.rotation)
-    fast = conv & (moved <= reach) & (turned <= 0.5)
+    fast = conv & (moved <= reach) & (turned <= MAX_ROTATION)
     found = (pose.position, pose.rotation, terms.taut, terms.lengths)
 
     def damped(found):
