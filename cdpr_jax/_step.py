@@ -458,8 +458,12 @@ def _increment(before: Pose, after: Pose):
     predictor (a warm start only: dtheta from the skew part of the relative rotation, exact
     to O(theta^3), which is cheaper than the logarithm); zero where it is not finite (a lost
     sample), so that a predictor never starts from NaN."""
-    rel = after.rotation @ before.rotation.T
-    dtheta = 0.5 * jnp.stack([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
+    a, b = after.rotation, before.rotation
+
+    def rel(i, j):  # (a b^T)[i, j], elementwise (no 3 x 3 product under vmap)
+        return a[i, 0] * b[j, 0] + a[i, 1] * b[j, 1] + a[i, 2] * b[j, 2]
+
+    dtheta = 0.5 * jnp.stack([rel(2, 1) - rel(1, 2), rel(0, 2) - rel(2, 0), rel(1, 0) - rel(0, 1)])
     dx = jnp.concatenate([after.position - before.position, dtheta])
     return jnp.where(jnp.all(jnp.isfinite(dx)), dx, 0.0)
 

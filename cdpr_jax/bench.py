@@ -5,7 +5,9 @@ time, the peak resident memory, and the same step in NumPy written two ways (a p
 and batched over samples with np.linalg.solve on stacked systems), with the ratios. The NumPy
 step is the engine's full step (`cdpr_jax._numpy_step.run_full`: measurement errors,
 predictor, Newton, flags, metrics, bands, records); the core step alone (actuator and
-Newton, `inner_step`) is printed beside it.
+Newton, `inner_step`) is printed beside it. The two figures of the headline ratio (JAX at
+the largest sample count, the batched NumPy full step) are taken in turn, twice each, and
+each side keeps its best; every timing is printed.
 """
 
 from __future__ import annotations
@@ -205,31 +207,40 @@ def measure(
     numpy_counts=(1024, 8192),
     jump_samples=1024,
     numpy_sample_steps=20480,
+    rounds=2,
 ) -> dict:
     """Run the benchmark and return its figures (see the module docstring).
 
     JAX runs `duration` s of the trajectory for each of `sample_counts` (wall clock of a
-    second run, setup included); the reading with jumps runs `jump_samples`; batched NumPy
-    runs each of `numpy_counts` (best of 2; the full step and the core step) with the JAX
-    kernel's Newton iteration count, about `numpy_sample_steps` sample-steps per timing."""
+    run after the compiling one, setup included); the reading with jumps runs
+    `jump_samples`; batched NumPy runs each of `numpy_counts` (the full step and the core
+    step) with the JAX kernel's Newton iteration count, about `numpy_sample_steps`
+    sample-steps per timing. The two figures of the headline ratio (JAX at the largest
+    count, the batched NumPy full step) are the best of `rounds` timings each, taken in turn
+    (`top_timings`, `numpy_batched_timings` list them all); the other figures are the best
+    of 2 (NumPy) or one timing (JAX)."""
     import jax
 
     import cdpr_jax as cj
 
+    if rounds < 1:
+        raise ValueError(f"rounds: must be >= 1, got {rounds}")
     robot, traj, errors = _case2()
     settings = cj.ControllerSettings(duration=duration, locate_events=False)
     study = cj.Study(robot, traj, settings, cj.StiffnessModel("uniform_pct", fraction=0.05), errors)
     rates, compile_s = {}, None
+    top = max(sample_counts)
     for n in sample_counts:
-        # a first run compiles (its first chunk is the compile figure); the second, with
+        # a first run compiles (its first chunk is the compile figure); a later one, with
         # other samples, is timed on the wall clock, setup included (command schedule,
-        # sampling, initial states)
+        # sampling, initial states); the largest count's timings come below
         first = cj.run_montecarlo(
             study, n, jax.random.key(0), chunk_steps=chunk_steps, progress=False
         )
         if compile_s is None:
             compile_s = first.timings["compile_s"]
-        rates[str(n)] = _timed(cj, study, n, chunk_steps)
+        if n != top:
+            rates[str(n)] = _timed(cj, study, n, chunk_steps)
     # the reading of docs/reproduction.md that moves the real cable at every measurement
     # (fresh error at the encoder, cm): every period starts with a jump of the equilibrium
     jump_study = dataclasses.replace(
@@ -247,11 +258,22 @@ def measure(
     )
     np_schedule = cj.command_schedule(robot, traj, np_settings)
     common = (robot, traj, errors, np_settings, np_schedule)
-    loop = _numpy_full_rate(*common, 4, 50, batched=False)
-    batched_by_n = {
-        str(n): _numpy_full_rate(*common, n, steps, batched=True) for n, steps in full_steps.items()
-    }
+    # The figures the headline ratio divides are taken in turn, `rounds` times: the JAX
+    # engine at the largest sample count, then batched NumPy at each count; each side keeps
+    # its best. This machine's speed drifts over minutes, and a ratio of two figures taken
+    # minutes apart would carry that drift.
+    top_timings, numpy_timings = [], {str(n): [] for n in numpy_counts}
+    for _ in range(rounds):
+        top_timings.append(_timed(cj, study, top, chunk_steps))
+        for n, steps in full_steps.items():
+            numpy_timings[str(n)].append(
+                _numpy_full_rate(*common, n, steps, batched=True, repeats=1)
+            )
+    rates[str(top)] = max(top_timings)
+    rates = {str(n): rates[str(n)] for n in sample_counts}
+    batched_by_n = {n: max(v) for n, v in numpy_timings.items()}
     batched = max(batched_by_n.values())  # the strongest NumPy figure
+    loop = _numpy_full_rate(*common, 4, 50, batched=False)
     core_loop = _numpy_rate(robot, traj, 4, 50, batched=False, n_newton=n_newton)
     core_by_n = {
         str(n): _numpy_rate(
@@ -261,7 +283,7 @@ def measure(
     }
     core = max(core_by_n.values())
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    top = rates[str(max(sample_counts))]
+    top_rate = rates[str(top)]
     return {
         "device": str(jax.devices()[0].device_kind) + f" x{jax.local_device_count()}",
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
@@ -278,13 +300,16 @@ def measure(
         "numpy_loop_sample_steps_per_s": loop,
         "numpy_batched_sample_steps_per_s": batched,
         "numpy_batched_by_samples": batched_by_n,
+        "rounds": rounds,
+        "top_timings": top_timings,
+        "numpy_batched_timings": numpy_timings,
         "numpy_newton_iterations": n_newton,
         "numpy_core_loop_sample_steps_per_s": core_loop,
         "numpy_core_batched_sample_steps_per_s": core,
         "numpy_core_batched_by_samples": core_by_n,
-        "ratio_vs_numpy_loop": top / loop,
-        "ratio_vs_numpy_batched": top / batched,
-        "ratio_vs_numpy_core_batched": top / core,
+        "ratio_vs_numpy_loop": top_rate / loop,
+        "ratio_vs_numpy_batched": top_rate / batched,
+        "ratio_vs_numpy_core_batched": top_rate / core,
         "compile_s": compile_s,
         "peak_rss_mb": peak_mb,
     }
@@ -319,7 +344,14 @@ def main(json_output: bool = False) -> int:
     print(
         f"  ratios at the largest batch: x{fig['ratio_vs_numpy_loop']:.0f} vs loop, "
         f"x{fig['ratio_vs_numpy_batched']:.1f} vs the best batched NumPy "
-        f"(x{fig['ratio_vs_numpy_core_batched']:.1f} vs its core step)"
+        f"(x{fig['ratio_vs_numpy_core_batched']:.1f} vs its core step); best of "
+        f"{fig['rounds']} timings in turn: JAX "
+        + ", ".join(f"{r:.4g}" for r in fig["top_timings"])
+        + "; NumPy "
+        + "; ".join(
+            f"{n}: " + ", ".join(f"{r:.4g}" for r in v)
+            for n, v in fig["numpy_batched_timings"].items()
+        )
     )
     print(f"  compile {fig['compile_s']:.1f} s, peak RSS {fig['peak_rss_mb']:.0f} MB")
     return 0

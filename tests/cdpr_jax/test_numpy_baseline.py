@@ -165,3 +165,8 @@ def test_bench_figures_have_the_documented_keys():
     assert fig["ratio_vs_numpy_batched"] == fig["sample_steps_per_s"]["4"] / max(
         fig["numpy_batched_by_samples"].values()
     )
+    # the headline figures: the best of the timings taken in turn, all of them listed
+    assert len(fig["top_timings"]) == fig["rounds"] == 2
+    assert fig["sample_steps_per_s"]["4"] == max(fig["top_timings"])
+    assert fig["numpy_batched_by_samples"]["4"] == max(fig["numpy_batched_timings"]["4"])
+    assert len(fig["numpy_batched_timings"]["4"]) == 2
