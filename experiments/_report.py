@@ -260,7 +260,13 @@ def _certification(doc: _Doc, res: Results) -> None:
     lo, hi = c["refuted_fraction_ci95"]
     doc.p(
         f"{c['flagged_steps']} steps flagged, {c['records_kept']} records kept "
-        f"({c['records_dropped']} dropped), {c['verified']} verified"
+        f"({c['records_dropped']} dropped"
+        + (
+            f", {c['records_lost']} from samples lost before the step, not verified"
+            if c.get("records_lost")
+            else ""
+        )
+        + f"), {c['verified']} verified"
         + (" (a random subset drawn with the config seed)" if c["subset"] else "")
         + f": {c['certified']} certified, {c['refuted']} refuted, {c['undecided']} undecided. "
         f"Refuted fraction {_fmt(c['refuted_fraction'])} (95 % CI [{_fmt(lo)}, {_fmt(hi)}]). "

@@ -249,18 +249,24 @@ def certify_folder(
     lines = (folder / "records.jsonl").read_text().splitlines()
     records = [certify.StepRecord.from_dict(_json(line)) for line in lines if line.strip()]
     n_all = len(records)
-    k = n_all
+    # A record of a sample already lost before the step (no equilibrium was found: its start
+    # pose is NaN, and the run counts its lost steps) holds no step to verify: such records
+    # are counted, not sent to `certify`.
+    candidates = [r for r in records if np.all(np.isfinite(r.position_start))]
+    n_lost = n_all - len(candidates)
+    n_cand = len(candidates)
+    k = n_cand
     if cc.max_steps is not None:
-        k = min(cc.max_steps, n_all)
+        k = min(cc.max_steps, n_cand)
     elif cc.fraction is not None:
-        k = min(n_all, math.ceil(cc.fraction * n_all))
-    subset = k < n_all
+        k = min(n_cand, math.ceil(cc.fraction * n_cand))
+    subset = k < n_cand
     if subset:
         rng = np.random.default_rng(config.montecarlo.seed if config.montecarlo else config.seed)
-        idx = np.sort(rng.choice(n_all, size=k, replace=False))
-        chosen = [records[i] for i in idx]
+        idx = np.sort(rng.choice(n_cand, size=k, replace=False))
+        chosen = [candidates[i] for i in idx]
     else:
-        chosen = records
+        chosen = candidates
     opts = {} if cc.pose_tolerance is None else {"pose_tolerance": cc.pose_tolerance}
     t0 = time.perf_counter()
     certs = certify.verify_steps(chosen, n_jobs=n_jobs or cc.n_jobs, **opts) if chosen else []
@@ -278,6 +284,7 @@ def certify_folder(
         "flagged_steps": int(flag_counts.get("flagged_steps", n_all)),
         "records_kept": n_all,
         "records_dropped": int(flag_counts.get("records_dropped", 0)),
+        "records_lost": n_lost,
         "verified": len(certs),
         "subset": subset,
         "certified": counts[certify.CERTIFIED],

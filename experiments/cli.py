@@ -137,6 +137,11 @@ def certify(
     typer.echo(
         f"{s['verified']} steps verified: {s['certified']} certified, {s['refuted']} refuted, "
         f"{s['undecided']} undecided"
+        + (
+            f" ({s['records_lost']} records of lost samples not verified)"
+            if s["records_lost"]
+            else ""
+        )
     )
 
 

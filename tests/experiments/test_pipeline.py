@@ -179,6 +179,32 @@ def test_mc_store_certify_report_with_stand_in(tmp_path):
     assert "## Certification" in md and "2 verified" in md and "Slack probability" in md
 
 
+def test_records_of_lost_samples_are_counted_not_verified(tmp_path):
+    # a sample lost before the step (no equilibrium: NaN start pose) holds nothing to verify
+    cfg_path = tmp_path / "mc.yaml"
+    cfg_path.write_text(MC)
+    config = experiments.load_config(cfg_path, workspace=False)
+    out = tmp_path / "mc"
+    out.mkdir()
+    stand_in = _StandIn()
+    lost = stand_in.records[1].to_dict()
+    lost["position_start"] = [float("nan")] * 3
+    lost["position_end"] = [float("nan")] * 3
+    stand_in.records[1] = stand_in.records[1].__class__.from_dict(lost)
+    experiments._run.write_mc_result(config, out, stand_in, 0.1)
+    result = runner.invoke(app, ["certify", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "1 records of lost samples not verified" in result.output
+    cert = json.loads((out / "certification.json").read_text())
+    # max_steps 2 of the 2 records left: all of them, no subset
+    assert cert["records_kept"] == 3 and cert["records_lost"] == 1
+    assert cert["verified"] == 2 and not cert["subset"]
+    certs = experiments.load(out)["certificates"]
+    assert sorted(certs["sample_id"]) == [0, 2]
+    assert runner.invoke(app, ["report", str(out)]).exit_code == 0
+    assert "1 from samples lost before the step, not verified" in (out / "report.md").read_text()
+
+
 @pytest.mark.skipif(
     not hasattr(__import__("cdpr_jax"), "run_montecarlo"),
     reason="cdpr_jax.run_montecarlo is not written yet (the lead's cdpr_jax/_montecarlo.py)",
