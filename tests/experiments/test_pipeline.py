@@ -157,15 +157,22 @@ class _StandIn:
         return experiments._stats.describe(self.per_sample, ["max_position_error_m"])
 
 
-def test_mc_store_certify_report_with_stand_in(tmp_path):
+def _store_and_certify(tmp_path, stand_in):
+    """Write `stand_in` as the result folder of the MC config, run `cdpr-mc certify` on it;
+    returns the folder and the command's output."""
     cfg_path = tmp_path / "mc.yaml"
     cfg_path.write_text(MC)
     config = experiments.load_config(cfg_path, workspace=False)
     out = tmp_path / "mc"
     out.mkdir()
-    experiments._run.write_mc_result(config, out, _StandIn(), 0.1)
+    experiments._run.write_mc_result(config, out, stand_in, 0.1)
     result = runner.invoke(app, ["certify", str(out)])
     assert result.exit_code == 0, result.output
+    return out, result.output
+
+
+def test_mc_store_certify_report_with_stand_in(tmp_path):
+    out, _ = _store_and_certify(tmp_path, _StandIn())
     cert = json.loads((out / "certification.json").read_text())
     assert cert["verified"] == 2 and cert["subset"] and cert["records_kept"] == 3
     assert cert["certified"] + cert["refuted"] + cert["undecided"] == 2
@@ -181,20 +188,13 @@ def test_mc_store_certify_report_with_stand_in(tmp_path):
 
 def test_records_of_lost_samples_are_counted_not_verified(tmp_path):
     # a sample lost before the step (no equilibrium: NaN start pose) holds nothing to verify
-    cfg_path = tmp_path / "mc.yaml"
-    cfg_path.write_text(MC)
-    config = experiments.load_config(cfg_path, workspace=False)
-    out = tmp_path / "mc"
-    out.mkdir()
     stand_in = _StandIn()
     lost = stand_in.records[1].to_dict()
     lost["position_start"] = [float("nan")] * 3
     lost["position_end"] = [float("nan")] * 3
     stand_in.records[1] = stand_in.records[1].__class__.from_dict(lost)
-    experiments._run.write_mc_result(config, out, stand_in, 0.1)
-    result = runner.invoke(app, ["certify", str(out)])
-    assert result.exit_code == 0, result.output
-    assert "1 records of lost samples not verified" in result.output
+    out, output = _store_and_certify(tmp_path, stand_in)
+    assert "1 records of lost samples not verified" in output
     cert = json.loads((out / "certification.json").read_text())
     # max_steps 2 of the 2 records left: all of them, no subset
     assert cert["records_kept"] == 3 and cert["records_lost"] == 1
