@@ -14,9 +14,12 @@ Definitions (over the end states of all inner periods, t = dt2 .. duration):
 - configuration_changes: number of cable-configuration changes (each cable's change counts;
   at most one per cable and inner period, the first, is counted and located).
 - not_converged_steps, flagged_steps: periods whose FK missed its tolerance / were flagged.
-- lost_steps: periods whose pose is not finite: the FK found no equilibrium from the previous
-  pose (e.g. too few taut cables to hold the platform), after which the run is lost and its
-  maxima are NaN. A lost sample is reported, never averaged in silently.
+- lost_steps: periods whose pose is not finite: the FK found no equilibrium on the platform's
+  branch from the previous pose (see `ControllerSettings.branch_radius`), after which the run
+  is lost and its maxima are NaN. A lost sample is reported, never averaged in silently:
+  lost (bool), lost_at_s (end of the period where it was lost, nan: never), loss_reason
+  ("no_equilibrium", "fold", "" when not lost) and loss_distance_m (distance from the last
+  pose of the nearest equilibrium found, nan: none found).
 """
 
 from __future__ import annotations
@@ -46,6 +49,8 @@ class MetricAccumulator(NamedTuple):
     not_converged: jnp.ndarray
     flagged: jnp.ndarray
     lost: jnp.ndarray
+    loss_reason: jnp.ndarray  # the reason code of the period where the sample was lost
+    loss_distance: jnp.ndarray  # m
 
 
 def init_metrics(n_samples: int, m: int) -> MetricAccumulator:
@@ -68,6 +73,8 @@ def init_metrics(n_samples: int, m: int) -> MetricAccumulator:
         zi,
         zi,
         zi,
+        zi,
+        jnp.full((n_samples,), jnp.nan),
     )
 
 
@@ -98,6 +105,8 @@ def update_metrics(acc: MetricAccumulator, out) -> MetricAccumulator:
         not_converged=acc.not_converged + (~out.converged),
         flagged=acc.flagged + (out.flags != 0),
         lost=acc.lost + ~jnp.isfinite(out.position_error),
+        loss_reason=jnp.where(acc.loss_reason > 0, acc.loss_reason, out.loss_reason),
+        loss_distance=jnp.where(acc.loss_reason > 0, acc.loss_distance, out.loss_distance),
     )
 
 
@@ -123,4 +132,9 @@ def finalize_metrics(acc: MetricAccumulator, duration: float) -> dict[str, np.nd
         "not_converged_steps": a["not_converged"],
         "flagged_steps": a["flagged"],
         "lost_steps": a["lost"],
+        "lost": a["lost"] > 0,
+        # the lost steps are the last ones: the sample was lost at the end of period n - lost
+        "lost_at_s": np.where(a["lost"] > 0, duration * (n - a["lost"] + 1) / n, np.nan),
+        "loss_reason": a["loss_reason"],
+        "loss_distance_m": np.where(a["lost"] > 0, a["loss_distance"], np.nan),
     }

@@ -32,7 +32,7 @@ from ._robot import Robot
 from ._schedule import ControllerSettings, WorkspaceError, command_schedule
 from ._simulate import default_gains
 from ._statics import apply_increment
-from ._step import FlagThresholds, SampleParams, init_batch, step
+from ._step import LOSS_REASONS, FlagThresholds, SampleParams, init_batch, step
 from ._tension import optimal_tensions
 from ._uncertainty import (
     InitialPoseErrorModel,
@@ -55,12 +55,26 @@ DEFAULT_BLOCK = 256
 
 
 def band_quantiles(signals):
-    """QUANTILES of band rows (rows, samples, signals) over the samples: (4, rows, signals).
-    The same values as `np.quantile(signals, QUANTILES, axis=1)`, about twice as fast: the
-    quantiles are taken of contiguous sorted rows (this host work runs beside the devices and
-    competes with them for the CPU)."""
+    """QUANTILES of band rows (rows, samples, signals) over the samples alive at each instant
+    (finite values): ((4, rows, signals) quantiles, (rows, signals) alive counts). Where every
+    sample is alive, the same values as `np.quantile(signals, QUANTILES, axis=1)`, about
+    twice as fast: the quantiles are taken of contiguous sorted rows (this host work runs
+    beside the devices and competes with them for the CPU). Where some are lost (NaN), the
+    quantiles of the alive ones (NaN where none is)."""
     ordered = np.sort(np.ascontiguousarray(np.swapaxes(signals, 1, 2)), axis=-1)
-    return np.quantile(ordered, QUANTILES, axis=-1)
+    alive = np.sum(np.isfinite(ordered), axis=-1)  # (rows, signals); NaN sorts last
+    q = np.quantile(ordered, QUANTILES, axis=-1)
+    for r, c in zip(*np.nonzero(alive < ordered.shape[-1]), strict=True):
+        if alive[r, c]:
+            q[:, r, c] = np.quantile(ordered[r, c, : alive[r, c]], QUANTILES)
+    return q, alive
+
+
+def band_means(signals, alive):
+    """Means of band rows (rows, samples, signals) over the alive samples (NaN where none)."""
+    total = np.sum(np.where(np.isfinite(signals), signals, 0.0), axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(alive > 0, total / np.maximum(alive, 1), np.nan)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -248,7 +262,9 @@ def _run_chunk(
         signals = jnp.concatenate([out.position_error[:, None], out.tensions], axis=1)
         flags = jnp.where(real, out.flags, 0)  # padding samples never count
         buf = _fold_records(buf, flags, out, l, sample_ids)
-        bits = bits + jnp.stack([jnp.sum((flags & b) != 0) for b in (1, 2, 4, 8)])
+        bits = bits + jnp.stack(
+            [jnp.sum((flags & b) != 0) for b in (1, 2, 4, 8)] + [jnp.sum(out.rescued & real)]
+        )
         # period i ends row i // band_stride when (i + 1) is a multiple of band_stride; the
         # rows of an incomplete last stride go to a spare row that is dropped
         band = jax.lax.dynamic_update_index_in_dim(band, signals, i // band_stride, 0)
@@ -259,7 +275,7 @@ def _run_chunk(
         state,
         acc,
         _empty_records(state, capacity),
-        jnp.zeros(4, jnp.int64),
+        jnp.zeros(5, jnp.int64),
         jnp.zeros((n_rows + 1, real.shape[0], 1 + m)),
     )
     (state, acc, buf, bits, band), traces = jax.lax.scan(body, carry, jnp.arange(n_steps))
@@ -487,7 +503,7 @@ def run_montecarlo(
     n_total = settings.n_inner
     chunks = [(s, min(chunk_steps, n_total - s)) for s in range(0, n_total, chunk_steps)]
     band_rows, trace_rows, records = [], [], []
-    counts = np.zeros(4, np.int64)
+    counts = np.zeros(5, np.int64)
     n_flagged = 0
     stiff = params_host.stiffness
     bar = _progress(len(chunks), progress)
@@ -578,8 +594,9 @@ def run_montecarlo(
         t_steps = (l_start + np.arange(n_steps) + 1) * settings.dt2
         t_band = t_steps[band_stride - 1 :: band_stride]
         if len(t_band):
-            q = band_quantiles(sig_all)  # (4, rows, 1 + m)
-            mean = sig_all.mean(axis=1)
+            q, alive = band_quantiles(sig_all)  # (4, rows, 1 + m), (rows, 1 + m)
+            all_alive = bool((alive == sig_all.shape[1]).all())
+            mean = sig_all.mean(axis=1) if all_alive else band_means(sig_all, alive)
             names = ["position_error_m"] + [f"tension_{i + 1}_N" for i in range(m)]
             for j, name in enumerate(names):
                 band_rows.append(
@@ -587,6 +604,7 @@ def run_montecarlo(
                         {
                             "t_s": t_band,
                             "signal": name,
+                            "n_alive": alive[:, j],
                             "mean": mean[:, j],
                             **{
                                 f"q{int(round(qq * 100)):02d}": q[i, :, j]
@@ -618,7 +636,9 @@ def run_montecarlo(
     stiff = stiff[:n_samples]
     cols: dict[str, Any] = {"sample_id": np.arange(n_samples)}
     for k_, v in per.items():
-        if v.ndim == 1:
+        if k_ == "loss_reason":
+            cols[k_] = np.array([LOSS_REASONS.get(int(c), "") for c in v], dtype=object)
+        elif v.ndim == 1:
             cols[k_] = v
         elif k_ == "slack_fraction":
             for i in range(m):
@@ -648,6 +668,9 @@ def run_montecarlo(
         "near_slack": int(counts[1]),
         "not_converged": int(counts[2]),
         "ill_conditioned": int(counts[3]),
+        # sample-periods where some FK solve left the fast path for the rescue (more Newton
+        # iterations, the damped FK, the continuation of a jump): where the time goes
+        "rescued_steps": int(counts[4]),
         "records_kept": len(records),
         "records_dropped": int(n_flagged - len(records)),
     }

@@ -21,6 +21,8 @@ docs/performance.md has the measurements.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -28,7 +30,7 @@ from ._kinematics import Pose
 from ._robot import Robot
 from ._statics import StaticTerms
 
-__all__ = ["newton_rows"]
+__all__ = ["FKSolution", "newton_rows", "safeguarded_rows"]
 
 
 def _fence(tree, pred):
@@ -46,10 +48,12 @@ def _row_sum(x):
     return jnp.sum(x, axis=0)
 
 
-def _terms(robot: Robot, l0, stiffness, p, rot, pred, with_matrix=True):
+def _terms(robot: Robot, l0, stiffness, p, rot, pred, with_matrix=True, frozen=None):
     """Residual (6 rows), the symmetric stiffness matrix (6 x 6 rows, or None), and the cable
     lengths, tensions and configuration ((m, S) each) at the poses p (3, S), rot (3, 3, S).
-    l0, stiffness: (m, S)."""
+    l0, stiffness: (m, S). `frozen` (m, S) bool, optional: the cable configuration is that one
+    instead of rho > l0, and the tensions K (rho - l0) of its taut cables keep their sign (the
+    smooth equilibrium system of that configuration, for the jump's tangent predictor)."""
     a_pts, b_pts = robot.exit_points, robot.platform_points
     b = [b_pts[:, j][:, None] for j in range(3)]
     lever = [
@@ -57,7 +61,7 @@ def _terms(robot: Robot, l0, stiffness, p, rot, pred, with_matrix=True):
     ]
     d = [a_pts[:, i][:, None] - p[i][None] - lever[i] for i in range(3)]
     rho = jnp.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-    taut = rho > l0
+    taut = rho > l0 if frozen is None else frozen
     tension = jnp.where(taut, stiffness * (rho - l0), 0.0)
     inv_rho = 1.0 / rho
     beta = tension * inv_rho  # f_i = beta_i d_i
@@ -167,20 +171,62 @@ def _rotate(dtheta, rot, pred):
     )
 
 
-def newton_rows(robot: Robot, l0, stiffness, pose: Pose, n_iter: int, tol, increment=None):
+class FKSolution(NamedTuple):
+    """A batch's FK result (leading sample axis): the pose, the `StaticTerms` there (hessian
+    None: never formed at the end pose), the residual norm N, whether it converged (residual
+    under the tolerance with a positive definite stiffness matrix at the last iterate, pose
+    finite), the stiffness matrix's condition estimate, and the reach m: the largest distance
+    of an iterate's position from the origin of the solve (the previous pose), which tells a
+    Newton path that left the trust region."""
+
+    pose: Pose
+    terms: StaticTerms
+    residual: jnp.ndarray
+    converged: jnp.ndarray
+    condition: jnp.ndarray
+    reach: jnp.ndarray
+
+
+def newton_rows(
+    robot: Robot,
+    l0,
+    stiffness,
+    pose: Pose,
+    n_iter: int,
+    tol,
+    increment=None,
+    frozen=None,
+    l0_before=None,
+    origin=None,
+    reach=None,
+) -> FKSolution:
     """`jax.vmap` of `_step._newton_fixed` over a batch, computed on rows of samples.
 
     l0, stiffness: (S, m); pose: positions (S, 3), rotations (S, 3, 3); n_iter >= 1;
     increment (S, 6), optional: the iterations start from `pose` moved by it (as
-    `apply_increment`: the step's secant predictor).
-    Returns (pose, terms, rnorm, converged, cond) shaped as the vmapped kernel's, except that
-    terms.hessian is None (the end pose's stiffness matrix is never formed).
+    `apply_increment`: the step's secant predictor). frozen (S, m) bool and l0_before (S, m),
+    optional, together: `pose` is the equilibrium of the rest lengths l0_before with the
+    cables `frozen` taut, and the rest lengths jumped to l0; the first iteration is then the
+    tangent (Euler) predictor of the continuation in the rest lengths: the step
+    H^-1 r with H the stiffness matrix at l0_before and r the residual after the jump of the
+    smooth system of that configuration (signed tensions: see `_terms`), which is linear in
+    the rest lengths. origin (S, 3), optional: where the reach is measured from
+    (default: `pose`'s positions); reach (S,), optional: the reach so far (of earlier
+    iterations of the same solve).
+    Returns an `FKSolution` shaped as the vmapped kernel's, except that terms.hessian is None
+    (the end pose's stiffness matrix is never formed).
     """
     if n_iter < 1:
         raise ValueError(f"n_iter: must be >= 1, got {n_iter}")
     l0_rows, k_rows = l0.T, stiffness.T
     p = pose.position.T
     rot = jnp.transpose(pose.rotation, (1, 2, 0))
+    o = p if origin is None else origin.T
+    far = jnp.zeros(p.shape[1:]) if reach is None else reach
+
+    def distance(p):
+        return jnp.sqrt(sum((p[i] - o[i]) * (p[i] - o[i]) for i in range(3)))
+
     # any scalar of the data: both branches of a fence give the same values
     pred = l0_rows[0, 0] == l0_rows[0, 0]
     if increment is not None:
@@ -188,14 +234,28 @@ def newton_rows(robot: Robot, l0, stiffness, pose: Pose, n_iter: int, tol, incre
         p = jnp.stack([p[i] + inc[i] for i in range(3)])
         rot = _rotate([inc[3], inc[4], inc[5]], rot, pred)
         p, rot = _fence((p, rot), pred)
-    for _ in range(n_iter):
-        res, h, _, _, _ = _terms(robot, l0_rows, k_rows, p, rot, pred)
+        far = jnp.maximum(far, distance(p))
+    for it in range(n_iter):
+        if frozen is not None and it == 0 and l0_before is None:
+            res, h, _, _, _ = _terms(robot, l0_rows, k_rows, p, rot, pred, frozen=frozen.T)
+        elif frozen is not None and it == 0:
+            # the tangent predictor: the stiffness matrix of the equilibrium before the jump
+            # (rest lengths l0_before, its configuration), the residual of the smooth system
+            # of that configuration after it
+            fix = frozen.T
+            _, h, _, _, _ = _terms(robot, l0_before.T, k_rows, p, rot, pred, frozen=fix)
+            res, _, _, _, _ = _terms(
+                robot, l0_rows, k_rows, p, rot, pred, with_matrix=False, frozen=fix
+            )
+        else:
+            res, h, _, _, _ = _terms(robot, l0_rows, k_rows, p, rot, pred)
         dx, ok, diag = _cholesky_step(h, res)
         dx = [jnp.where(ok, x, 0.0) for x in dx]
         dx, ok, diag = _fence((dx, ok, diag), pred)
         p = jnp.stack([p[i] + dx[i] for i in range(3)])
         rot = _rotate(dx[3:], rot, pred)
         p, rot = _fence((p, rot), pred)
+        far = jnp.maximum(far, distance(p))  # NaN (a lost pose) propagates
     res, _, rho, tension, taut = _terms(robot, l0_rows, k_rows, p, rot, pred, with_matrix=False)
     diag = [jnp.abs(x) for x in diag]
     big, small = diag[0], diag[0]
@@ -209,4 +269,108 @@ def newton_rows(robot: Robot, l0, stiffness, pose: Pose, n_iter: int, tol, incre
     )
     converged = (rnorm <= tol) & ok & finite
     terms = StaticTerms(jnp.stack(res, axis=1), None, rho.T, tension.T, taut.T)
-    return Pose(position, jnp.transpose(rot, (2, 0, 1))), terms, rnorm, converged, cond
+    return FKSolution(
+        Pose(position, jnp.transpose(rot, (2, 0, 1))), terms, rnorm, converged, cond, far
+    )
+
+
+_TRIALS = (1.0, 0.5, 0.25, 0.125)
+
+
+def _energy(robot: Robot, l0, stiffness, p, rot):
+    """Potential energy (S,) J at the poses (rows), as `_statics.potential_energy`."""
+    a_pts, b_pts = robot.exit_points, robot.platform_points
+    b = [b_pts[:, j][:, None] for j in range(3)]
+    lever = [
+        rot[i, 0][None] * b[0] + rot[i, 1][None] * b[1] + rot[i, 2][None] * b[2] for i in range(3)
+    ]
+    d = [a_pts[:, i][:, None] - p[i][None] - lever[i] for i in range(3)]
+    rho = jnp.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    stretch = jnp.maximum(rho - l0, 0.0)
+    c = robot.centre_of_mass
+    z_g = p[2] + rot[2, 0] * c[0] + rot[2, 1] * c[1] + rot[2, 2] * c[2]
+    return 0.5 * _row_sum(stiffness * stretch * stretch) + robot.mass * robot.gravity * z_g
+
+
+def safeguarded_rows(
+    robot: Robot, l0, stiffness, sol: FKSolution, tol, max_step, max_rotation, origin
+) -> FKSolution:
+    """One safeguarded Newton iteration on rows from `sol` (the extra iterations of the
+    samples whose plain Newton iterations were not accepted, `_step._more_iterations`).
+
+    The Newton step of the stiffness matrix H; where H is not positive definite, of
+    H + mu I with mu = trace(|H|) / 6 + |r| / max_step (so that it exists where H = 0, every
+    cable slack: then it is a step along the generalised force, the platform falls under
+    gravity); shortened to the trust region (|dp| <= max_step m, |dtheta| <= max_rotation
+    rad); then the first of the steps s = 1, 1/2, 1/4, 1/8 of it that decreases the potential
+    energy (Armijo), else the one of least energy. A full step that needs none of this is the
+    plain Newton iteration, bit for bit. l0, stiffness: (S, m); origin (S, 3): where the reach
+    is measured from. Returns the new `FKSolution`."""
+    l0_rows, k_rows = l0.T, stiffness.T
+    p = sol.pose.position.T
+    rot = jnp.transpose(sol.pose.rotation, (1, 2, 0))
+    o = origin.T
+    pred = l0_rows[0, 0] == l0_rows[0, 0]
+    res, h, _, _, _ = _terms(robot, l0_rows, k_rows, p, rot, pred)
+    dx, ok, diag = _cholesky_step(h, res)
+    r_norm = jnp.sqrt(sum(x * x for x in res))
+    trace = sum(jnp.abs(h[i][i]) for i in range(6))
+    mu = trace / 6.0 + r_norm / max_step
+    shifted = [[h[i][j] + mu if i == j else h[i][j] for j in range(6)] for i in range(6)]
+    dx_s, ok_s, _ = _cholesky_step(shifted, res)
+    dx = [jnp.where(ok, x, jnp.where(ok_s, y, 0.0)) for x, y in zip(dx, dx_s, strict=True)]
+    t_norm = jnp.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
+    r_step = jnp.sqrt(dx[3] * dx[3] + dx[4] * dx[4] + dx[5] * dx[5])
+    shrink = jnp.minimum(
+        1.0,
+        jnp.minimum(
+            max_step / jnp.maximum(t_norm, 1e-300), max_rotation / jnp.maximum(r_step, 1e-300)
+        ),
+    )
+    dx = [jnp.where(shrink < 1.0, shrink * x, x) for x in dx]
+    dx, ok, diag = _fence((dx, ok, diag), pred)
+    e0 = _energy(robot, l0_rows, k_rows, p, rot)
+    slope = sum(r * x for r, x in zip(res, dx, strict=True))  # -dE/ds at s = 0
+    trials = []
+    for s in _TRIALS:
+        step = dx if s == 1.0 else [s * x for x in dx]
+        pt = jnp.stack([p[i] + step[i] for i in range(3)])
+        rt = _rotate(step[3:], rot, pred)
+        pt, rt = _fence((pt, rt), pred)
+        trials.append((pt, rt, _energy(robot, l0_rows, k_rows, pt, rt)))
+    # the first trial that decreases the energy enough; else the one of least energy
+    best_p, best_r, best_e = trials[-1]
+    for _s, (pt, rt, e) in reversed(list(zip(_TRIALS[:-1], trials[:-1], strict=True))):
+        better = e < best_e
+        best_p = jnp.where(better[None], pt, best_p)
+        best_r = jnp.where(better[None, None], rt, best_r)
+        best_e = jnp.where(better, e, best_e)
+    chosen_p, chosen_r, found = best_p, best_r, jnp.zeros_like(e0, dtype=bool)
+    for s, (pt, rt, e) in zip(_TRIALS, trials, strict=True):
+        # Armijo, with a slack of 1e-12 J (relative to the energy) under which the energy's own
+        # round-off decides nothing: near the equilibrium the full Newton step is taken
+        take = ~found & (e <= e0 - 1e-4 * s * slope + 1e-12 * (1.0 + jnp.abs(e0)))
+        chosen_p = jnp.where(take[None], pt, chosen_p)
+        chosen_r = jnp.where(take[None, None], rt, chosen_r)
+        found = found | take
+    p, rot = _fence((chosen_p, chosen_r), pred)
+    res, _, rho, tension, taut = _terms(robot, l0_rows, k_rows, p, rot, pred, with_matrix=False)
+    diag = [jnp.abs(x) for x in diag]
+    big, small = diag[0], diag[0]
+    for x in diag[1:]:
+        big, small = jnp.maximum(big, x), jnp.minimum(small, x)
+    cond = jnp.where(ok, (big / small) ** 2, jnp.inf)
+    rnorm = jnp.sqrt(sum(x * x for x in res))
+    position = p.T
+    finite = jnp.all(jnp.isfinite(position), axis=-1)
+    converged = (rnorm <= tol) & ok & finite
+    dist = jnp.sqrt(sum((p[i] - o[i]) * (p[i] - o[i]) for i in range(3)))
+    terms = StaticTerms(jnp.stack(res, axis=1), None, rho.T, tension.T, taut.T)
+    return FKSolution(
+        Pose(position, jnp.transpose(rot, (2, 0, 1))),
+        terms,
+        rnorm,
+        converged,
+        cond,
+        jnp.maximum(sol.reach, dist),
+    )

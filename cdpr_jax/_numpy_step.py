@@ -377,6 +377,6 @@ def run_full(
                     }
                 )
         if len(signals):
-            bands.append((band_quantiles(signals), signals.mean(axis=1)))
+            bands.append((band_quantiles(signals)[0], signals.mean(axis=1)))
         traces.append(trace)
     return state, acc, bands, traces, records, n_flagged

@@ -54,18 +54,27 @@ class ControllerSettings:
             `newton_tol`; measured on the paper's case 2, 256 samples x 10 s, no solve needed
             more, and the run metrics moved by at most 1e-13 m, 1e-13 rad and 1e-10 N against
             2 iterations).
-        newton_extra_iterations: further Newton iterations, one at a time, while some sample
-            of a batch misses `newton_tol` (>= 0; only the samples that missed take them, so a
-            sample's result does not depend on the others). Samples that still miss go to the
-            rescue (more iterations in small groups, then the damped solver). The event search
-            (`locate_events`) runs newton_iterations + newton_extra_iterations iterations per
-            FK solve.
+        newton_extra_iterations: further Newton iterations, one at a time, for the samples
+            whose first ones were not accepted (>= 0; gathered in small groups, so that a
+            sample's result does not depend on the others and the work follows their number):
+            safeguarded by a trust region and energy backtracking (the plain iteration where
+            the full step is good). Samples that still miss go to the rescue (the damped
+            solver from the previous pose; after a jump, the continuation of `jump_pieces`).
+            Measured on the case-2 reading (cm, fresh, encoder), 1024 samples x 0.5 s: 3, 6
+            and 10 leave 837, 147 and 0 sample-periods to the rescue. The event search
+            (`locate_events`) runs newton_iterations + newton_extra_iterations plain
+            iterations per FK solve.
         newton_tol: N, residual tolerance of the FK.
         branch_radius: m, the farthest the platform may move in one FK solve (one inner
             period or substep) and still count as the same kinematic branch. An
             equilibrium found farther away is another branch (the quasi-static model cannot
             say how the platform would get there): the sample is then lost (NaN pose,
             `not_converged`, `lost_steps`), never continued on a silently different branch.
+        jump_pieces: pieces of the continuation in the rest lengths that follows a jump of the
+            real rest lengths (a fresh measurement error at the encoder) when the fast path
+            (the tangent predictor and Newton iterations) does not reach an equilibrium within
+            `branch_radius`: the rest lengths move from before to after the jump in this many
+            equal pieces, each solved by the damped FK from the piece before (>= 1).
         locate_events: locate every cable-configuration change in time by a safeguarded
             secant on the event function (True), or by linear interpolation of it between
             the FK solves (False: cheaper, first order in dt2).
@@ -84,10 +93,11 @@ class ControllerSettings:
     tau_max: float = math.inf
     substeps: int = 1
     newton_iterations: int = 1
-    newton_extra_iterations: int = 3
+    newton_extra_iterations: int = 10
     newton_tol: float = 1e-9
     locate_events: bool = True
     branch_radius: float = 0.05
+    jump_pieces: int = 4
 
     def __post_init__(self) -> None:
         for name in (
@@ -118,6 +128,8 @@ class ControllerSettings:
             raise ValueError(f"look_ahead: must be >= 1 high-level period, got {self.look_ahead}")
         if int(self.substeps) < 1 or int(self.newton_iterations) < 1:
             raise ValueError("substeps and newton_iterations: must be >= 1")
+        if int(self.jump_pieces) < 1:
+            raise ValueError(f"jump_pieces: must be >= 1, got {self.jump_pieces}")
         if int(self.newton_extra_iterations) < 0:
             raise ValueError(
                 f"newton_extra_iterations: must be >= 0, got {self.newton_extra_iterations}"

@@ -141,7 +141,12 @@ def _descent_step(robot, l0, stiffness, pose, terms, max_rotation, max_translati
     h = 0.5 * (terms.hessian + terms.hessian.T)
     lam, vec = sym_eig(h, ascending=False)
     scale = jnp.max(jnp.abs(lam))
-    floor = 1e-8 * jnp.maximum(scale, 1e-300)
+    # The floor on the modified eigenvalues keeps every component of the step within the
+    # trust region: where the stiffness matrix has no curvature at all (every cable slack,
+    # H = 0), the step is the trust-region step along the generalised force (the platform
+    # falls under gravity until cables take the load) instead of r / 0.
+    r_norm = jnp.linalg.norm(terms.residual)
+    floor = jnp.maximum(jnp.maximum(1e-8 * scale, r_norm / max_translation), 1e-300)
     lam_mod = jnp.maximum(jnp.abs(lam), floor)
     dx = vec @ ((vec.T @ terms.residual) / lam_mod)
     # Trust region: keep rotations and translations of one iteration moderate.
@@ -181,6 +186,9 @@ def _newton_correction(robot, l0, stiffness, pose: Pose) -> Pose:
     h = jax.lax.stop_gradient(0.5 * (terms.hessian + terms.hessian.T))
     factor, ok = spd_factor(h)
     dx = jnp.where(ok, cholesky_solve(factor, terms.residual), sym_solve(h, terms.residual))
+    # no correction where it does not exist (a singular matrix: every cable slack at a pose
+    # the iteration limit stopped at): the last iterate is returned, as documented
+    dx = jnp.where(jnp.all(jnp.isfinite(dx)), dx, 0.0)
     return apply_increment(pose_c, dx)
 
 

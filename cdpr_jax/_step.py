@@ -19,14 +19,13 @@ from ._actuator import actuator_rest_length, actuator_velocity, clip_order
 from ._inner_loop import model_inversion_order
 from ._kinematics import Pose, cable_vectors
 from ._linalg import cholesky_solve, spd_factor
-from ._newton_rows import newton_rows
+from ._newton_rows import FKSolution, newton_rows, safeguarded_rows
 from ._robot import Robot
 from ._schedule import CommandSchedule, ControllerSettings
 from ._statics import (
     MAX_ROTATION,
     apply_increment,
     default_max_translation,
-    residual,
     solve_equilibrium,
     static_terms,
 )
@@ -45,15 +44,13 @@ __all__ = [
 ]
 
 CC_CHANGE, NEAR_SLACK, NOT_CONVERGED, ILL_CONDITIONED = 1, 2, 4, 8
-# The rescue of the samples that missed the tolerance after the Newton iterations of the
-# settings (newton_iterations + newton_extra_iterations): gathered in groups of RESCUE_GROUP,
-# they get RESCUE_ITERATIONS more Newton iterations, then the damped solver if some still miss.
-RESCUE_GROUP = 8
-RESCUE_ITERATIONS = 4
-# Backtracking Newton iterations for the equilibrium after a jump of the real rest lengths:
-# measured on the paper's case 2 (cm, fresh, encoder), 93 % of the jumps converge in 6
-# against 25 % for 2 plain iterations; the rest go to the rescue.
-JUMP_ITERATIONS = 6
+# The samples of a batch whose first Newton iterations were not accepted are gathered in
+# groups: EXTRA_GROUP of them get the extra Newton iterations (on rows), RESCUE_GROUP of those
+# still not accepted the damped FK (see `_solve_batch`).
+EXTRA_GROUP = 32
+RESCUE_GROUP = 4
+# Iteration limit of the damped FK inside a period (its trust region: `_damped_max_step`).
+DAMPED_ITERATIONS = 60
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,6 +123,16 @@ class StepOutput(NamedTuple):
     tension_deviation_pct: jnp.ndarray  # (m,) %, relative to tau_opt (nan where tau_opt = 0)
     flags: jnp.ndarray  # int bit set
     start: SimState  # the state at the start (for replay records)
+    # why the sample was lost in this period (0: it was not; NO_EQUILIBRIUM, FOLD), and the
+    # distance m from the previous pose of the nearest equilibrium found (nan: none)
+    loss_reason: jnp.ndarray
+    loss_distance: jnp.ndarray
+    rescued: jnp.ndarray  # bool: some FK solve of the period left the fast path (the rescue)
+    # before the jump of the real rest lengths at the start of the period (where a continuation
+    # record starts; where nothing jumps, l0_before is l0_start and `before` is `start` but
+    # for the pose of the last period's end): the real rest lengths (m,) m, and the state
+    before: SimState
+    l0_before: jnp.ndarray
 
 
 def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol):
@@ -157,126 +164,244 @@ def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol):
     return pose, terms, rnorm, converged, cond
 
 
-_BACKTRACK = (1.0, 0.5, 0.25, 0.125)
+# Why a sample is lost (StepOutput.loss_reason, the per-sample `loss_reason`): 0 not lost
+# (this period); NO_EQUILIBRIUM: the damped solver from the previous pose (along the
+# continuation path of a jump) found no equilibrium; FOLD: the nearest equilibrium it found
+# is farther than `branch_radius` (or unstable): the branch ends in a fold, the quasi-static
+# model cannot say where the platform goes.
+NO_EQUILIBRIUM, FOLD = 1, 2
+LOSS_REASONS = {NO_EQUILIBRIUM: "no_equilibrium", FOLD: "fold"}
 
 
-def _newton_backtracking(robot, l0, k, pose: Pose, n_iter: int, tol):
-    """Newton iterations with a short backtracking on |residual| (4 trial steps, residuals
-    only): robust across cable-configuration changes, where the undamped iteration can cycle
-    between two configurations. Same outputs as `_newton_fixed`."""
-    for _ in range(n_iter):
-        terms = static_terms(robot, l0, k, pose)
-        h = 0.5 * (terms.hessian + terms.hessian.T)
-        factor, ok = spd_factor(h)
-        # not positive definite at this iterate: a Levenberg-shifted step instead
-        shifted, _ = spd_factor(h + (jnp.trace(jnp.abs(h)) / 6.0) * jnp.eye(6))
-        dx = jnp.where(
-            ok, cholesky_solve(factor, terms.residual), cholesky_solve(shifted, terms.residual)
-        )
-        r0 = jnp.linalg.norm(terms.residual)
-        trials = [apply_increment(pose, s * dx) for s in _BACKTRACK]
-        norms = jnp.stack([jnp.linalg.norm(residual(robot, l0, k, p)) for p in trials])
-        better = norms < (1.0 - 1e-4 * jnp.asarray(_BACKTRACK)) * r0
-        pick = jnp.where(jnp.any(better), jnp.argmax(better), jnp.argmin(norms))
-        pose = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs)[pick], *trials)
-    return _newton_fixed(robot, l0, k, pose, 0, tol)
+def _damped_max_step(settings: ControllerSettings) -> float:
+    """m, the trust region of one damped iteration inside a period: a quarter of the branch
+    radius, so that the energy descent follows the platform's own branch."""
+    return 0.25 * settings.branch_radius
+
+
+def _damped(robot, l0, k, pose0: Pose, settings: ControllerSettings):
+    """The damped, energy-decreasing FK from `pose0` (one sample), then one Newton iteration
+    for the end residual and condition: (FKSolution-shaped tuple, stable)."""
+    tol = settings.newton_tol
+    eq = solve_equilibrium(
+        robot,
+        l0,
+        pose0,
+        k,
+        tol=tol,
+        rtol=0.0,
+        max_iter=DAMPED_ITERATIONS,
+        max_translation=_damped_max_step(settings),
+    )
+    solved = _newton_fixed(robot, l0, k, Pose(eq.position, eq.rotation), 1, tol)
+    return solved, eq.stable
+
+
+def _continuation(robot, l0_before, l0, k, pose0: Pose, settings: ControllerSettings):
+    """The equilibrium after a jump of the rest lengths, followed as the model defines it
+    (one sample): the rest lengths move along the straight path l0(lam) = l0_before +
+    lam (l0 - l0_before), lam = 1/n .. 1 in n = `settings.jump_pieces` pieces, each solved by
+    the damped FK from the equilibrium of the piece before (from `pose0`, the equilibrium
+    before the jump, for the first). The path is lost where a piece finds no equilibrium or
+    one farther than `branch_radius` from the pose it started from (a fold).
+
+    Returns (FKSolution-shaped tuple at lam = 1, ok, found): ok, every piece converged to a
+    stable equilibrium within `branch_radius` of its start; found, the distance from `pose0`
+    of the last equilibrium found (nan: none)."""
+    n = settings.jump_pieces
+    radius = settings.branch_radius
+
+    def piece(carry, lam):
+        pose, ok, found = carry
+        l0_lam = l0_before + lam * (l0 - l0_before)
+        solved, stable = _damped(robot, l0_lam, k, pose, settings)
+        solved = _without_matrix(solved)
+        end, conv = solved[0], solved[3]
+        step = jnp.linalg.norm(end.position - pose.position)
+        good = conv & stable & (step <= radius)
+        # the first piece that fails: how far the equilibrium it found is (nan: none found)
+        dist = jnp.linalg.norm(end.position - pose0.position)
+        found = jnp.where(ok & ~good & conv, dist, found)
+        # after a failed piece the path stays where it failed (the rest are not meaningful)
+        pose = jax.tree_util.tree_map(lambda a, b: jnp.where(ok & good, a, b), end, pose)
+        return (pose, ok & good, found), solved
+
+    lams = jnp.arange(1, n + 1, dtype=jnp.float64) / n
+    (_, ok, found), pieces = jax.lax.scan(piece, (pose0, jnp.asarray(True), jnp.nan), lams)
+    last = jax.tree_util.tree_map(lambda x: x[-1], pieces)
+    return last, ok, found
 
 
 def _solve_batch(
-    robot, l0, k, pose: Pose, settings: ControllerSettings, jump: bool = False, increment=None
+    robot,
+    l0,
+    k,
+    pose: Pose,
+    settings: ControllerSettings,
+    increment=None,
+    jump_from=None,
 ):
-    """FK for a batch: `newton_iterations` Newton iterations, up to `newton_extra_iterations`
-    more while some sample misses the tolerance, then the rescue of the samples that still
-    missed (more iterations in groups, then the damped solver).
+    """FK for a batch: (FKSolution, loss_reason (S,) int, found (S,) m, rescued (S,) bool).
 
-    `pose`: the previous pose (the branch guard measures the motion from it); `increment`: the
-    warm start is `pose` moved by it (the secant predictor, applied on rows inside
-    `newton_rows`; default: `pose` itself; not with `jump`). `jump`: the rest lengths jumped
-    (a measurement moved the real cable): the warm start is far and configuration changes
-    are frequent, so use JUMP_ITERATIONS backtracking Newton iterations instead of the plain
-    ones (and no extra ones: the samples they leave go straight to the rescue)."""
+    `pose`: the previous equilibrium. Three stages, each only for the samples the one before
+    did not settle:
+
+    1. all samples: `newton_iterations` Newton iterations on rows (`newton_rows`) from the
+       warm start: `pose` moved by `increment` (the secant predictor), or, with
+       `jump_from` = (l0_before, taut_before) (the rest lengths jumped at the start of the
+       period from l0_before, whose equilibrium `pose` is, with the cables taut_before taut),
+       after a first iteration that is the tangent predictor of the continuation in the rest
+       lengths (the Newton step of the smooth system of that configuration).
+    2. the samples not accepted, gathered in groups of EXTRA_GROUP: up to
+       `newton_extra_iterations` more iterations, each sample stopping when accepted.
+    3. those still not accepted, in groups of RESCUE_GROUP: the damped energy-decreasing FK
+       from the previous pose (for a jump: the continuation along the straight path of the
+       rest lengths, `_continuation`).
+
+    A Newton result is accepted when it converged (residual under `newton_tol`, positive
+    definite stiffness matrix) and no iterate left the trust region (`reach` within
+    `branch_radius` of the previous pose); a damped one when it converged to a stable
+    equilibrium within `branch_radius`. A sample none accepts is lost (NaN pose and tensions,
+    not converged), with its reason and the distance of the nearest equilibrium found (nan:
+    none). `rescued`: the samples that reached stage 3. A sample's result does not depend on
+    the other samples of the batch."""
     tol = settings.newton_tol
+    radius = settings.branch_radius
     previous = pose
-    if jump:
-        backtracking = jax.vmap(
-            lambda a, b, p: _newton_backtracking(robot, a, b, p, JUMP_ITERATIONS, tol)
-        )
-        solved = _without_matrix(backtracking(l0, k, pose))
-    else:
+    finite = jnp.all(jnp.isfinite(previous.position), axis=-1)
+    if jump_from is None:
         solved = newton_rows(robot, l0, k, pose, settings.newton_iterations, tol, increment)
-        if settings.newton_extra_iterations > 0:
-            solved = _more_iterations(robot, l0, k, solved, previous, settings)
-
-    def damped(a, b, p0):
-        eq = solve_equilibrium(robot, a, p0, b, tol=tol, rtol=0.0, max_iter=60)
-        return _newton_fixed(robot, a, b, Pose(eq.position, eq.rotation), 1, tol)
-
-    def more_newton(a, b, p1):
-        return _newton_fixed(robot, a, b, p1, RESCUE_ITERATIONS, tol)
-
+    else:
+        l0_before, taut_before = jump_from
+        solved = newton_rows(
+            robot,
+            l0,
+            k,
+            pose,
+            1 + settings.newton_iterations,
+            tol,
+            frozen=taut_before,
+            l0_before=l0_before,
+        )
+    accepted = _accepted(solved, radius)
+    if settings.newton_extra_iterations > 0:
+        solved, accepted = jax.lax.cond(
+            jnp.all(accepted | ~finite),
+            lambda c: c,
+            lambda c: _more_iterations(robot, l0, k, *c, previous, settings),
+            (solved, accepted),
+        )
     n = l0.shape[0]
     group = min(RESCUE_GROUP, n)
 
-    def rescue(args):
-        # the warm start, formed again here (the rescue is rare)
-        start = pose if increment is None else jax.vmap(apply_increment)(pose, increment)
+    def rescue(carry):
+        def body(c):
+            out, ok, found, todo = c
+            idx, take = _slots(todo, group)
+            a, b = l0[take], k[take]
+            p_prev = jax.tree_util.tree_map(lambda x: x[take], previous)
+            if jump_from is None:
+                d, stable = jax.vmap(lambda a_, b_, p_: _damped(robot, a_, b_, p_, settings))(
+                    a, b, p_prev
+                )
+                dist = jnp.linalg.norm(d[0].position - p_prev.position, axis=-1)
+                d_ok = d[3] & stable & (dist <= radius)
+                d_found = jnp.where(d[3], dist, jnp.nan)
+            else:
+                d, d_ok, d_found = jax.vmap(
+                    lambda lb, a_, b_, p_: _continuation(robot, lb, a_, b_, p_, settings)
+                )(jump_from[0][take], a, b, p_prev)
+                dist = jnp.linalg.norm(d[0].position - p_prev.position, axis=-1)
+            d = FKSolution(*_without_matrix(d), dist)
 
-        # The missed samples are gathered in groups of `group` (the cost follows their number,
-        # not the batch size). Each group first gets more Newton iterations from where the
-        # fixed ones stopped (a configuration change usually needs one or two more); the
-        # damped solver, from the start pose, runs only if some sample of the group still
-        # misses.
-        def body(carry):
-            out, todo = carry
-            (idx,) = jnp.nonzero(todo, size=group, fill_value=n)  # n: an empty slot
-            take = jnp.minimum(idx, n - 1)
-            sub = (l0[take], k[take])
-            p0 = jax.tree_util.tree_map(lambda x: x[take], start)
-            p1 = jax.tree_util.tree_map(lambda x: x[take], out[0])
-            redo = _without_matrix(jax.vmap(more_newton)(*sub, p1))
-            redo = jax.lax.cond(
-                jnp.all(redo[3] | (idx == n)),
-                lambda r: r,
-                lambda r: jax.tree_util.tree_map(
-                    lambda x, y: _select(r[3], x, y), r, _without_matrix(jax.vmap(damped)(*sub, p0))
-                ),
-                redo,
-            )
-            out = jax.tree_util.tree_map(lambda o, r: o.at[idx].set(r, mode="drop"), out, redo)
-            return out, todo.at[idx].set(False, mode="drop")
+            def put(o, r):
+                return o.at[idx].set(r, mode="drop")
 
-        # a sample whose pose is already lost (not finite: no equilibrium was found before)
-        # is not retried at every period
-        finite = jnp.all(jnp.isfinite(start.position), axis=-1)
-        out, _ = jax.lax.while_loop(lambda c: jnp.any(c[1]), body, (args, ~args[3] & finite))
-        return out
+            out = FKSolution(*jax.tree_util.tree_map(put, out, d))
+            return out, put(ok, d_ok), put(found, d_found), todo.at[idx].set(False, mode="drop")
 
-    solved = jax.lax.cond(jnp.all(solved[3]), lambda a: a, rescue, solved)
-    return _stay_on_branch(solved, previous, settings.branch_radius)
+        out, ok, found = carry
+        c = jax.lax.while_loop(lambda c: jnp.any(c[3]), body, (out, ok, found, ~ok & finite))
+        return c[:3]
+
+    found = jnp.full(accepted.shape, jnp.nan)
+    # a sample whose pose is already lost (not finite) is not retried at every period
+    rescued = ~accepted & finite
+    solved, accepted, found = jax.lax.cond(
+        jnp.any(rescued), rescue, lambda c: c, (solved, accepted, found)
+    )
+    newly_lost = ~accepted & finite
+    reason = jnp.where(newly_lost, jnp.where(jnp.isnan(found), NO_EQUILIBRIUM, FOLD), 0)
+    return _lose(solved, ~accepted), reason.astype(jnp.int64), found, rescued
 
 
-def _more_iterations(robot, l0, k, solved, previous: Pose, settings: ControllerSettings):
-    """Up to `settings.newton_extra_iterations` more Newton iterations (`newton_rows`, whose
-    output `solved` is), one at a time, while some sample of the batch misses the tolerance (a
-    batch-level `while_loop`: a period where every sample converged pays one test). Each
-    iteration runs on the whole batch, and only the samples that missed take its result: a
-    sample's result is the same whatever batch it is in. A sample whose pose is already lost
-    (not finite before the solve) never starts an iteration."""
-    tol = settings.newton_tol
+def _accepted(solved: FKSolution, radius):
+    """A Newton result that converged without any iterate leaving the trust region."""
+    return solved.converged & (solved.reach <= radius)
+
+
+def _slots(todo, group: int):
+    """The indices of up to `group` samples still to do (n: an empty slot, dropped when
+    written back) and the indices to read them at (clamped)."""
+    n = todo.shape[0]
+    (idx,) = jnp.nonzero(todo, size=group, fill_value=n)
+    return idx, jnp.minimum(idx, n - 1)
+
+
+def _more_iterations(robot, l0, k, solved, accepted, previous: Pose, settings):
+    """Stage 2 of `_solve_batch`: the samples not accepted, gathered in groups of
+    EXTRA_GROUP, get up to `settings.newton_extra_iterations` more Newton iterations on rows,
+    one at a time, each sample stopping when accepted (the work follows the number of samples
+    that missed, not the batch size). The iterations are safeguarded (`safeguarded_rows`: a
+    trust region of `_damped_max_step`, energy backtracking; a full Newton step where it is
+    good, which is the plain iteration); a sample whose first iterations left the trust
+    region starts them again from the previous pose. Returns (solved, accepted)."""
+    tol, radius = settings.newton_tol, settings.branch_radius
+    n = l0.shape[0]
+    group = min(EXTRA_GROUP, n)
     finite = jnp.all(jnp.isfinite(previous.position), axis=-1)
 
-    def missing(carry):
-        out, i = carry
-        return (i < settings.newton_extra_iterations) & jnp.any(~out[3] & finite)
+    max_step = _damped_max_step(settings)
 
-    def iterate(carry):
-        out, i = carry
-        redo = newton_rows(robot, l0, k, out[0], 1, tol)
-        todo = ~out[3]
-        return jax.tree_util.tree_map(lambda x, y: _select(todo, x, y), redo, out), i + 1
+    def body(c):
+        out, ok, todo = c
+        idx, take = _slots(todo, group)
+        a, b = l0[take], k[take]
+        p_prev = jax.tree_util.tree_map(lambda x: x[take], previous)
+        sub = FKSolution(*jax.tree_util.tree_map(lambda x: x[take], out))
+        # a Newton path that left the trust region starts again from the previous pose
+        wandered = ~(sub.reach <= radius)
+        sub = sub._replace(
+            pose=Pose(*(_select(wandered, x, y) for x, y in zip(p_prev, sub.pose, strict=True))),
+            reach=jnp.where(wandered, 0.0, sub.reach),
+        )
 
-    solved, _ = jax.lax.while_loop(missing, iterate, (solved, jnp.asarray(0)))
-    return solved
+        empty = idx == n
+
+        def iterate(cs):
+            sub, sub_ok, i = cs
+            redo = safeguarded_rows(robot, a, b, sub, tol, max_step, MAX_ROTATION, p_prev.position)
+            sub = FKSolution(*jax.tree_util.tree_map(lambda x, y: _select(sub_ok, y, x), redo, sub))
+            return sub, _accepted(sub, radius), i + 1
+
+        def missing(cs):
+            _, sub_ok, i = cs
+            return (i < settings.newton_extra_iterations) & jnp.any(~sub_ok & ~empty)
+
+        sub, sub_ok, _ = jax.lax.while_loop(
+            missing, iterate, (sub, jnp.zeros(group, bool), jnp.asarray(0))
+        )
+
+        def put(o, r):
+            return o.at[idx].set(r, mode="drop")
+
+        out = FKSolution(*jax.tree_util.tree_map(put, out, sub))
+        return out, put(ok, sub_ok), todo.at[idx].set(False, mode="drop")
+
+    out, ok, _ = jax.lax.while_loop(
+        lambda c: jnp.any(c[2]), body, (solved, accepted, ~accepted & finite)
+    )
+    return out, ok
 
 
 def _without_matrix(solved):
@@ -286,21 +411,18 @@ def _without_matrix(solved):
     return pose, terms._replace(hessian=None), rnorm, conv, cond
 
 
-def _stay_on_branch(solved, pose_before: Pose, radius: float):
-    """Refuse an equilibrium farther than `radius` from the previous pose: another branch.
-    Such a sample is lost: NaN pose and tensions, not converged."""
-    new_pose, terms, rnorm, conv, cond = solved
-    moved = jnp.linalg.norm(new_pose.position - pose_before.position, axis=-1)
-    far = ~(moved <= radius)  # also true for a lost (NaN) pose: it stays lost, tensions NaN
+def _lose(solved: FKSolution, lost) -> FKSolution:
+    """The samples `lost` (S,) get a NaN pose and NaN tensions and are not converged: a lost
+    sample is never continued on a silently different branch."""
     nan = jnp.nan
-    new_pose = Pose(
-        _select(far, jnp.full_like(new_pose.position, nan), new_pose.position),
-        _select(far, jnp.full_like(new_pose.rotation, nan), new_pose.rotation),
+    pose = Pose(
+        _select(lost, jnp.full_like(solved.pose.position, nan), solved.pose.position),
+        _select(lost, jnp.full_like(solved.pose.rotation, nan), solved.pose.rotation),
     )
-    terms = terms._replace(
-        tensions=_select(far, jnp.full_like(terms.tensions, nan), terms.tensions)
+    terms = solved.terms._replace(
+        tensions=_select(lost, jnp.full_like(solved.terms.tensions, nan), solved.terms.tensions)
     )
-    return new_pose, terms, rnorm, conv & ~far, cond
+    return solved._replace(pose=pose, terms=terms, converged=solved.converged & ~lost)
 
 
 def real_length_jumps(model: MeasurementErrorModel) -> bool:
@@ -435,7 +557,8 @@ def init_batch(
         lambda p: _start_conditions(robot, schedule, p, model, settings, perturbed)
     )(params)
     tol = settings.newton_tol
-    pose, terms, _, conv, _ = newton_rows(robot, l0_real, params.stiffness, pose0, INIT_NEWTON, tol)
+    fk = newton_rows(robot, l0_real, params.stiffness, pose0, INIT_NEWTON, tol)
+    pose, terms, conv = fk.pose, fk.terms, fk.converged
     reach = jax.vmap(lambda p: default_max_translation(robot, p))(pose0)
     moved = jnp.linalg.norm(pose.position - pose0.position, axis=-1)
     turned = jax.vmap(_angle_between)(pose0.rotation, pose.rotation)
@@ -542,14 +665,22 @@ def step(
     event_dir = jnp.zeros(state.l0.shape, jnp.int64)
     slack_time = jnp.zeros(state.l0.shape)
     converged = jnp.ones(state.l0.shape[:1], bool)
+    loss_reason = jnp.zeros(state.l0.shape[:1], jnp.int64)
+    loss_distance = jnp.full(state.l0.shape[:1], jnp.nan)
+    rescued = jnp.zeros(state.l0.shape[:1], bool)
     if real_length_jumps(model):
         # A fresh error between encoder and cable moves the real rest length at every
         # measurement: the quasi-static platform jumps with it at t. Solve the equilibrium
         # after the jump, so that the period starts (and its replay record starts) from a
         # consistent state; configuration changes of the jump are events at t.
-        pose, terms0, _, conv0, _ = _solve_batch(
-            robot, l0_start, params.stiffness, pose, settings, jump=True
+        l0_before = jax.vmap(lambda s, e: _real_rest_length(model, s, e))(state.l0, state.error)
+        jumped_fk, reason, found, rescued_jump = _solve_batch(
+            robot, l0_start, params.stiffness, pose, settings, jump_from=(l0_before, state.taut)
         )
+        pose, terms0, conv0 = jumped_fk.pose, jumped_fk.terms, jumped_fk.converged
+        loss_reason = jnp.maximum(loss_reason, reason)
+        loss_distance = jnp.where(reason > 0, found, loss_distance)
+        rescued = rescued | rescued_jump
         converged = converged & conv0
         jump = terms0.taut != taut_prev
         event_time = jnp.where(jump, t, event_time)
@@ -558,6 +689,7 @@ def step(
         lengths = terms0.lengths
     else:
         lengths = state.lengths  # at the pose where the last period ended
+        l0_before = l0_start
     g_prev = lengths - l0_start
     start = state._replace(
         position=pose.position, rotation=pose.rotation, taut=taut_prev, lengths=lengths
@@ -573,9 +705,13 @@ def step(
         # predictor). Near-singular stiffness (a soft rotation mode of a light platform) makes
         # the plain Newton step from the previous pose overshoot by metres; from the
         # predicted pose the residual is O(dt^2) and two iterations reach round-off.
-        pose, terms, rnorm, conv, cond = _solve_batch(
+        fk, reason, found, rescued_sub = _solve_batch(
             robot, l0_real, k_real, pose, settings, increment=None if jumped else increment
         )
+        pose, terms, rnorm, conv, cond = fk.pose, fk.terms, fk.residual, fk.converged, fk.condition
+        loss_reason = jnp.maximum(loss_reason, reason)
+        loss_distance = jnp.where(reason > 0, found, loss_distance)
+        rescued = rescued | rescued_sub
         increment = jax.vmap(_increment)(pose_a, pose)
         converged = converged & conv
         g = terms.lengths - l0_real  # the event function at the end of the sub-interval
@@ -666,5 +802,10 @@ def step(
         tension_deviation_pct=pct,
         flags=flags,
         start=start,
+        loss_reason=loss_reason,
+        loss_distance=loss_distance,
+        rescued=rescued,
+        before=state,
+        l0_before=l0_before,
     )
     return new_state, out

@@ -365,6 +365,7 @@ def build(config: StudyConfig) -> Built:
         newton_tol=c.newton_tol,
         locate_events=c.locate_events,
         branch_radius=c.branch_radius,
+        jump_pieces=c.jump_pieces,
     )
     kp0, kv0 = cdpr_jax.default_gains(settings)
     gains = (

@@ -156,7 +156,8 @@ class ControllerConfig(_Model):
     tau_max: PosFloat = math.inf
     substeps: Annotated[int, Field(ge=1)] = 1
     newton_iterations: Annotated[int, Field(ge=1)] = 1
-    newton_extra_iterations: Annotated[int, Field(ge=0)] = 3
+    newton_extra_iterations: Annotated[int, Field(ge=0)] = 10
+    jump_pieces: Annotated[int, Field(ge=1)] = 4
     newton_tol: PosFloat = 1e-9
     locate_events: bool = True
     branch_radius: PosFloat = 0.05

@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+import warnings
 
 import jax
 import numpy as np
@@ -232,18 +233,31 @@ def test_clopper_pearson_reference_values():
 
 
 def test_band_quantiles_equal_numpy_quantile():
-    """The bands' sorted-row quantiles are np.quantile's values, bit for bit, lost (NaN)
-    samples included."""
-    from cdpr_jax._montecarlo import QUANTILES, band_quantiles
+    """The bands' sorted-row quantiles are np.quantile's values, bit for bit; where a sample is
+    lost (NaN) they are the quantiles of the alive samples (np.nanquantile's), with the alive
+    count, and the means are those of the alive samples."""
+    from cdpr_jax._montecarlo import QUANTILES, band_means, band_quantiles
 
     x = np.random.default_rng(0).normal(size=(5, 301, 9))
     x[2, 17, 4] = np.nan
+    x[3, 5:9, 6] = np.nan
+    x[4, :, 8] = np.nan  # no sample alive
     x[3, :, 1] = 7.0  # ties
-    expected = np.quantile(x, QUANTILES, axis=1)
-    got = band_quantiles(x)
-    assert got.shape == expected.shape == (4, 5, 9)
-    np.testing.assert_array_equal(got, expected)
-    assert np.isnan(got[:, 2, 4]).all() and np.isfinite(np.delete(got, 4, axis=2)).all()
+    got, alive = band_quantiles(x)
+    assert got.shape == (4, 5, 9) and alive.shape == (5, 9)
+    expected_alive = np.full((5, 9), 301)
+    expected_alive[2, 4], expected_alive[3, 6], expected_alive[4, 8] = 300, 297, 0
+    np.testing.assert_array_equal(alive, expected_alive)
+    clean = np.isfinite(x).all(axis=1)  # (rows, signals) without a lost sample
+    np.testing.assert_array_equal(got[:, clean], np.quantile(x, QUANTILES, axis=1)[:, clean])
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the all-NaN row
+        expected = np.nanquantile(x, QUANTILES, axis=1)
+        expected_mean = np.nanmean(x, axis=1)
+    np.testing.assert_array_equal(got[:, 2, 4], expected[:, 2, 4])
+    np.testing.assert_array_equal(got[:, 3, 6], expected[:, 3, 6])
+    assert np.isnan(got[:, 4, 8]).all()
+    np.testing.assert_allclose(band_means(x, alive), expected_mean, rtol=1e-13, atol=1e-15)
 
 
 def test_a_repeated_run_reuses_the_compiled_program(base):

@@ -51,7 +51,7 @@ def test_rows_equal_the_per_sample_kernel(batch, n_iter):
     l0, k, pose = batch
     rows = jax.jit(lambda a, b, p: newton_rows(ROBOT, a, b, p, n_iter, TOL))(l0, k, pose)
     ref = jax.jit(jax.vmap(lambda a, b, p: _newton_fixed(ROBOT, a, b, p, n_iter, TOL)))(l0, k, pose)
-    (p1, t1, r1, c1, k1), (p2, t2, r2, c2, k2) = rows, ref
+    (p1, t1, r1, c1, k1), (p2, t2, r2, c2, k2) = rows[:5], ref
     assert t1.hessian is None
     np.testing.assert_array_equal(c1, c2)
     np.testing.assert_array_equal(t1.taut, t2.taut)
@@ -94,7 +94,7 @@ def test_rows_from_a_predicted_start(batch):
     rows = jax.jit(lambda a, b, p, d: newton_rows(ROBOT, a, b, p, 2, TOL, d))(l0, k, pose, inc)
     guess = jax.vmap(apply_increment)(pose, inc)
     ref = jax.jit(jax.vmap(lambda a, b, p: _newton_fixed(ROBOT, a, b, p, 2, TOL)))(l0, k, guess)
-    (p1, t1, _, c1, _), (p2, t2, _, c2, _) = rows, ref
+    (p1, t1, _, c1, _), (p2, t2, _, c2, _) = rows[:5], ref
     np.testing.assert_array_equal(c1, c2)
     np.testing.assert_array_equal(t1.taut, t2.taut)
     np.testing.assert_allclose(p1.position, p2.position, rtol=0, atol=1e-13)

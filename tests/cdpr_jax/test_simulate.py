@@ -159,7 +159,7 @@ def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
     only), and the far sample's equals that of 1 + j plain iterations for some j <= 3."""
     from cdpr_jax._kinematics import Pose
     from cdpr_jax._newton_rows import newton_rows
-    from cdpr_jax._step import _more_iterations, _newton_fixed
+    from cdpr_jax._step import _accepted, _more_iterations, _newton_fixed
 
     settings = cj.ControllerSettings(newton_iterations=1, newton_extra_iterations=3)
     start = cj.make_pose([0.0, 0.0, 2.0])
@@ -174,15 +174,16 @@ def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
     def solve_batch(a, b, p):  # the fixed iteration, then the extra ones (before any rescue)
         tol = settings.newton_tol
         fixed = newton_rows(ROBOT, a, b, p, 1, tol)
-        return _more_iterations(ROBOT, a, b, fixed, p, settings)
+        accepted = _accepted(fixed, settings.branch_radius)
+        return _more_iterations(ROBOT, a, b, fixed, accepted, p, settings)[0]
 
     def batch(*poses):
         p = Pose(jnp.stack([q.position for q in poses]), jnp.stack([q.rotation for q in poses]))
         n = len(poses)
         return solve_batch(jnp.tile(l0, (n, 1)), jnp.tile(k, (n, 1)), p)
 
-    pose2, _, rnorm2, conv2, _ = batch(near, far)
-    pose1, _, rnorm1, conv1, _ = batch(near)
+    pose2, _, rnorm2, conv2, _, _ = batch(near, far)
+    pose1, _, rnorm1, conv1, _, _ = batch(near)
     assert bool(conv2.all()) and bool(conv1.all())
     assert float(rnorm2.max()) <= settings.newton_tol
     np.testing.assert_array_equal(pose2.position[0], pose1.position[0])

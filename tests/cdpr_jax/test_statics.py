@@ -121,13 +121,26 @@ def test_gradients_match_finite_differences():
         np.testing.assert_allclose(g_k[i], fd_k, rtol=1e-5)
 
 
-def test_no_equilibrium_reports_not_converged():
+def test_every_cable_slack_falls_to_the_hanging_equilibrium():
+    """Every cable 5 m too long: at pose0 all cables are slack (zero stiffness matrix). The
+    damped FK does not divide by the zero curvature: it descends along gravity within its
+    trust region until the cables take the load, and returns the equilibrium the platform
+    hangs in, more than 5 m lower (this model has no floor: that equilibrium exists). Its
+    residual, tensions and stability are those of a true equilibrium. With an iteration
+    budget too small to get there, the solver says it did not converge (finite pose)."""
     robot, pose, l0 = _paper_setup()
-    # every cable far too long: the platform would fall, there is no equilibrium near pose0
-    eq = solve(robot, l0 + 5.0, pose)
-    assert not bool(eq.converged)
-    # a singular start (all cables slack, zero stiffness matrix) does not crash either
-    assert not bool(jnp.isnan(eq.residual)) or not bool(eq.converged)
+    long = l0 + 5.0
+    rho0 = np.asarray(cj.inverse_kinematics(robot, pose))
+    assert (rho0 < np.asarray(long)).all()  # every cable slack at the start
+    eq = solve(robot, long, pose)
+    assert bool(eq.converged) and bool(eq.stable)
+    assert float(eq.position[2]) < float(pose.position[2]) - 5.0
+    terms = cj.static_terms(robot, long, robot.stiffness, eq.pose)
+    assert float(jnp.linalg.norm(terms.residual)) <= 1e-9
+    assert bool((terms.tensions >= 0).all()) and int(terms.taut.sum()) >= 1
+    short = cj.solve_equilibrium(robot, long, pose, max_iter=3)
+    assert not bool(short.converged)
+    assert bool(jnp.isfinite(short.position).all())
 
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
