@@ -12,8 +12,8 @@ import cdpr_jax as cj
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOTS = ROOT / "configs" / "robots"
-SHARED = ROOT.parent / "shared"
-REFERENCE = SHARED / "reference" / "fk_cases.json"
+# published FK reference cases, carried with the tests (nothing outside the repository is read)
+REFERENCE = Path(__file__).resolve().parent / "data" / "fk_cases.json"
 
 solve = jax.jit(cj.solve_equilibrium)
 optimal = jax.jit(cj.optimal_tensions)
