@@ -56,11 +56,14 @@ def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
 
 def summarize(per_sample, confidence: float = 0.95):
     """Summary table: one row per scalar metric (mean, std, quantiles, CI of the mean), and one
-    row per cable for the probability that it goes slack at least once (exact binomial CI)."""
+    row per cable for the probability that it goes slack at least once, and one for the
+    probability that a sample is lost (exact binomial CIs). The figures of a metric are over
+    the samples where it is finite (its n); the loss columns (lost, lost_at_s, loss_reason,
+    loss_distance_m) are summarised by that last row only."""
     import pandas as pd
 
     rows = []
-    skip = {"sample_id"}
+    skip = {"sample_id", "lost", "lost_at_s", "loss_reason", "loss_distance_m"}
     for col in per_sample.columns:
         if col in skip or col.startswith("stiffness_") or col.startswith("slack_fraction_"):
             continue
@@ -71,7 +74,7 @@ def summarize(per_sample, confidence: float = 0.95):
             {
                 "metric": col,
                 "mean": mean,
-                "std": float(np.nanstd(v, ddof=1)) if v.size > 1 else math.nan,
+                "std": float(np.nanstd(v, ddof=1)) if np.isfinite(v).sum() > 1 else math.nan,
                 **{
                     f"q{int(round(p * 100)):02d}": float(x)
                     for p, x in zip(_QUANTILES, q, strict=True)
@@ -88,6 +91,19 @@ def summarize(per_sample, confidence: float = 0.95):
         rows.append(
             {
                 "metric": "slack_probability_" + col.removeprefix("slack_fraction_"),
+                "mean": k / n,
+                "std": math.nan,
+                "ci_low": lo,
+                "ci_high": hi,
+                "n": n,
+            }
+        )
+    if "lost" in per_sample.columns:
+        k = int(per_sample["lost"].to_numpy(dtype=bool).sum())
+        lo, hi = clopper_pearson(k, n, confidence)
+        rows.append(
+            {
+                "metric": "lost_probability",
                 "mean": k / n,
                 "std": math.nan,
                 "ci_low": lo,

@@ -183,7 +183,22 @@ def _cpu_flags() -> None:
     os.environ["XLA_FLAGS"] = flags.strip()
 
 
+def _compilation_cache() -> None:
+    """Before JAX starts: its persistent compilation cache, so that a second run of the same
+    study compiles almost nothing. The folder is $CDPR_JAX_CACHE_DIR, else
+    $XDG_CACHE_HOME/cdpr-jax/jax (~/.cache/cdpr-jax/jax); CDPR_JAX_CACHE_DIR=off turns the
+    cache off. A JAX_COMPILATION_CACHE_DIR already set is left alone."""
+    folder = os.environ.get("CDPR_JAX_CACHE_DIR")
+    if folder is not None and folder.strip().lower() in ("off", "none", "0", "false", ""):
+        return
+    if folder is None:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        folder = os.path.join(base, "cdpr-jax", "jax")
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.expanduser(folder))
+
+
 def main() -> None:
     """Entry point of the `cdpr-mc` script."""
     _cpu_flags()
+    _compilation_cache()
     app()
