@@ -4,9 +4,9 @@ float64 is switched on at import: the physics needs it. YNNPACK fusions are turn
 CPU unless XLA_FLAGS says otherwise (see `cdpr_jax._xla_flags`).
 """
 
+from ._cache import use_compilation_cache as use_compilation_cache
 from ._xla_flags import disable_ynn_fusions as _disable_ynn_fusions
 from ._xla_flags import use_host_devices as use_host_devices
-from ._cache import use_compilation_cache as use_compilation_cache
 
 _disable_ynn_fusions()
 

@@ -32,7 +32,14 @@ from ._robot import Robot
 from ._schedule import ControllerSettings, WorkspaceError, command_schedule
 from ._simulate import default_gains
 from ._statics import apply_increment
-from ._step import LOSS_REASONS, FlagThresholds, SampleParams, init_batch, step
+from ._step import (
+    LOSS_REASONS,
+    FlagThresholds,
+    SampleParams,
+    init_batch,
+    real_length_jumps,
+    step,
+)
 from ._tension import optimal_tensions
 from ._uncertainty import (
     InitialPoseErrorModel,
@@ -167,9 +174,10 @@ def _init_block(robot, schedule, params, *, model, settings, perturbed):
     return state, init_metrics(params.stiffness.shape[0], robot.n_cables)
 
 
-def _replay_fields(start, l0_start, order, position, rotation, taut):
+def _replay_fields(start, l0_start, order, position, rotation, taut, before, l0_before):
     """What a replay record needs of one period: the start state, the order held, the float
-    end state (see docs/flagged-step-record.md)."""
+    end state, and the equilibrium before the jump of the real rest lengths at its start
+    (see docs/flagged-step-record.md)."""
     return (
         start.position,
         start.rotation,
@@ -180,17 +188,32 @@ def _replay_fields(start, l0_start, order, position, rotation, taut):
         position,
         rotation,
         taut,
+        before.position,
+        before.rotation,
+        before.taut,
+        l0_before,
     )
 
 
 def _period_record(out):
-    return _replay_fields(out.start, out.l0_start, out.order, out.position, out.rotation, out.taut)
+    return _replay_fields(
+        out.start,
+        out.l0_start,
+        out.order,
+        out.position,
+        out.rotation,
+        out.taut,
+        out.before,
+        out.l0_before,
+    )
 
 
 def _empty_records(state, capacity):
     """A record buffer of `capacity` rows shaped like one sample's `_replay_fields` (the
     batched state is the shape template: an order and a start l0 are shaped like l0)."""
-    like = _replay_fields(state, state.l0, state.l0, state.position, state.rotation, state.taut)
+    like = _replay_fields(
+        state, state.l0, state.l0, state.position, state.rotation, state.taut, state, state.l0
+    )
     rec = tuple(jnp.zeros((capacity,) + x.shape[1:], x.dtype) for x in like)
     zi = jnp.zeros((capacity,), jnp.int64)
     return {"rec": rec, "step": zi, "sample": zi, "flags": zi, "n": jnp.zeros((), jnp.int64)}
@@ -589,6 +612,7 @@ def run_montecarlo(
                     stiff,
                     n_samples,
                     StepRecord,
+                    real_length_jumps(study.error_model),
                 )
         sig_all = np.concatenate(sig_all, axis=1)
         t_steps = (l_start + np.arange(n_steps) + 1) * settings.dt2
@@ -686,9 +710,13 @@ def run_montecarlo(
     )
 
 
-def _take_records(buf, records, capacity, robot, settings, stiff, n_samples, record_cls) -> None:
+def _take_records(
+    buf, records, capacity, robot, settings, stiff, n_samples, record_cls, jumps
+) -> None:
     """Append the valid rows of one block's record buffer to `records` as `record_cls`
-    (`certify.StepRecord`), up to `capacity` in all; stiff: every sample's real stiffness."""
+    (`certify.StepRecord`), up to `capacity` in all; stiff: every sample's real stiffness;
+    jumps: the real rest lengths jump at the start of every period (the records then carry
+    the equilibrium before the jump, which certify follows by continuation)."""
     valid = np.asarray(buf["valid"])
     if not valid.any():
         return
@@ -729,6 +757,16 @@ def _take_records(buf, records, capacity, robot, settings, stiff, n_samples, rec
                 rotation_end=rec[7][j],
                 taut_end=rec[8][j],
                 flags=int(flags[j]),
+                **(
+                    {
+                        "position_before": rec[9][j],
+                        "rotation_before": rec[10][j],
+                        "taut_before": rec[11][j],
+                        "l0_before": rec[12][j],
+                    }
+                    if jumps
+                    else {}
+                ),
             )
         )
 
