@@ -43,11 +43,13 @@ class ConfigIssue:
 
 
 class ConfigError(ValueError):
-    """Every problem of one study file, reported at once (``.issues``)."""
+    """Every problem of one study file (and of its robot file), reported at once
+    (``.issues``)."""
 
-    def __init__(self, issues: list[ConfigIssue]):
+    def __init__(self, issues: list[ConfigIssue], file: str | None = None):
         self.issues = list(issues)
-        head = f"{len(self.issues)} error(s) in {self.issues[0].file}" if issues else "invalid"
+        file = file or (self.issues[0].file if issues else None)
+        head = f"{len(self.issues)} error(s) in {file}" if issues else "invalid"
         super().__init__("\n".join([head, *(f"  {i}" for i in self.issues)]))
 
 
@@ -78,16 +80,54 @@ class LineMap:
         return line
 
 
-def _parse(text: str, file: str) -> tuple[Any, LineMap]:
+def parse_yaml(text: str, file: str) -> tuple[Any, LineMap, list[ConfigIssue]]:
+    """(data, line map, issues) of a YAML text: malformed YAML (data None) and duplicate keys
+    (YAML itself would keep the last value silently) are issues."""
     try:
-        data = yaml.safe_load(text)
         root = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         problem = getattr(exc, "problem", None) or str(exc)
         line = mark.line + 1 if mark is not None else None
-        raise ConfigError([ConfigIssue(file, line, "", f"malformed YAML: {problem}")]) from None
-    return data, LineMap(root)
+        return None, LineMap(None), [ConfigIssue(file, line, "", f"malformed YAML: {problem}")]
+    return data, LineMap(root), _duplicate_keys(root, file)
+
+
+def _duplicate_keys(root: yaml.Node | None, file: str) -> list[ConfigIssue]:
+    out: list[ConfigIssue] = []
+
+    def walk(node, path):
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[str, int] = {}
+            for k, v in node.value:
+                key = str(k.value)
+                line = k.start_mark.line + 1
+                if key in seen:
+                    out.append(
+                        ConfigIssue(
+                            file,
+                            line,
+                            ".".join([*path, key]),
+                            f"duplicate key (first at line {seen[key]}); give each key once",
+                        )
+                    )
+                else:
+                    seen[key] = line
+                walk(v, [*path, key])
+        elif isinstance(node, yaml.SequenceNode):
+            for i, v in enumerate(node.value):
+                walk(v, [*path, str(i)])
+
+    walk(root, [])
+    return out
+
+
+def _parse(text: str, file: str) -> tuple[Any, LineMap]:
+    data, lines, issues = parse_yaml(text, file)
+    if issues and data is None:
+        raise ConfigError(issues)
+    return data, lines, issues
 
 
 # ------------------------------------------------------------------ validation
@@ -100,6 +140,12 @@ class _Issues:
     def add(self, loc: tuple[Any, ...], message: str, line_loc: tuple[Any, ...] | None = None):
         path = ".".join(str(p) for p in loc if not _is_union_tag(p))
         issue = ConfigIssue(self.file, self.lines.line(line_loc or loc), path, message)
+        if issue not in self.items:
+            self.items.append(issue)
+
+    def add_at(self, file: str, line: int | None, path: str, message: str):
+        """An issue of another file (the robot file) or at a known line."""
+        issue = ConfigIssue(file, line, path, message)
         if issue not in self.items:
             self.items.append(issue)
 
@@ -121,14 +167,26 @@ def _pydantic_message(err: dict[str, Any]) -> str:
 
 
 def validate_data(
-    data: Any, file: str, lines: LineMap | None = None, *, workspace: bool = True
+    data: Any,
+    file: str,
+    lines: LineMap | None = None,
+    *,
+    workspace: bool = True,
+    issues_before: list[ConfigIssue] | None = None,
 ) -> StudyConfig:
-    """Validate a parsed study mapping; raise `ConfigError` with every problem found."""
+    """Validate a parsed study mapping; raise `ConfigError` with every problem found.
+
+    The blocks are checked one by one, the robot (and its file) whenever the ``robot`` block
+    is valid, and the checks that need JAX (``workspace``) whenever the blocks they read
+    are valid, so that an error in one block does not hide the errors of another.
+    """
     lines = lines or LineMap(None)
     issues = _Issues(file, lines)
+    for issue in issues_before or []:
+        issues.items.append(issue)
     if not isinstance(data, dict):
         issues.add((), f"a study file must be a mapping of blocks, got {type(data).__name__}")
-        raise ConfigError(issues.items)
+        raise ConfigError(issues.items, file)
     for key in data:
         if key not in _TOP_KEYS:
             issues.add((key,), f"unknown key; allowed: {list(_TOP_KEYS)}")
@@ -150,25 +208,36 @@ def validate_data(
     seed = data.get("seed", 0)
     if not isinstance(seed, int) or isinstance(seed, bool):
         issues.add(("seed",), f"must be an integer, got {seed!r}")
+        seed = 0
+    elif not -(2**63) <= seed < 2**63:
+        issues.add(("seed",), f"must be a 64-bit integer, got {seed}")
+        seed = 0
     if any(k not in sections for k in REQUIRED):
-        raise ConfigError(issues.items)
+        raise ConfigError(issues.items, file)
     invalid = {k for k in SECTIONS if k in data and k not in sections}
     config = StudyConfig(
         **sections,
-        name=data.get("name"),
-        description=data.get("description"),
+        name=data.get("name") if isinstance(data.get("name"), str) else None,
+        description=data.get("description") if isinstance(data.get("description"), str) else None,
         seed=seed,
         source=file,
     )
-    _physical_checks(config, issues, invalid)
-    if not issues.items and workspace:
-        _workspace_check(config, issues)
+    from ._robotcheck import check_robot
+
+    n_before = len(issues.items)
+    robot = check_robot(config, file, lines, issues.add_at, parse_yaml)
+    robot_ok = robot is not None and len(issues.items) == n_before
+    _physical_checks(config, issues, invalid, robot)
+    blocking = ("robot", "trajectory", "controller", "uncertainty", "")
+    clean = robot_ok and not any(i.path.split(".")[0] in blocking for i in issues.items)
+    if clean and workspace:
+        _workspace_check(config, issues, robot)
     if not issues.items and config.sweep is not None:
         from ._sweep import check_sweep
 
         check_sweep(config, data, issues, workspace=workspace)
     if issues.items:
-        raise ConfigError(issues.items)
+        raise ConfigError(issues.items, file)
     return config
 
 
@@ -188,8 +257,8 @@ def load_config(path: str | Path, *, workspace: bool = True) -> StudyConfig:
         text = Path(path).read_text()
     except OSError as exc:
         raise ConfigError([ConfigIssue(file, None, "", f"cannot read: {exc.strerror}")]) from None
-    data, lines = _parse(text, file)
-    return validate_data(data, file, lines, workspace=workspace)
+    data, lines, issues = _parse(text, file)
+    return validate_data(data, file, lines, workspace=workspace, issues_before=issues)
 
 
 def _multiple(a: float, b: float) -> bool:
@@ -197,7 +266,8 @@ def _multiple(a: float, b: float) -> bool:
     return round(r) >= 1 and abs(r - round(r)) <= 1e-9 * max(r, 1.0)
 
 
-def _physical_checks(config: StudyConfig, issues: _Issues, invalid: set[str]) -> None:
+def _physical_checks(config: StudyConfig, issues: _Issues, invalid: set[str], robot) -> None:
+    """Cross-field checks that need no JAX (``robot``: the merged robot, or None)."""
     c = config.controller
     if "controller" in invalid:
         pass
@@ -208,14 +278,26 @@ def _physical_checks(config: StudyConfig, issues: _Issues, invalid: set[str]) ->
         issues.add(loc, f"duration {config.duration:g} s is not a multiple of dt1 = {c.dt1:g} s")
     elif not c.tau_min < c.tau_max:
         issues.add(("controller", "tau_max"), f"tau_max must exceed tau_min = {c.tau_min:g} N")
-    try:
-        m = _cable_count(config)
-    except ValueError as exc:
-        issues.add(("robot",), str(exc))
-        return
+    mc = config.montecarlo
+    if mc is not None and mc.chunk_steps % mc.band_stride:
+        issues.add(
+            ("montecarlo", "chunk_steps"),
+            f"chunk_steps = {mc.chunk_steps} must be a multiple of band_stride = "
+            f"{mc.band_stride} (a band row every band_stride inner steps, within each chunk)",
+        )
     u = config.uncertainty
-    if "uncertainty" in invalid:
+    pe = u.initial_pose_error
+    if "uncertainty" not in invalid and pe.distribution != "none":
+        spread = 1.0 if pe.distribution == "uniform" else 3.0
+        if spread * pe.orientation > math.pi / 2:
+            issues.add(
+                ("uncertainty", "initial_pose_error", "orientation"),
+                f"orientation spread {pe.orientation:g} rad per component: start poses turned "
+                "by more than 90 degrees are not start errors; give a smaller value",
+            )
+    if robot is None or "uncertainty" in invalid:
         return
+    m = len(robot.exit_points)
     if u.stiffness.kind == "fixed" and len(u.stiffness.values) != m:
         issues.add(
             ("uncertainty", "stiffness", "values"),
@@ -224,6 +306,43 @@ def _physical_checks(config: StudyConfig, issues: _Issues, invalid: set[str]) ->
     sa = u.stiffness_assumed
     if isinstance(sa, list) and len(sa) != m:
         issues.add(("uncertainty", "stiffness_assumed"), f"{len(sa)} values for {m} cables")
+    if (
+        mc is not None
+        and "controller" not in invalid
+        and not any(i.path.startswith(("controller", "montecarlo")) for i in issues.items)
+    ):
+        _memory_check(config, m, issues)
+
+
+def _memory_check(config: StudyConfig, m: int, issues: _Issues) -> None:
+    """Refuse a Monte-Carlo study whose memory estimate (from its config alone, see
+    `experiments._estimate`) exceeds this machine's memory."""
+    from ._estimate import _gib, extrapolate
+
+    est = extrapolate(config, m, _cpu_devices(), None)
+    if est.total_bytes > est.machine_bytes:
+        issues.add(
+            ("montecarlo", "samples"),
+            f"the study needs about {_gib(est.total_bytes)} of memory, more than this "
+            f"machine's {_gib(est.machine_bytes)} ({est.samples} samples; the band rows of a "
+            f"chunk alone take {_gib(est.memory['band_rows_of_a_chunk'])}: fewer samples, a "
+            "smaller chunk_steps or a larger band_stride need less)",
+        )
+
+
+def _cpu_devices() -> int:
+    """The devices a run will use: JAX's when it is already started, else one per core
+    (what `cdpr-mc` asks XLA for)."""
+    import os
+    import sys
+
+    if "jax" in sys.modules:
+        import jax
+
+        return len(jax.local_devices())
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
 
 
 def robot_file(config: StudyConfig) -> Path | None:
@@ -239,21 +358,6 @@ def robot_file(config: StudyConfig) -> Path | None:
     raise ValueError(f"robot file {name!r} not found (looked in {base} and {ROBOTS_DIR})")
 
 
-def _cable_count(config: StudyConfig) -> int:
-    """Number of cables, read without JAX (the robot itself is checked by `robot_of`)."""
-    points = config.robot.exit_points
-    path = robot_file(config)
-    if points is None and path is not None:
-        try:
-            data = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise ValueError(f"robot file {path}: cannot read ({exc})") from None
-        points = data.get("exit_points") if isinstance(data, dict) else None
-    if not isinstance(points, list) or not points:
-        raise ValueError(f"robot file {path}: no exit_points list")
-    return len(points)
-
-
 def robot_of(config: StudyConfig):
     """Build the `cdpr_jax.Robot` (imports cdpr_jax)."""
     import cdpr_jax
@@ -265,7 +369,32 @@ def robot_of(config: StudyConfig):
     return cdpr_jax.load_robot(path, **overrides)
 
 
-def _workspace_check(config: StudyConfig, issues: _Issues) -> None:
+# The start of at most this many samples is checked by `validate` (the run checks them all).
+VALIDATE_MAX_STARTS = 100_000
+_SETTINGS_FIELDS = (
+    "dt1",
+    "dt2",
+    "duration",
+    "look_ahead",
+    "law",
+    "measure_every",
+    "target",
+    "time_constant",
+    "velocity_limit",
+    "tau_min",
+    "tau_max",
+    "substeps",
+    "newton",
+    "branch_radius",
+)
+
+
+def _workspace_check(config: StudyConfig, issues: _Issues, robot_info=None) -> None:
+    """The checks that need JAX: the cdpr_jax objects build, the trajectory stays in the
+    static workspace (at 50 waypoints, then at every inner and high-level instant as the run
+    computes them), the cables' wrench matrix has full rank at the start pose, and every
+    start pose (the first pose of the trajectory moved by each sample's offset) has
+    admissible tensions and a stable equilibrium of the rest lengths commanded there."""
     import jax
     import numpy as np
 
@@ -273,11 +402,20 @@ def _workspace_check(config: StudyConfig, issues: _Issues) -> None:
 
     try:
         robot = robot_of(config)
-        traj = trajectory_of(config)
     except ValueError as exc:
-        issues.add(
-            ("robot",) if isinstance(exc, cdpr_jax.RobotFileError) else ("trajectory",), str(exc)
-        )
+        issues.add(("robot",), str(exc))
+        return
+    try:
+        traj = trajectory_of(config)
+    except (ValueError, TypeError) as exc:
+        issues.add(("trajectory",), str(exc))
+        return
+    try:
+        b = build(config)
+    except (ValueError, TypeError) as exc:
+        msg = str(exc)
+        block = "controller" if msg.startswith(_SETTINGS_FIELDS) else "uncertainty"
+        issues.add((block,), msg)
         return
     c = config.controller
     t = np.linspace(0.0, config.duration, WORKSPACE_WAYPOINTS)
@@ -293,6 +431,138 @@ def _workspace_check(config: StudyConfig, issues: _Issues) -> None:
             f"leaves the static workspace: no admissible tensions in [{c.tau_min:g}, "
             f"{c.tau_max:g}] N at t = {t[i]:.6g} s, position {p} m "
             f"({int(bad.sum())} of {len(t)} sampled waypoints infeasible)",
+        )
+        return
+    try:
+        schedule = cdpr_jax.command_schedule(robot, traj, b.settings, b.stiffness_assumed)
+    except cdpr_jax.WorkspaceError as exc:
+        issues.add(("trajectory",), f"leaves the static workspace: {exc}")
+        return
+    _start_check(config, b, schedule, issues, robot_info)
+
+
+def _start_offsets(config: StudyConfig, model):
+    """The start-pose offsets (n, 6) the run will draw (the first VALIDATE_MAX_STARTS
+    samples of a Monte-Carlo study; none without a start error), and the number of samples
+    of the study."""
+    import jax
+    import numpy as np
+
+    import cdpr_jax
+
+    if not model.active:
+        return np.zeros((0, 6)), 0
+    if config.montecarlo is None:
+        key = jax.random.fold_in(jax.random.key(config.seed), 2)
+        return np.asarray(cdpr_jax.initial_pose_offset(model, key))[None], 1
+    n = config.montecarlo.samples
+    k = min(n, VALIDATE_MAX_STARTS)
+    base = jax.random.key(config.montecarlo.seed)
+    fn = jax.jit(
+        jax.vmap(
+            lambda i: cdpr_jax.initial_pose_offset(
+                model, jax.random.fold_in(jax.random.fold_in(base, i), 2)
+            )
+        )
+    )
+    return np.asarray(fn(np.arange(k))), n
+
+
+_START_FN: dict[str, Any] = {}
+
+
+def _start_fn():
+    """Per start offset: feasible tensions, smallest eigenvalue of the stiffness matrix of
+    the commanded rest lengths, smallest / largest singular value of the wrench matrix."""
+    fn = _START_FN.get("fn")
+    if fn is None:
+        import jax
+        import jax.numpy as jnp
+
+        import cdpr_jax
+
+        def one(rob, p0, r0, off, lo, hi, k):
+            pose = cdpr_jax.Pose(p0 + off[:3], cdpr_jax.rotation_from_vector(off[3:]) @ r0)
+            sol = cdpr_jax.optimal_tensions(rob, pose, lo, hi)
+            l0 = cdpr_jax.rest_length_command(rob, pose, sol.tensions, k)
+            eig = jnp.linalg.eigvalsh(cdpr_jax.stiffness_matrix(rob, l0, k, pose))[0]
+            sv = jnp.linalg.svd(cdpr_jax.wrench_matrix(rob, pose), compute_uv=False)
+            return sol.feasible, eig, sv[-1] / sv[0]
+
+        fn = jax.jit(jax.vmap(one, in_axes=(None, None, None, 0, None, None, None)))
+        _START_FN["fn"] = fn
+    return fn
+
+
+def _start_check(config: StudyConfig, b, schedule, issues: _Issues, robot_info) -> None:
+    import numpy as np
+
+    offsets, n_samples = _start_offsets(config, b.pose_error_model)
+    k = len(offsets)
+    # row 0: the trajectory's first pose itself; then the samples' start poses
+    padded = 1 << max(0, k.bit_length())  # one compiled program per power of two
+    offs = np.zeros((padded, 6))
+    offs[1 : k + 1] = offsets
+    k_assumed = b.robot.stiffness if b.stiffness_assumed is None else b.stiffness_assumed
+    k_assumed = np.broadcast_to(np.asarray(k_assumed, float), (b.robot.n_cables,))
+    c = config.controller
+    feasible, eig, cond = _start_fn()(
+        b.robot,
+        schedule.desired_position[0],
+        schedule.desired_rotation[0],
+        offs,
+        float(c.tau_min),
+        float(c.tau_max),
+        k_assumed,
+    )
+    feasible, eig, cond = (np.asarray(x)[: k + 1] for x in (feasible, eig, cond))
+    p0 = np.round(np.asarray(schedule.desired_position[0]), 6).tolist()
+    if not cond[0] >= 1e-10:
+        where = (robot_info.where.get("platform_points") if robot_info else None) or (
+            config.source,
+            issues.lines.line(("robot",)),
+            "robot",
+        )
+        issues.add_at(
+            *where,
+            "degenerate geometry: the cables' wrench matrix at the start pose "
+            f"(position {p0} m) has rank < 6: the cables cannot hold the platform in "
+            "every direction",
+        )
+        return
+    if not eig[0] > 0:
+        issues.add(
+            ("trajectory",),
+            f"the start pose (t = 0, position {p0} m) has no stable equilibrium of the "
+            f"rest lengths commanded there: the smallest eigenvalue of the stiffness "
+            f"matrix is {eig[0]:.3g} (<= 0)",
+        )
+        return
+    if not b.pose_error_model.active:
+        return
+    feasible, eig, cond = feasible[1:], eig[1:], cond[1:]
+    loc = ("uncertainty", "initial_pose_error", "position")
+    checked = "" if k == n_samples else f" (the first {k} of {n_samples} checked)"
+    out = ~feasible
+    if out.any():
+        i = int(np.argmax(out))
+        issues.add(
+            loc,
+            f"{int(out.sum())} of {k} samples would start outside the static workspace (no "
+            f"admissible tensions){checked}, e.g. sample {i} with offset (dp m, dtheta rad) "
+            f"{np.round(offsets[i], 6).tolist()} from {p0} m; reduce the "
+            "position/orientation spread",
+        )
+        return
+    unstable = ~(eig > 0) | ~(cond >= 1e-10)
+    if unstable.any():
+        i = int(np.argmax(unstable))
+        issues.add(
+            loc,
+            f"{int(unstable.sum())} of {k} samples would start where the rest lengths "
+            f"commanded there have no stable equilibrium{checked}, e.g. sample {i} with "
+            f"offset {np.round(offsets[i], 6).tolist()} from {p0} m; reduce the "
+            "position/orientation spread",
         )
 
 

@@ -29,9 +29,13 @@ def _plt():
 
 
 def _save(fig, path: Path) -> Path:
+    """Save as PNG through a temporary file (a figure is never half written, and a file
+    shared with an earlier version of the folder is replaced, not overwritten)."""
+    from ._store import _atomic_write
+
     path = Path(path)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     _plt().close(fig)
     return path
 
@@ -81,12 +85,42 @@ def _band(ax, b, scale: float, label: str, color: str):
     ax.plot(t, scale * b["q50"], lw=1, color=color, label=f"{label} median")
 
 
+def _alive_panel(ax, b, n_samples: int | None) -> None:
+    """The samples alive (a finite value) at each instant: the count the band statistics
+    above are taken over."""
+    t = b["t_s"].to_numpy()
+    ax.plot(t, b["n_alive"].to_numpy(), lw=1, color="C3", drawstyle="steps-post")
+    if n_samples:
+        ax.axhline(n_samples, lw=0.7, ls=":", color="k")
+        ax.set_ylim(0, 1.08 * n_samples)
+    ax.set_ylabel("samples alive")
+    ax.set_xlabel("time (s)")
+    ax.grid(alpha=0.3)
+
+
+def _lost_note(b) -> str:
+    """For bands without an alive count: where they turn NaN (a lost sample made every
+    statistic NaN in results of older engines)."""
+    q = b["q50"].to_numpy(dtype=float)
+    if len(q) and not np.isfinite(q).all():
+        t0 = float(b["t_s"].to_numpy()[np.argmax(~np.isfinite(q))])
+        return f" (bands NaN from t = {t0:.3g} s: a sample was lost)"
+    return ""
+
+
 def figure_error_bands(bands, path: Path, n_samples: int | None = None, nominal=None) -> Path:
     """Figure 1 over the samples: position error quantile bands (mm) over time, and the
-    run without uncertainty when given."""
+    run without uncertainty when given; below it, when the bands give it (``n_alive``), the
+    number of samples alive at each instant."""
     plt = _plt()
     b = bands[bands["signal"] == "position_error_m"].sort_values("t_s")
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    alive = "n_alive" in b and len(b)
+    if alive:
+        fig, (ax, ax2) = plt.subplots(
+            2, 1, figsize=(7, 4.6), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
+        )
+    else:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
     _band(ax, b, 1e3, "error", "C0")
     if nominal is not None:
         ax.plot(
@@ -96,9 +130,17 @@ def figure_error_bands(bands, path: Path, n_samples: int | None = None, nominal=
             color="k",
             label="without uncertainty",
         )
-    ax.set_xlabel("time (s)")
     ax.set_ylabel("position error (mm)")
-    ax.set_title("Positioning error" + (f" over {n_samples} samples" if n_samples else ""))
+    title = "Positioning error" + (f" over {n_samples} samples" if n_samples else "")
+    if alive:
+        fewest = int(b["n_alive"].min())
+        if n_samples and fewest < n_samples:
+            title += f" ({fewest} alive at the fewest)"
+        _alive_panel(ax2, b, n_samples)
+    else:
+        ax.set_xlabel("time (s)")
+        title += _lost_note(b)
+    ax.set_title(title)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return _save(fig, path)
@@ -123,7 +165,13 @@ def figure_tension_bands(
         ax.plot(o["t_s"], o[col], lw=1, ls="--", color="k", label="optimal")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("tension (N)")
-    ax.set_title(f"Cable {cable} tension vs optimal")
+    title = f"Cable {cable} tension vs optimal"
+    if "n_alive" in b and len(b):
+        fewest = int(b["n_alive"].min())
+        title += f" (bands over the samples alive: {fewest} at the fewest)"
+    else:
+        title += _lost_note(b)
+    ax.set_title(title)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return _save(fig, path)

@@ -66,6 +66,13 @@ class _Doc:
     def fig(self, path: Path, caption: str):
         self.blocks.append(("fig", Path(path), caption))
 
+    def details(self, title: str, note: str = ""):
+        """Start a section collapsed in the HTML page (a heading in the Markdown)."""
+        self.blocks.append(("details", title, note))
+
+    def end_details(self):
+        self.blocks.append(("end_details",))
+
     def markdown(self) -> str:
         out = []
         for b in self.blocks:
@@ -73,6 +80,10 @@ class _Doc:
                 out.append("#" * b[1] + " " + b[2])
             elif b[0] == "p":
                 out.append(b[1])
+            elif b[0] == "details":
+                out.append(f"## {b[1]}" + (f"\n\n{b[2]}" if b[2] else ""))
+            elif b[0] == "end_details":
+                continue
             elif b[0] == "table":
                 df = b[1]
                 cols = [str(c) for c in df.columns]
@@ -89,13 +100,22 @@ class _Doc:
             "<!doctype html><html><head><meta charset='utf-8'>",
             f"<title>{html.escape(title)}</title><style>body{{font-family:sans-serif;"
             "max-width:960px;margin:auto}table{border-collapse:collapse}td,th{border:1px solid"
-            " #ccc;padding:2px 6px;text-align:right}img{max-width:100%}</style></head><body>",
+            " #ccc;padding:2px 6px;text-align:right}img{max-width:100%}"
+            "summary{cursor:pointer;margin:1em 0}</style></head><body>",
         ]
         for b in self.blocks:
             if b[0] == "h":
                 out.append(f"<h{b[1]}>{html.escape(b[2])}</h{b[1]}>")
             elif b[0] == "p":
                 out.append(f"<p>{html.escape(b[1])}</p>")
+            elif b[0] == "details":
+                note = f" <small>{html.escape(b[2])}</small>" if b[2] else ""
+                out.append(
+                    f"<details><summary><h2 style='display:inline'>{html.escape(b[1])}</h2>"
+                    f"{note}</summary>"
+                )
+            elif b[0] == "end_details":
+                out.append("</details>")
             elif b[0] == "table":
                 df = b[1]
                 head = "".join(f"<th>{html.escape(str(c))}</th>" for c in df.columns)
@@ -115,6 +135,7 @@ class _Doc:
 
 
 def _config_summary(doc: _Doc, manifest: dict[str, Any]) -> None:
+    """The configuration, last and collapsed: the finding comes first."""
     import pandas as pd
 
     cfg = manifest.get("config", {})
@@ -127,12 +148,13 @@ def _config_summary(doc: _Doc, manifest: dict[str, Any]) -> None:
             if k.endswith(("exit_points", "platform_points")):
                 continue
             rows.append({"field": k, "value": str(v)})
-    doc.h(2, "Configuration")
+    doc.details("Configuration", f"({len(rows)} fields; click to open)")
     doc.p(
         f"Source: {manifest.get('source')}; created {manifest.get('created')}; versions: "
         + ", ".join(f"{k} {v}" for k, v in manifest.get("versions", {}).items())
     )
     doc.table(pd.DataFrame(rows))
+    doc.end_details()
 
 
 def _flatten(d: dict[str, Any], prefix: str):
@@ -162,18 +184,26 @@ def _report_run(doc: _Doc, res: Results, fig_dir: Path) -> None:
     import pandas as pd
 
     m = res.metrics or {}
-    doc.h(2, "Metrics (single run)")
-    rows = [{"metric": HEADLINE.get(k, k), "value": m[k]} for k in HEADLINE if k in m]
+    doc.h(2, "Finding (single run)")
+    nominal = _read_optional_json(Path(res.path) / "metrics_nominal.json")
+    rows = []
+    for k in HEADLINE:
+        if k in m:
+            row = {"metric": HEADLINE[k], "with uncertainty": m[k]}
+            if nominal and k in nominal:
+                row["without uncertainty"] = nominal[k]
+            rows.append(row)
     if "slack_fraction" in m:
         rows.append(
             {
                 "metric": "slack fraction per cable",
-                "value": ", ".join(f"{x:.3g}" for x in m["slack_fraction"]),
+                "with uncertainty": ", ".join(f"{x:.3g}" for x in m["slack_fraction"]),
             }
         )
     doc.table(pd.DataFrame(rows))
     ts = res.tables.get("timeseries")
     if ts is not None:
+        doc.h(2, "Figures")
         p1 = figure_position_error(
             ts, res.tables.get("timeseries_nominal"), fig_dir / "report_fig1_position_error.png"
         )
@@ -182,77 +212,163 @@ def _report_run(doc: _Doc, res: Results, fig_dir: Path) -> None:
         doc.fig(p2, "Cable 1 tension and its optimal over the first 3 s (paper Fig. 2)")
 
 
+def _read_optional_json(path: Path):
+    import json
+
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _certified_sentence(c: dict[str, Any] | None, fc: dict[str, Any] | None) -> str:
+    if c is None:
+        flagged = (fc or {}).get("flagged_steps")
+        head = f"{flagged} steps were flagged; " if flagged is not None else ""
+        return head + "their certification was not run (`cdpr-mc certify DIR`)."
+    lo, hi = c["refuted_fraction_ci95"]
+    return (
+        f"Of {c['flagged_steps']} flagged steps, {c['verified']} were verified"
+        + (" (a random subset)" if c["subset"] else "")
+        + f": {c['certified']} certified, {c['refuted']} refuted, {c['undecided']} undecided "
+        f"(refuted fraction {_fmt(c['refuted_fraction'])}, 95 % CI [{_fmt(lo)}, {_fmt(hi)}])."
+    )
+
+
+def alive_table(bands, signal: str = "position_error_m", rows: int = 10):
+    """Samples alive (a finite value of ``signal``) over time: about ``rows`` instants and
+    the instant with the fewest; None when the bands have no ``n_alive`` column."""
+    import numpy as np
+    import pandas as pd
+
+    if bands is None or "n_alive" not in bands:
+        return None
+    b = bands[bands["signal"] == signal].sort_values("t_s")
+    if not len(b):
+        return None
+    idx = set(np.linspace(0, len(b) - 1, min(rows, len(b))).round().astype(int).tolist())
+    idx.add(int(np.argmin(b["n_alive"].to_numpy())))
+    t = b.iloc[sorted(idx)]
+    return pd.DataFrame({"t_s": t["t_s"].to_numpy(), "samples alive": t["n_alive"].to_numpy()})
+
+
 def _report_mc(doc: _Doc, res: Results, fig_dir: Path, prefix: str = "") -> None:
-    ps = res["per_sample"]
-    n = len(ps)
-    doc.h(2, f"Monte-Carlo statistics ({n} samples)")
+    import pandas as pd
+
+    from ._run import describe_lost, lost_mask, lost_samples
+
+    ps_all = res["per_sample"]
+    n = len(ps_all)
+    lost = lost_samples(ps_all)
+    ps = ps_all[~lost_mask(ps_all)]
     cols = [c for c in HEADLINE if c in ps]
-    doc.p("Mean with its 95 % normal confidence interval, and quantiles over the samples (SI).")
-    doc.table(describe(ps, cols))
-    nominal_path = Path(res.path) / "nominal_metrics.json"
-    if nominal_path.exists():
-        import json
-
-        import pandas as pd
-
-        nom = json.loads(nominal_path.read_text())
-        rows = []
-        for c in cols:
-            mean, lo, hi = mean_ci(ps[c])
-            rows.append(
-                {
-                    "metric": HEADLINE[c],
-                    "without uncertainty": nom[c],
-                    "with uncertainty: mean": mean,
-                    "95 % CI": f"[{lo:.4g}, {hi:.4g}]",
-                    "ratio": mean / nom[c] if nom[c] else float("nan"),
-                }
-            )
-        doc.h(3, "The paper's comparison: without vs with uncertainty")
+    fc = res.manifest.get("flag_counts")
+    # ---- the finding first
+    doc.h(2, "Finding")
+    if lost["lost"]:
+        alive = (
+            f"{describe_lost(lost)}: a lost sample found no equilibrium of the platform; the "
+            f"statistics below are over the {lost['alive']} samples not lost."
+        )
+    else:
+        alive = "No sample was lost."
+    doc.p(f"{n} samples. {alive} {_certified_sentence(res.certification, fc)}")
+    nom = _read_optional_json(Path(res.path) / "nominal_metrics.json")
+    rows = []
+    for c in cols:
+        mean, lo, hi = mean_ci(ps[c])
+        row = {"metric": HEADLINE[c]}
+        if nom is not None and c in nom:
+            row["without uncertainty"] = nom[c]
+        row["with uncertainty: mean"] = mean
+        row["95 % CI"] = f"[{lo:.4g}, {hi:.4g}]"
+        if nom is not None and c in nom:
+            row["ratio"] = mean / nom[c] if nom[c] else float("nan")
+        row["samples"] = int(ps[c].notna().sum())
+        rows.append(row)
+    if nom is not None:
         doc.p(
             "The same trajectory and controller without uncertainty (real stiffness = assumed, "
-            "no measurement error) next to the Monte-Carlo mean over the samples."
+            "no measurement error) next to the Monte-Carlo mean over the samples, with its "
+            "95 % normal confidence interval (SI units)."
         )
-        doc.table(pd.DataFrame(rows))
-    slack = slack_table(ps)
-    if len(slack):
-        doc.h(3, "Slack probability per cable (exact 95 % Clopper-Pearson intervals)")
-        doc.table(slack)
-        doc.fig(
-            figure_slack(slack, fig_dir / f"{prefix}slack.png"),
-            "Probability that each cable goes slack at least once",
+    else:
+        doc.p("Mean over the samples with its 95 % normal confidence interval (SI units).")
+    doc.table(pd.DataFrame(rows))
+    # ---- the figures
+    doc.h(2, "Figures")
+    bands = res.tables.get("bands")
+    if bands is not None and len(bands):
+        alive_note = (
+            ", and below it the samples alive at each instant (the bands are over those)"
+            if "n_alive" in bands
+            else ""
         )
-    if "bands" in res:
         doc.fig(
             figure_error_bands(
-                res["bands"], fig_dir / f"{prefix}error_bands.png", n, res.tables.get("nominal")
+                bands, fig_dir / f"{prefix}error_bands.png", n, res.tables.get("nominal")
             ),
             "Positioning error over time: median, 5-95 % band and 99 % quantile, and the run "
-            "without uncertainty",
+            "without uncertainty" + alive_note,
         )
         doc.fig(
             figure_tension_bands(
-                res["bands"],
+                bands,
                 res.tables.get("optimal"),
                 fig_dir / f"{prefix}tension_bands.png",
                 nominal=res.tables.get("nominal"),
             ),
             "Cable 1 tension bands and its optimal tension over the first 3 s",
         )
+    slack = slack_table(ps)
+    if len(slack):
+        doc.fig(
+            figure_slack(slack, fig_dir / f"{prefix}slack.png"),
+            "Probability that each cable goes slack at least once",
+        )
     doc.fig(figure_maxima(ps, fig_dir / f"{prefix}maxima.png"), "Per-sample maxima")
-    fc = res.manifest.get("flag_counts")
+    # ---- the tables
+    doc.h(2, f"Statistics ({len(ps)} samples not lost, of {n})")
+    doc.p("Mean with its 95 % normal confidence interval, and quantiles over the samples (SI).")
+    doc.table(describe(ps, cols))
+    if len(slack):
+        doc.h(3, "Slack probability per cable (exact 95 % Clopper-Pearson intervals)")
+        doc.table(slack)
+    alive_t = alive_table(bands)
+    if alive_t is not None:
+        doc.h(3, "Samples alive over time")
+        doc.p(
+            "The band statistics at each instant are over the samples with a finite value "
+            "there (a lost sample has none after it is lost)."
+        )
+        doc.table(alive_t)
+    if lost["lost"]:
+        doc.h(3, "Lost samples")
+        doc.table(pd.DataFrame([{"reason": r, "samples": k} for r, k in lost["reasons"].items()]))
     if fc:
-        import pandas as pd
-
         doc.h(3, "Flagged steps")
         doc.table(pd.DataFrame([{"count": k, "value": v} for k, v in fc.items()]))
+        dropped = int(fc.get("records_dropped", 0))
+        if dropped:
+            cap = res.manifest.get("config", {}).get("montecarlo", {}).get("record_capacity")
+            doc.p(
+                f"{dropped} flagged steps were counted but not recorded: the records are "
+                f"capped at record_capacity = {cap} in all, and at {_chunk_records()} per "
+                "device and time chunk (see docs/experiments.md)."
+            )
     _certification(doc, res)
+
+
+def _chunk_records() -> int:
+    """The engine's cap on the flagged steps recorded per device and time chunk."""
+    try:
+        from cdpr_jax._montecarlo import CHUNK_RECORDS
+    except ImportError:
+        return 256
+    return int(CHUNK_RECORDS)
 
 
 def _certification(doc: _Doc, res: Results) -> None:
     import pandas as pd
 
-    doc.h(2, "Certification")
+    doc.h(3, "Certification")
     c = res.certification
     if c is None:
         doc.p("Not run (enable `certification` in the config, or run `cdpr-mc certify DIR`).")
@@ -282,6 +398,7 @@ def _certification(doc: _Doc, res: Results) -> None:
 def _report_sweep(doc: _Doc, res: Results, fig_dir: Path) -> None:
     import pandas as pd
 
+    from ._run import lost_mask
     from ._stats import mean_ci
 
     entries = res.manifest.get("points", [])
@@ -289,16 +406,21 @@ def _report_sweep(doc: _Doc, res: Results, fig_dir: Path) -> None:
         *res.manifest.get("sweep", {}).get("grid", {}),
         *res.manifest.get("sweep", {}).get("zip", {}),
     ]
-    doc.h(2, f"Sweep over {', '.join(params)} ({len(entries)} points)")
-    doc.table(pd.DataFrame([{"point": e["name"], "status": e.get("status")} for e in entries]))
-    rows = []
+    rows, alive = [], []
     for e in entries:
         pt = (res.points or {}).get(e["name"])
         if pt is None:
             continue
+        ps = None
+        if "per_sample" in pt:
+            ps_all = pt["per_sample"]
+            ps = ps_all[~lost_mask(ps_all)]
+            alive.append(
+                {"point": e["name"], "samples": len(ps_all), "lost": len(ps_all) - len(ps)}
+            )
         for metric in HEADLINE:
-            if "per_sample" in pt and metric in pt["per_sample"]:
-                m, lo, hi = mean_ci(pt["per_sample"][metric])
+            if ps is not None and metric in ps:
+                m, lo, hi = mean_ci(ps[metric])
             elif pt.metrics and metric in pt.metrics:
                 m, lo, hi = float(pt.metrics[metric]), math.nan, math.nan
             else:
@@ -313,24 +435,40 @@ def _report_sweep(doc: _Doc, res: Results, fig_dir: Path) -> None:
                     **{p: _scalar(e["overrides"][p]) for p in params},
                 }
             )
-    if not rows:
-        return
+    done = sum(1 for e in entries if e.get("status") == "complete")
+    doc.h(2, "Finding")
+    lost_total = sum(a["lost"] for a in alive)
+    doc.p(
+        f"A sweep over {', '.join(params)}: {len(entries)} points, {done} complete. "
+        + (
+            f"{lost_total} samples lost over all points (left out of the statistics, see "
+            "the table of points)."
+            if lost_total
+            else "No sample was lost."
+        )
+    )
     table = pd.DataFrame(rows)
-    doc.h(3, "Headline metrics per point (mean and 95 % CI over samples)")
-    doc.table(table[["point", "metric", "mean", "ci_low", "ci_high"]])
-    doc.h(3, "Sensitivity")
-    for param in params:
-        if not pd.api.types.is_numeric_dtype(table[param]):
-            continue
-        for metric, label in HEADLINE.items():
-            t = table[table["metric"] == metric]
-            if len(t) < 2:
+    if rows:
+        doc.p("Headline metrics per point: mean and 95 % CI over the samples not lost (SI).")
+        doc.table(table[["point", "metric", "mean", "ci_low", "ci_high"]])
+        doc.h(2, "Figures: sensitivity")
+        for param in params:
+            if not pd.api.types.is_numeric_dtype(table[param]):
                 continue
-            name = f"sens_{param.replace('.', '_')}_{metric}.png"
-            doc.fig(
-                figure_sensitivity(t, param, metric, label, fig_dir / name),
-                f"{label} against {param}",
-            )
+            for metric, label in HEADLINE.items():
+                t = table[table["metric"] == metric]
+                if len(t) < 2:
+                    continue
+                name = f"sens_{param.replace('.', '_')}_{metric}.png"
+                doc.fig(
+                    figure_sensitivity(t, param, metric, label, fig_dir / name),
+                    f"{label} against {param}",
+                )
+    doc.h(2, "Points")
+    status = pd.DataFrame([{"point": e["name"], "status": e.get("status")} for e in entries])
+    if alive:
+        status = status.merge(pd.DataFrame(alive), on="point", how="left")
+    doc.table(status)
 
 
 def _scalar(v: Any) -> Any:
@@ -339,26 +477,44 @@ def _scalar(v: Any) -> Any:
     return v
 
 
-def make_report(folder: str | Path) -> tuple[Path, Path]:
-    """Write ``report.md`` (figures in ``figures/``) and ``report.html`` into ``folder``."""
+def make_report(folder: str | Path, *, echo=None) -> tuple[Path, Path]:
+    """Write ``report.md`` (figures in ``figures/``) and ``report.html`` into a complete
+    result folder or sweep root of this tool, as one step (the folder is locked, and left as
+    it was if anything fails). The report opens with the finding (headline figures with
+    their intervals, lost samples, certified steps), then the figures, the tables, and the
+    configuration (collapsed in the HTML page).
+
+    Raises:
+        FolderError: not a complete result of this tool. LockedError: another process
+            writes into it.
+    """
+    from ._lock import folder_lock
+    from ._run import _check_result
+    from ._store import update_folder
+
     folder = Path(folder)
+    _check_result(folder, "report", kinds=("run", "montecarlo", "sweep"))
+    with folder_lock(folder, "the result folder", echo=echo):
+        update_folder(folder, _write_report, echo=echo)
+    return folder / "report.md", folder / "report.html"
+
+
+def _write_report(folder: Path) -> None:
+    from ._store import _atomic_write
+
     res = load(folder)
     fig_dir = folder / "figures"
     fig_dir.mkdir(exist_ok=True)
     title = f"cdpr-mc report: {res.manifest.get('name') or folder.name}"
     doc = _Doc(folder)
     doc.h(1, title)
-    _config_summary(doc, res.manifest)
     if res.kind == "run":
         _report_run(doc, res, fig_dir)
     elif res.kind == "montecarlo":
         _report_mc(doc, res, fig_dir)
     elif res.kind == "sweep":
         _report_sweep(doc, res, fig_dir)
-    md, page = folder / "report.md", folder / "report.html"
-    from ._store import _atomic_write
-
+    _config_summary(doc, res.manifest)
     text_md, text_html = doc.markdown(), doc.html(title)
-    _atomic_write(md, lambda tmp: Path(tmp).write_text(text_md))
-    _atomic_write(page, lambda tmp: Path(tmp).write_text(text_html))
-    return md, page
+    _atomic_write(folder / "report.md", lambda tmp: Path(tmp).write_text(text_md))
+    _atomic_write(folder / "report.html", lambda tmp: Path(tmp).write_text(text_html))

@@ -4,16 +4,53 @@ certification of its flagged steps. Layout of the folders: ``docs/experiments.md
 from __future__ import annotations
 
 import math
+import os
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from ._config import build, resolved_dict
+from ._safety import FolderError, check_output_path, check_replaceable, is_complete_result
 from ._schema import StudyConfig
-from ._store import manifest_base, publish_folder, read_json, write_json, write_jsonl, write_table
+from ._store import (
+    manifest_base,
+    publish_folder,
+    read_json,
+    read_jsonl,
+    read_table,
+    update_folder,
+    write_json,
+    write_jsonl,
+    write_table,
+)
 
-__all__ = ["run_study", "run_into", "run_single", "run_mc", "certify_folder"]
+__all__ = [
+    "run_study",
+    "run_into",
+    "run_single",
+    "run_mc",
+    "certify_folder",
+    "lost_samples",
+    "AllSamplesLost",
+]
+
+
+class AllSamplesLost(RuntimeError):
+    """Every sample of a study was lost (no equilibrium): there is nothing to report."""
+
+
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def cpu_count() -> int:
+    """CPU cores this process may use."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
 
 SCALAR_METRICS = (
     "max_position_error_m",
@@ -26,28 +63,74 @@ SCALAR_METRICS = (
 )
 
 
-def run_into(out: Path, fn: Callable[[Path], dict[str, Any]], *, force: bool = False):
-    """Run ``fn(folder)`` in a temporary sibling of ``out`` and move it into place.
+def check_target(out: Path, force: bool = False) -> Path:
+    """Check, before any work, that ``out`` may receive a result: a new or empty folder, or
+    with ``force`` a complete result of this tool holding only its own files.
 
-    Raises FileExistsError when ``out`` exists and is not empty (unless ``force``).
+    Raises:
+        FolderError: never ``.``, an ancestor of the working folder, a link, a file, or a
+            folder the tool did not write. FileExistsError: ``out`` holds a result and not
+            ``force``.
     """
-    out = Path(out)
-    if out.exists() and any(out.iterdir()) and not force:
-        raise FileExistsError(f"{out}: exists and is not empty (use --force to replace it)")
-    return publish_folder(out, fn)
+    out = check_output_path(out)
+    if out.exists() and any(out.iterdir()):
+        if not force:
+            what = "a result of cdpr-mc" if is_complete_result(out) else "files"
+            raise FileExistsError(
+                f"{out}: exists and holds {what} (--force replaces a complete result of "
+                "cdpr-mc, and nothing else)"
+            )
+        check_replaceable(out)
+    return out
 
 
-def run_study(config: StudyConfig, folder: Path, *, progress: bool = True) -> dict[str, Any]:
-    """A single run (no ``montecarlo`` block) or a Monte-Carlo study, written into ``folder``."""
+def run_into(
+    out: Path,
+    fn: Callable[[Path], dict[str, Any]],
+    *,
+    force: bool = False,
+    echo: Callable[[str], None] | None = None,
+):
+    """Run ``fn(folder)`` in a temporary sibling of ``out`` and put it in place, holding the
+    lock of ``out`` (`experiments._lock`) throughout.
+
+    Raises FileExistsError or FolderError (see `check_target`), LockedError when another
+    process writes into ``out``.
+    """
+    from ._lock import folder_lock
+
+    out = check_target(out, force)
+    with folder_lock(out, "the result folder", echo=echo):
+        check_target(out, force)
+        return publish_folder(out, fn, replace=force, echo=echo)
+
+
+def run_study(
+    config: StudyConfig,
+    folder: Path,
+    *,
+    progress: bool = True,
+    status: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """A single run (no ``montecarlo`` block) or a Monte-Carlo study, written into ``folder``.
+
+    ``status`` receives a line at each stage (setup, compilation, run, certification).
+
+    Raises:
+        AllSamplesLost: every sample was lost (nothing is written).
+        ResourceError: the study would not fit in memory (`experiments._estimate`).
+    """
     if config.montecarlo is None:
-        return run_single(config, folder)
-    return run_mc(config, folder, progress=progress)
+        return run_single(config, folder, status=status)
+    return run_mc(config, folder, progress=progress, status=status)
 
 
 # ------------------------------------------------------------------ single run
 
 
-def run_single(config: StudyConfig, folder: Path) -> dict[str, Any]:
+def run_single(
+    config: StudyConfig, folder: Path, *, status: Callable[[str], None] | None = None
+) -> dict[str, Any]:
     """``cdpr_jax.simulate`` of the study, and of its nominal case (no stiffness or
     measurement error) for the comparison of figure 1."""
     import jax
@@ -57,8 +140,13 @@ def run_single(config: StudyConfig, folder: Path) -> dict[str, Any]:
 
     from ._figures import figure_position_error, figure_tension
 
+    status = status or (lambda s: None)
     folder = Path(folder)
     b = build(config)
+    status(
+        f"single run: {b.settings.n_inner} inner steps; compiling the step first "
+        "(10-60 s on CPU) ..."
+    )
     t0 = time.perf_counter()
     key_k, key_e = jax.random.split(jax.random.key(config.seed))
     nominal_k = b.robot.stiffness if b.stiffness_assumed is None else b.stiffness_assumed
@@ -89,6 +177,16 @@ def run_single(config: StudyConfig, folder: Path) -> dict[str, Any]:
         or b.error_model.distribution != "none"
         or offset is not None
     )
+    lost = int(res.metrics.get("lost_steps", 0) or 0)
+    if lost:
+        err = np.asarray(res.timeseries["position_error_m"], dtype=float)
+        t_lost = float(res.timeseries["t_s"].to_numpy()[np.argmax(~np.isfinite(err))])
+        raise AllSamplesLost(
+            f"the run was lost at t = {t_lost:.6g} s (no equilibrium of the platform found, "
+            f"{lost} of {b.settings.n_inner} inner periods lost); nothing was written"
+        )
+    if uncertain:
+        status("the run without uncertainty ...")
     nominal = cdpr_jax.simulate(b.robot, b.trajectory, b.settings, **common) if uncertain else res
     elapsed = time.perf_counter() - t0
     write_json(folder / "metrics.json", res.metrics)
@@ -134,14 +232,43 @@ def _run_montecarlo():
     return cdpr_jax, fn
 
 
-def run_mc(config: StudyConfig, folder: Path, *, progress: bool = True) -> dict[str, Any]:
-    """``cdpr_jax.run_montecarlo`` of the study, then certification when enabled."""
+def run_mc(
+    config: StudyConfig,
+    folder: Path,
+    *,
+    progress: bool = True,
+    status: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """``cdpr_jax.run_montecarlo`` of the study, then certification when enabled.
+
+    Before it runs, the memory the study needs is estimated from its config (and, for a
+    long study, from a short timed probe): a study that would not fit is refused with the
+    estimate (`experiments._estimate`)."""
     import jax
 
+    from ._estimate import PROBE_ABOVE_SAMPLE_STEPS, check_memory, estimate
+
+    status = status or (lambda s: None)
     cdpr_jax, run_montecarlo = _run_montecarlo()
     folder = Path(folder)
     b = build(config)
     mc = config.montecarlo
+    est = estimate(config, probe=False, built=b)
+    check_memory(est)
+    if mc.samples * est.steps >= PROBE_ABOVE_SAMPLE_STEPS:
+        status(
+            f"estimating time and memory: a probe of {est.block * est.devices} samples over "
+            "one time chunk (it compiles a program of its own, 10-60 s) ..."
+        )
+        est = estimate(config, probe=True, built=b)
+        check_memory(est)
+        for line in est.lines():
+            status(f"  {line}")
+    status(
+        f"Monte Carlo: {mc.samples} samples x {est.steps} inner steps on {est.devices} "
+        f"device(s); setting up the start states and compiling the chunk program first "
+        "(10-60 s on CPU) ..."
+    )
     study = cdpr_jax.Study(
         b.robot,
         b.trajectory,
@@ -165,11 +292,18 @@ def run_mc(config: StudyConfig, folder: Path, *, progress: bool = True) -> dict[
         progress=progress,
     )
     wall = time.perf_counter() - t0
-    write_mc_result(config, folder, result, wall)
+    lost = lost_samples(result.per_sample)
+    if lost["alive"] == 0:
+        raise AllSamplesLost(f"{describe_lost(lost)}; nothing was written")
+    if lost["lost"]:
+        status(f"{describe_lost(lost)}; the statistics are over the {lost['alive']} others")
+    write_mc_result(config, folder, result, wall, estimate=est.to_dict())
+    status("the run without uncertainty ...")
     _write_nominal(cdpr_jax, b, folder)
     summary = headline(result.per_sample)
     if config.certification.enabled:
-        summary["certification"] = certify_folder(folder, config)
+        status("certifying the flagged steps ...")
+        summary["certification"] = _certify_into(folder, config, warn=status)
     return summary
 
 
@@ -195,7 +329,9 @@ def _write_nominal(cdpr_jax, b, folder: Path) -> None:
     write_json(folder / "nominal_metrics.json", nominal.metrics)
 
 
-def write_mc_result(config: StudyConfig, folder: Path, result, wall_s: float) -> None:
+def write_mc_result(
+    config: StudyConfig, folder: Path, result, wall_s: float, *, estimate=None
+) -> None:
     """The tables, records and manifest of a Monte-Carlo result (see docs/experiments.md)."""
     per_sample = result.per_sample.copy()
     if "unreliable" not in per_sample:
@@ -210,27 +346,135 @@ def write_mc_result(config: StudyConfig, folder: Path, result, wall_s: float) ->
         seed=config.montecarlo.seed,
         samples=config.montecarlo.samples,
         flag_counts=dict(result.flag_counts),
+        lost=lost_samples(per_sample),
         timings={**dict(result.timings), "wall_s": wall_s},
     )
+    if estimate is not None:
+        manifest["estimate"] = estimate
     write_json(folder / "manifest.json", manifest)
 
 
+def lost_mask(per_sample):
+    """Boolean array: the samples that were lost (no equilibrium found at some instant).
+
+    From the ``lost`` column when the engine gives it, else from ``lost_steps``, else from a
+    non-finite maximum position error."""
+    import numpy as np
+
+    n = len(per_sample)
+    if "lost" in per_sample:
+        return per_sample["lost"].to_numpy(dtype=bool)
+    if "lost_steps" in per_sample:
+        return per_sample["lost_steps"].to_numpy() > 0
+    if "max_position_error_m" in per_sample:
+        return ~np.isfinite(per_sample["max_position_error_m"].to_numpy(dtype=float))
+    return np.zeros(n, dtype=bool)
+
+
+def lost_samples(per_sample) -> dict[str, Any]:
+    """How many samples were lost, and why: samples, lost, alive, reasons (reason -> count,
+    from ``loss_reason``), first_lost_at_s (from ``lost_at_s``; None when unknown)."""
+    import numpy as np
+
+    lost = lost_mask(per_sample)
+    n, k = len(per_sample), int(lost.sum())
+    reasons: dict[str, int] = {}
+    if k:
+        if "loss_reason" in per_sample:
+            for r in per_sample.loc[lost, "loss_reason"].astype(str):
+                r = r or "unknown"
+                reasons[r] = reasons.get(r, 0) + 1
+        else:
+            reasons["no_equilibrium"] = k
+    first = None
+    if k and "lost_at_s" in per_sample:
+        t = per_sample.loc[lost, "lost_at_s"].to_numpy(dtype=float)
+        if np.isfinite(t).any():
+            first = float(np.nanmin(t))
+    return {"samples": n, "lost": k, "alive": n - k, "reasons": reasons, "first_lost_at_s": first}
+
+
+def describe_lost(lost: dict[str, Any]) -> str:
+    """``3 of 6 samples lost (2 fold, 1 no_equilibrium; the first at t = 0.12 s)``."""
+    n, k = lost["samples"], lost["lost"]
+    head = f"all {n} samples lost" if k == n else f"{k} of {n} samples lost"
+    why = ", ".join(f"{c} {r}" for r, c in sorted(lost["reasons"].items(), key=lambda x: -x[1]))
+    if lost.get("first_lost_at_s") is not None:
+        why += f"; the first at t = {lost['first_lost_at_s']:.6g} s"
+    return f"{head} ({why})" if why else head
+
+
 def headline(per_sample) -> dict[str, Any]:
-    """Mean of each headline metric over the samples (a sweep manifest's point summary)."""
-    return {f"mean_{k}": float(per_sample[k].mean()) for k in SCALAR_METRICS if k in per_sample}
+    """Mean of each headline metric over the samples that were not lost (a sweep manifest's
+    point summary), with the counts of alive and lost samples."""
+    lost = lost_mask(per_sample)
+    alive = per_sample[~lost]
+    out: dict[str, Any] = {
+        f"mean_{k}": float(alive[k].mean()) for k in SCALAR_METRICS if k in per_sample
+    }
+    out["samples_alive"] = int(len(alive))
+    out["samples_lost"] = int(lost.sum())
+    return out
 
 
 # ------------------------------------------------------------------ certification
 
 
 def certify_folder(
-    folder: Path, config: StudyConfig | None = None, *, n_jobs: int | None = None
+    folder: Path,
+    config: StudyConfig | None = None,
+    *,
+    n_jobs: int | None = None,
+    echo: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Verify the flagged records of a Monte-Carlo folder with ``certify.verify_steps``.
+    """Verify the flagged records of a complete Monte-Carlo result folder with
+    ``certify.verify_steps``, as one step: the folder is locked, the new files are made in a
+    copy, and the copy takes the folder's place only when all is done (a failure leaves the
+    folder as it was).
 
     Writes ``certificates.parquet`` and ``certification.json``, and marks the samples with a
     refuted step as ``unreliable`` in ``per_sample.parquet``. Returns the summary.
+
+    Raises:
+        FolderError: not a complete Monte-Carlo result of this tool. LockedError: another
+            process writes into it.
     """
+    from ._lock import folder_lock
+
+    folder = Path(folder)
+    _check_result(folder, "certify", kinds=("montecarlo",))
+    warn = echo or _stderr
+    with folder_lock(folder, "the result folder", echo=echo):
+        return update_folder(
+            folder, lambda tmp: _certify_into(tmp, config, n_jobs=n_jobs, warn=warn), echo=echo
+        )
+
+
+def _check_result(folder: Path, verb: str, kinds: tuple[str, ...]) -> None:
+    if not is_complete_result(folder):
+        why = (
+            "no manifest.json"
+            if not (folder / "manifest.json").is_file()
+            else "no cdpr-mc markers (.cdpr-mc, _COMPLETE): not written by this tool, or not "
+            "finished"
+        )
+        raise FolderError(f"{folder}: not a complete result folder of cdpr-mc ({why})")
+    kind = read_json(folder / "manifest.json").get("kind")
+    if kind not in kinds:
+        raise FolderError(
+            f"{folder}: a {kind} result; `cdpr-mc {verb}` needs a {' or '.join(kinds)} result"
+        )
+
+
+def _certify_into(
+    folder: Path,
+    config: StudyConfig | None = None,
+    *,
+    n_jobs: int | None = None,
+    warn: Callable[[str], None] = _stderr,
+) -> dict[str, Any]:
+    """The certification of a Monte-Carlo folder, written into that folder (see
+    `certify_folder`); everything is read before anything is written."""
     import numpy as np
     import pandas as pd
 
@@ -242,12 +486,22 @@ def certify_folder(
     folder = Path(folder)
     manifest = read_json(folder / "manifest.json")
     if manifest.get("kind") != "montecarlo":
-        raise ValueError(f"{folder}: not a Monte-Carlo result folder (kind {manifest.get('kind')})")
+        raise FolderError(
+            f"{folder}: not a Monte-Carlo result folder (kind {manifest.get('kind')})"
+        )
     if config is None:
         config = validate_data(manifest["config"], str(folder / "manifest.json"), workspace=False)
     cc = config.certification
-    lines = (folder / "records.jsonl").read_text().splitlines()
-    records = [certify.StepRecord.from_dict(_json(line)) for line in lines if line.strip()]
+    per_sample = read_table(folder / "per_sample.parquet")
+    records_path = folder / "records.jsonl"
+    records = []
+    for i, row in enumerate(read_jsonl(records_path), start=1):
+        try:
+            records.append(certify.StepRecord.from_dict(row))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(
+                f"{records_path}: record {i}: not a flagged-step record ({exc})"
+            ) from None
     n_all = len(records)
     # A record of a sample already lost before the step (no equilibrium was found: its start
     # pose is NaN, and the run counts its lost steps) holds no step to verify: such records
@@ -267,13 +521,20 @@ def certify_folder(
         chosen = [candidates[i] for i in idx]
     else:
         chosen = candidates
+    requested = n_jobs or cc.n_jobs
+    cpus = cpu_count()
+    if requested > cpus:
+        warn(
+            f"certification: n_jobs = {requested} is more than the {cpus} CPU cores of this "
+            f"machine; {cpus} worker processes are used"
+        )
+    jobs = max(1, min(requested, cpus, len(chosen)))
     opts = {} if cc.pose_tolerance is None else {"pose_tolerance": cc.pose_tolerance}
     t0 = time.perf_counter()
-    certs = certify.verify_steps(chosen, n_jobs=n_jobs or cc.n_jobs, **opts) if chosen else []
+    certs = certify.verify_steps(chosen, n_jobs=jobs, **opts) if chosen else []
     elapsed = time.perf_counter() - t0
     rows = [c.to_dict() for c in certs]
     table = pd.DataFrame(rows) if rows else pd.DataFrame({"sample_id": [], "step_index": []})
-    write_table(folder / "certificates.parquet", table)
     status = [c.status for c in certs]
     counts = {s: status.count(s) for s in (certify.CERTIFIED, certify.REFUTED, certify.UNDECIDED)}
     refuted = sorted({c.sample_id for c in certs if c.status == certify.REFUTED})
@@ -295,19 +556,13 @@ def certify_folder(
         "max_gap": float(np.nanmax(gaps)) if np.isfinite(gaps).any() else math.nan,
         "unreliable_samples": refuted,
         "seconds": elapsed,
-        "n_jobs": n_jobs or cc.n_jobs,
+        "n_jobs": jobs,
     }
-    per_sample = pd.read_parquet(folder / "per_sample.parquet")
     per_sample["unreliable"] = per_sample["sample_id"].isin(refuted)
+    write_table(folder / "certificates.parquet", table)
     write_table(folder / "per_sample.parquet", per_sample)
     write_json(folder / "certification.json", summary)
     manifest["certification"] = {k: v for k, v in summary.items() if k != "unreliable_samples"}
     manifest["config"] = resolved_dict(config)
     write_json(folder / "manifest.json", manifest)
     return summary
-
-
-def _json(line: str) -> dict[str, Any]:
-    import json
-
-    return json.loads(line)

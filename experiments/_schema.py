@@ -14,10 +14,15 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-PosFloat = Annotated[float, Field(gt=0)]
-NonNegFloat = Annotated[float, Field(ge=0)]
-Vec3 = tuple[float, float, float]
+# Every number is finite unless it says otherwise (PosFloatOrInf: +inf means "no bound").
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+PosFloatOrInf = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Vec3 = tuple[Finite, Finite, Finite]
 Matrix3 = tuple[Vec3, Vec3, Vec3]
+# the seeds of jax.random.key: 64-bit integers
+Seed = Annotated[int, Field(ge=-(2**63), lt=2**63)]
 
 
 class _Model(BaseModel):
@@ -29,6 +34,15 @@ def _positive_values(name: str, value: Any) -> Any:
     for v in vals:
         if not (v > 0 and math.isfinite(v)):
             raise ValueError(f"{name} must be finite and > 0 N/m, got {v}")
+    return value
+
+
+def _tension_values(name: str, value: Any, allow_inf: bool) -> Any:
+    vals = value if isinstance(value, list | tuple) else [value]
+    for v in vals:
+        if math.isnan(v) or v < 0 or (math.isinf(v) and not allow_inf):
+            bound = "finite and >= 0" if not allow_inf else ">= 0 (or +inf)"
+            raise ValueError(f"{name} must be {bound} N, got {v}")
     return value
 
 
@@ -60,6 +74,12 @@ class RobotConfig(_Model):
     def _stiffness_positive(cls, v: Any) -> Any:
         return v if v is None else _positive_values("stiffness", v)
 
+    @field_validator("tension_min", "tension_max")
+    @classmethod
+    def _tensions(cls, v: Any, info) -> Any:
+        allow_inf = info.field_name == "tension_max"
+        return v if v is None else _tension_values(info.field_name, v, allow_inf)
+
     @model_validator(mode="after")
     def _complete(self) -> RobotConfig:
         if self.file is None:
@@ -90,7 +110,7 @@ class CircleConfig(_Orientation):
     radius: PosFloat
     period: PosFloat
     normal: Vec3 = (0.0, 0.0, 1.0)
-    start_angle: float = 0.0
+    start_angle: Finite = 0.0
     time_law: Literal["constant", "quintic"] = "constant"
     revolutions: PosFloat = 1.0
     in_plane_axis: Vec3 | None = None
@@ -151,9 +171,9 @@ class ControllerConfig(_Model):
     measure_every: Literal["outer", "inner"] = "outer"
     target: Literal["target_time", "next_command"] = "target_time"
     time_constant: PosFloat = 0.1
-    velocity_limit: PosFloat = math.inf
+    velocity_limit: PosFloatOrInf = math.inf
     tau_min: NonNegFloat = 0.0
-    tau_max: PosFloat = math.inf
+    tau_max: PosFloatOrInf = math.inf
     substeps: Annotated[int, Field(ge=1)] = 1
     newton_iterations: Annotated[int, Field(ge=1)] = 1
     newton_extra_iterations: Annotated[int, Field(ge=0)] = 3
@@ -192,9 +212,9 @@ class MeasurementErrorConfig(_Model):
     """``cdpr_jax.MeasurementErrorModel``; ``unit`` is required when there is an error."""
 
     distribution: Literal["none", "uniform", "normal"] = "none"
-    low: float = 0.0
-    high: float = 0.0
-    mean: float = 0.0
+    low: Finite = 0.0
+    high: Finite = 0.0
+    mean: Finite = 0.0
     std: NonNegFloat = 0.0
     unit: Literal["m", "cm", "mm"] | None = None
     mode: Literal["fresh", "bias"] = "fresh"
@@ -238,7 +258,7 @@ class MonteCarloConfig(_Model):
     """Arguments of ``cdpr_jax.run_montecarlo``."""
 
     samples: Annotated[int, Field(ge=1)]
-    seed: int = 0
+    seed: Seed = 0
     chunk_steps: Annotated[int, Field(ge=1)] = 500
     trace_samples: tuple[Annotated[int, Field(ge=0)], ...] = (0,)
     record_capacity: Annotated[int, Field(ge=0)] = 1000
@@ -326,7 +346,7 @@ class StudyConfig(_Model):
 
     name: str | None = None
     description: str | None = None
-    seed: int = 0
+    seed: Seed = 0
     robot: RobotConfig
     trajectory: TrajectoryConfig
     controller: ControllerConfig = ControllerConfig()

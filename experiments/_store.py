@@ -13,45 +13,150 @@ import os
 import platform
 import shutil
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Results", "load", "write_json", "write_table", "write_jsonl", "manifest_base"]
+from ._safety import (
+    COMPLETE_MARKER,
+    TMP_OWNER,
+    FolderError,
+    check_replaceable,
+    clean_stale_tmp,
+    exchange,
+    is_ours,
+    read_complete,
+    write_complete,
+    write_owner,
+    write_tmp_owner,
+)
+
+__all__ = [
+    "Results",
+    "load",
+    "write_json",
+    "write_table",
+    "write_jsonl",
+    "manifest_base",
+    "publish_folder",
+    "update_folder",
+    "COMPLETE_MARKER",
+]
 
 MANIFEST = "manifest.json"
-# written last into a finished results folder
-COMPLETE_MARKER = "_COMPLETE"
 
 
-def publish_folder(final: Path, fill) -> Any:
-    """Run ``fill(tmp)`` in a temporary sibling ``.tmp-NAME-PID`` of ``final``, write the
-    completion marker, then replace ``final`` by it; on any error the temporary folder is
-    removed and ``final`` is left as it was. Returns what ``fill`` returns."""
-    final = Path(final)
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def publish_folder(
+    final: Path, fill, *, replace: bool = False, kind: str | None = None, echo=None
+) -> Any:
+    """Run ``fill(tmp)`` in a temporary sibling ``.tmp-NAME-PID`` of ``final`` (marked as this
+    tool's), write the completion marker with the inventory of its files, then put it in
+    place of ``final``; on any error the temporary folder is removed and ``final`` is left as
+    it was. An existing ``final`` must be empty, or (``replace``) a complete result of this
+    tool holding only its own files (`check_replaceable`); it is swapped out atomically where
+    the file system allows, then removed. ``kind`` defaults to the manifest's. Returns what
+    ``fill`` returns."""
+    final = Path(os.path.abspath(final))
     final.parent.mkdir(parents=True, exist_ok=True)
+    clean_stale_tmp(final.parent, final.name, echo=echo)
     tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
+    if tmp.exists():
+        if not is_ours(tmp):
+            raise FolderError(f"{tmp}: exists and is not a temporary folder of cdpr-mc")
+        shutil.rmtree(tmp)
     tmp.mkdir()
     try:
+        write_owner(tmp)
         result = fill(tmp)
-        (tmp / COMPLETE_MARKER).write_text(f"{time.time()}\n")
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
+        if kind is None:
+            has = (tmp / MANIFEST).is_file()
+            kind = read_json(tmp / MANIFEST).get("kind", "unknown") if has else "unknown"
+        write_complete(tmp, kind)
+        if final.exists() and any(final.iterdir()):
+            if not replace:
+                raise FolderError(f"{final}: exists and is not empty")
+            check_replaceable(final)
+            exchange(tmp, final)
+            shutil.rmtree(tmp)
+        else:
+            os.replace(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return result
 
 
+def update_folder(final: Path, fn, *, echo=None) -> Any:
+    """Change a complete result folder as one step: ``fn(tmp)`` works on a copy (files
+    hard-linked where possible; every write replaces a file, so the originals are untouched),
+    then the copy takes the folder's place. If ``fn`` fails, the folder is left as it was.
+    The inventory of the completion marker gains the files ``fn`` wrote and nothing else.
+    Returns what ``fn`` returns."""
+    final = Path(os.path.abspath(final))
+    clean_stale_tmp(final.parent, final.name, echo=echo)
+    tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
+    if tmp.exists():
+        if not is_ours(tmp):
+            raise FolderError(f"{tmp}: exists and is not a temporary folder of cdpr-mc")
+        shutil.rmtree(tmp)
+    done = read_complete(final) or {}
+
+    def link(src, dst):
+        try:
+            os.link(src, dst)
+        except OSError:
+            shutil.copy2(src, dst)
+
+    shutil.copytree(
+        final,
+        tmp,
+        symlinks=True,
+        copy_function=link,
+        ignore=lambda d, names: [n for n in names if n.startswith(".tmp-")],
+    )
+    try:
+        write_tmp_owner(tmp)
+        (tmp / COMPLETE_MARKER).unlink(missing_ok=True)
+        before = _inodes(tmp)
+        result = fn(tmp)
+        after = _inodes(tmp)
+        (tmp / TMP_OWNER).unlink(missing_ok=True)
+        written = {p for p, ino in after.items() if before.get(p) != ino}
+        files = (set(done.get("files", [])) & set(after)) | written
+        files.discard(TMP_OWNER)
+        write_complete(tmp, done.get("kind", "unknown"), sorted(files))
+        exchange(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    shutil.rmtree(tmp, ignore_errors=True)  # the previous version
+    return result
+
+
+def _inodes(folder: Path) -> dict[str, int]:
+    out = {}
+    for dirpath, _, filenames in os.walk(folder):
+        for f in filenames:
+            p = Path(dirpath) / f
+            out[p.relative_to(folder).as_posix()] = p.stat().st_ino
+    return out
+
+
 def _atomic_write(path: Path, write) -> None:
+    """Write through a temporary sibling then ``os.replace``: a reader sees the old file or
+    the new one. The file gets the usual mode (0644 under the usual umask)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -170,25 +275,53 @@ class Results:
         return self.manifest.get("kind", "unknown")
 
 
-def load(path: str | Path) -> Results:
-    """Load a run folder or a sweep root (``cdpr-mc run`` / ``cdpr-mc sweep`` output)."""
-    import pandas as pd
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    """The rows of a JSON-lines file; a damaged line raises ValueError naming file and line."""
+    path = Path(path)
+    rows = []
+    for i, line in enumerate(path.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except ValueError as exc:
+            raise ValueError(
+                f"{path}:{i}: not valid JSON ({exc}); the file is truncated or damaged"
+            ) from None
+    return rows
 
+
+def read_table(path: Path):
+    """A Parquet file as a DataFrame; a damaged file raises ValueError naming it."""
+    import pandas as pd
+    import pyarrow as pa
+
+    try:
+        return pd.read_parquet(path)
+    except (OSError, pa.ArrowException, ValueError) as exc:
+        raise ValueError(f"{path}: cannot read this Parquet file ({exc})") from None
+
+
+def load(path: str | Path) -> Results:
+    """Load a run folder or a sweep root (``cdpr-mc run`` / ``cdpr-mc sweep`` output).
+
+    Raises:
+        FileNotFoundError: no manifest.json. ValueError: a damaged file (named).
+    """
     from ._sweep import is_complete
 
     path = Path(path)
     if not (path / MANIFEST).is_file():
         raise FileNotFoundError(f"{path}: no {MANIFEST} (not a cdpr-mc result folder)")
-    manifest = read_json(path / MANIFEST)
-    tables = {p.stem: pd.read_parquet(p) for p in sorted(path.glob("*.parquet"))}
-    metrics = read_json(path / "metrics.json") if (path / "metrics.json").is_file() else None
+    manifest = _read_json_named(path / MANIFEST)
+    tables = {p.stem: read_table(p) for p in sorted(path.glob("*.parquet"))}
+    metrics = _read_json_named(path / "metrics.json") if (path / "metrics.json").is_file() else None
     cert = (
-        read_json(path / "certification.json") if (path / "certification.json").is_file() else None
+        _read_json_named(path / "certification.json")
+        if (path / "certification.json").is_file()
+        else None
     )
-    records = None
-    if (path / "records.jsonl").is_file():
-        text = (path / "records.jsonl").read_text()
-        records = [json.loads(line) for line in text.splitlines() if line.strip()]
+    records = read_jsonl(path / "records.jsonl") if (path / "records.jsonl").is_file() else None
     points = None
     if manifest.get("kind") == "sweep":
         points = {
@@ -197,3 +330,10 @@ def load(path: str | Path) -> Results:
             if is_complete(path / e["name"])
         }
     return Results(path, manifest, tables, metrics, records, cert, points)
+
+
+def _read_json_named(path: Path) -> Any:
+    try:
+        return read_json(path)
+    except ValueError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc}); the file is damaged") from None

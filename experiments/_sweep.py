@@ -6,32 +6,63 @@ the order written). Keys are dotted field paths of the study (``controller.dt2``
 ``uncertainty.stiffness.fraction``, ``robot.stiffness``).
 
 Point names are stable: ``p{index:03d}_{label}={value}_...`` with the label the last path
-component (the full path when two swept paths end alike), e.g. ``p000_fraction=0.02_dt2=0.001``.
+component (the full path when two swept paths end alike) and the value with its sign and
+every digit (the shortest text that reads back to the same float), e.g.
+``p000_fraction=0.02_dt2=0.001``, ``p001_low=-0.02``.
 
-On disk (`run_sweep`): ``ROOT/manifest.json`` and one folder per point. A point is computed
-in a temporary sibling folder ``ROOT/.tmp-NAME-PID``, its completion marker ``_COMPLETE`` is
-written last, and the folder is moved into place with ``os.replace``: an interrupted run
-leaves no half-written point, and a rerun skips the points whose folder has the marker.
-Points run in order in one process, so points that differ only in traced values (gains,
-spreads, error ranges, stiffness) reuse one compiled program.
+Every point is keyed by a hash of its fully resolved config (defaults filled, the robot
+file's contents rather than its path) and of the result format (`point_key`). On disk
+(`run_sweep`): ``ROOT/manifest.json`` and one folder per point. A point is computed in a
+temporary folder ``ROOT/.tmp-NAME-PID``, its completion marker ``_COMPLETE`` is written
+last, and the folder is moved into place: an interrupted run leaves no half-written point.
+A rerun skips the finished points whose key is unchanged; a finished point whose config
+changed (the base config, the robot file, the result format) is refused with the changed
+fields named, or recomputed with ``recompute=True``. Points run in order in one process, so
+points that differ only in traced values (gains, spreads, error ranges, stiffness) reuse
+one compiled program.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import itertools
+import json
+import math
 import re
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ._safety import (
+    COMPLETE_MARKER,
+    RESULT_FORMAT,
+    FolderError,
+    check_output_path,
+    check_replaceable,
+    clean_stale_tmp,
+    is_complete_result,
+    read_complete,
+    read_owner,
+    write_complete,
+    write_owner,
+)
 from ._schema import StudyConfig
-from ._store import COMPLETE_MARKER
 
-__all__ = ["SweepPoint", "expand_sweep", "run_sweep", "COMPLETE_MARKER"]
+__all__ = [
+    "SweepPoint",
+    "StaleSweepError",
+    "expand_sweep",
+    "run_sweep",
+    "point_key",
+    "COMPLETE_MARKER",
+]
+
+
+class StaleSweepError(FolderError):
+    """Finished points of a sweep root were computed with another config (named fields)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,8 +75,20 @@ class SweepPoint:
 
 
 def _fmt(v: Any) -> str:
-    s = f"{v:g}" if isinstance(v, float) else str(v)
-    return re.sub(r"[^A-Za-z0-9.+-]+", "-", s).strip("-") or "x"
+    """A value in a point name: signs and every digit kept (``repr`` of a float, the
+    shortest text that reads back to it, without a trailing ``.0``); list items joined by
+    commas."""
+    if isinstance(v, list | tuple):
+        return ",".join(_fmt(x) for x in v) or "x"
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return str(v)
+        s = repr(v)
+        return s[:-2] if s.endswith(".0") else s
+    s = str(v)
+    return re.sub(r"[^A-Za-z0-9.+,-]+", "_", s).strip("_") or "x"
 
 
 def _labels(paths: list[str]) -> dict[str, str]:
@@ -148,8 +191,6 @@ def _models_in(annotation: Any) -> list[Any]:
 
 
 def _previous_summaries(path: Path) -> dict[str, dict[str, Any]]:
-    import json
-
     try:
         points = json.loads(path.read_text()).get("points", [])
     except (OSError, ValueError):
@@ -161,13 +202,88 @@ def _previous_summaries(path: Path) -> dict[str, dict[str, Any]]:
     }
 
 
-def _clean_stale(root: Path) -> None:
-    for p in root.glob(".tmp-*"):
-        shutil.rmtree(p, ignore_errors=True)
-
-
 def is_complete(folder: Path) -> bool:
-    return (folder / COMPLETE_MARKER).is_file()
+    """A finished point (or run) folder of this tool."""
+    return is_complete_result(folder)
+
+
+def keyed_config(config: StudyConfig) -> dict[str, Any]:
+    """What a point's results depend on: the resolved config without its name and
+    description, the robot as its contents (the file's fields with the inline overrides)
+    instead of a path."""
+    import yaml
+
+    from ._config import json_safe, resolved_dict, robot_file
+
+    data = resolved_dict(config)
+    for k in ("name", "description"):
+        data.pop(k, None)
+    robot = {}
+    path = robot_file(config)
+    if path is not None:
+        raw = yaml.safe_load(path.read_text())
+        robot = {k: v for k, v in (raw or {}).items() if k not in ("name", "source", "notes")}
+    robot.update({k: v for k, v in data["robot"].items() if k != "file" and v is not None})
+    robot.pop("name", None)
+    data["robot"] = json_safe(robot)
+    return data
+
+
+def point_key(config: StudyConfig) -> str:
+    """Hash of a point's resolved config (`keyed_config`) and of the result format."""
+    text = json.dumps(
+        {"format": RESULT_FORMAT, "config": keyed_config(config)}, sort_keys=True, default=str
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out = {}
+        for k, v in d.items():
+            out.update(_flat(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: d}
+
+
+def changed_fields(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """``path: old -> new`` for every field that differs between two keyed configs."""
+    a, b = _flat(old), _flat(new)
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if a.get(k, "(absent)") != b.get(k, "(absent)"):
+            out.append(f"{k}: {a.get(k, '(absent)')!r} -> {b.get(k, '(absent)')!r}")
+    return out
+
+
+def _stored_point(folder: Path) -> dict[str, Any]:
+    try:
+        return json.loads((folder / "point.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _prepare_root(root: Path, echo) -> None:
+    """Create the sweep root, or check that an existing one is a sweep root of this tool."""
+    if root.exists() and any(root.iterdir()):
+        owner = read_owner(root)
+        if owner is None:
+            names = sorted(p.name for p in root.iterdir())
+            more = f" and {len(names) - 6} more" if len(names) > 6 else ""
+            raise FolderError(
+                f"{root}: not a sweep root of cdpr-mc (it holds {', '.join(names[:6])}{more}); "
+                "it is left as it is: choose another --out"
+            )
+        kind = owner.get("kind") or (read_complete(root) or {}).get("kind")
+        if kind != "sweep":
+            raise FolderError(
+                f"{root}: holds a cdpr-mc {kind or 'unknown'} result, not a sweep; "
+                "choose another --out"
+            )
+    else:
+        root.mkdir(parents=True, exist_ok=True)
+        write_owner(root, kind="sweep")
+    clean_stale_tmp(root, echo=echo)
 
 
 def run_sweep(
@@ -177,60 +293,120 @@ def run_sweep(
     run_point: Callable[[StudyConfig, Path], dict[str, Any]],
     *,
     echo: Callable[[str], None] = print,
+    recompute: bool = False,
 ) -> dict[str, Any]:
     """Run every unfinished point of a validated sweep into ``root`` (see the module doc).
 
     ``run_point(point_config, folder)`` writes one point's results into ``folder`` and
-    returns a small summary dict; the marker and the move into place are done here.
+    returns a small summary dict; the markers and the move into place are done here.
+    The root is locked for the whole sweep (a second sweep on it is refused).
+
+    Raises:
+        FolderError: ``root`` is not a sweep root of this tool (nothing is touched).
+        StaleSweepError: finished points were computed with another config, and not
+            ``recompute`` (nothing is touched; the message names the changed fields).
+        LockedError: another process is writing into ``root``.
+
     Returns the sweep manifest.
     """
     from ._config import resolved_dict, validate_data
+    from ._lock import folder_lock
     from ._store import manifest_base, publish_folder, write_json
 
-    root = Path(root)
-    root.mkdir(parents=True, exist_ok=True)
-    _clean_stale(root)
+    root = check_output_path(root)
     sweep = config.sweep
     points = expand_sweep(sweep.grid, sweep.zip)
-    manifest = manifest_base(config, kind="sweep")
-    manifest["sweep"] = {"grid": sweep.grid, "zip": sweep.zip}
-    manifest["points"] = []
-    entries = manifest["points"]
-    old = _previous_summaries(root / "manifest.json")
-    for point in points:
-        entries.append(
-            {
-                "index": point.index,
-                "name": point.name,
-                "overrides": point.overrides,
-                "status": "complete" if is_complete(root / point.name) else "pending",
-            }
+    pconfigs = [
+        validate_data(
+            apply_overrides(raw, p.overrides), config.source or "<sweep>", workspace=False
         )
-        if entries[-1]["status"] == "complete" and point.name in old:
-            entries[-1].update(old[point.name])
-    write_json(root / "manifest.json", manifest)
-    for point, entry in zip(points, entries, strict=True):
-        final = root / point.name
-        if is_complete(final):
-            echo(f"[{point.index + 1}/{len(points)}] {point.name}: done, skipped")
-            continue
-        echo(f"[{point.index + 1}/{len(points)}] {point.name}: running")
-        pconfig = validate_data(
-            apply_overrides(raw, point.overrides), config.source or "<sweep>", workspace=False
-        )
-        t0 = time.perf_counter()
-
-        def fill(tmp, point=point, pconfig=pconfig):
-            summary = run_point(pconfig, tmp)
-            write_json(
-                tmp / "point.json",
-                {"point": dataclasses.asdict(point), "config": resolved_dict(pconfig)},
+        for p in points
+    ]
+    keys = [point_key(c) for c in pconfigs]
+    with folder_lock(root, "the sweep root", echo=echo):
+        _prepare_root(root, echo)
+        status, stale = [], []
+        for point, pconfig, key in zip(points, pconfigs, keys, strict=True):
+            folder = root / point.name
+            if not folder.exists():
+                status.append("pending")
+            elif not is_complete(folder):
+                check_replaceable(folder)  # a foreign folder in the way: refused
+                status.append("pending")
+            else:
+                stored = _stored_point(folder)
+                if stored.get("key") == key:
+                    status.append("complete")
+                    continue
+                if stored.get("format", 1) != RESULT_FORMAT:
+                    diff = [f"result format {stored.get('format', 1)} -> {RESULT_FORMAT}"]
+                else:
+                    diff = changed_fields(stored.get("keyed_config", {}), keyed_config(pconfig))
+                stale.append((point.name, diff or ["(the key differs)"]))
+                status.append("stale")
+        if stale and not recompute:
+            lines = [f"  {name}: " + "; ".join(diff[:8]) for name, diff in stale]
+            raise StaleSweepError(
+                f"{root}: {len(stale)} finished point(s) were computed with another config "
+                "(nothing was changed):\n"
+                + "\n".join(lines)
+                + "\nrerun with --recompute to replace them, or choose another --out"
             )
-            return summary
-
-        summary = publish_folder(final, fill)
-        entry["status"] = "complete"
-        entry["seconds"] = time.perf_counter() - t0
-        entry["summary"] = summary
+        for name, _ in stale:
+            check_replaceable(root / name)
+        names = {p.name for p in points}
+        others = sorted(
+            p.name
+            for p in root.iterdir()
+            if p.is_dir() and not p.name.startswith(".") and p.name not in names
+        )
+        if others:
+            echo(f"left as they are (not points of this sweep): {', '.join(others)}")
+        (root / COMPLETE_MARKER).unlink(missing_ok=True)
+        manifest = manifest_base(config, kind="sweep")
+        manifest["sweep"] = {"grid": sweep.grid, "zip": sweep.zip}
+        manifest["points"] = []
+        entries = manifest["points"]
+        old = _previous_summaries(root / "manifest.json")
+        for point, key, st in zip(points, keys, status, strict=True):
+            entries.append(
+                {
+                    "index": point.index,
+                    "name": point.name,
+                    "overrides": point.overrides,
+                    "key": key,
+                    "status": "complete" if st == "complete" else "pending",
+                }
+            )
+            if st == "complete" and point.name in old:
+                entries[-1].update(old[point.name])
         write_json(root / "manifest.json", manifest)
+        for point, pconfig, key, entry in zip(points, pconfigs, keys, entries, strict=True):
+            final = root / point.name
+            if entry["status"] == "complete":
+                echo(f"[{point.index + 1}/{len(points)}] {point.name}: done, unchanged, skipped")
+                continue
+            echo(f"[{point.index + 1}/{len(points)}] {point.name}: running")
+            t0 = time.perf_counter()
+
+            def fill(tmp, point=point, pconfig=pconfig, key=key):
+                summary = run_point(pconfig, tmp)
+                write_json(
+                    tmp / "point.json",
+                    {
+                        "point": dataclasses.asdict(point),
+                        "key": key,
+                        "format": RESULT_FORMAT,
+                        "config": resolved_dict(pconfig),
+                        "keyed_config": keyed_config(pconfig),
+                    },
+                )
+                return summary
+
+            summary = publish_folder(final, fill, replace=True, echo=echo)
+            entry["status"] = "complete"
+            entry["seconds"] = time.perf_counter() - t0
+            entry["summary"] = summary
+            write_json(root / "manifest.json", manifest)
+        write_complete(root, "sweep")
     return manifest

@@ -1,8 +1,10 @@
 """The `cdpr-mc` command line.
 
 Exit codes: 0 success; 2 invalid config or usage (bad option, missing file, existing output
-folder without --force, wrong kind of folder); 1 runtime failure (the simulation, the
-certification or a report failed). JAX is imported inside the commands only.
+folder without --force, a folder the tool did not write, a folder in use by another process,
+a study too large for this machine's memory); 1 runtime failure (the simulation, the
+certification or a report failed; every sample lost); 130 interrupted (Ctrl-C). JAX is
+imported inside the commands only.
 """
 
 from __future__ import annotations
@@ -21,12 +23,24 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-EXIT_OK, EXIT_RUNTIME, EXIT_USAGE = 0, 1, 2
+EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 def _fail(message: str, code: int) -> None:
     typer.echo(message, err=True)
     raise typer.Exit(code)
+
+
+def _status(message: str) -> None:
+    typer.echo(f"cdpr-mc: {message}", err=True)
+
+
+def _refusals():
+    """The exceptions that refuse a command before (or instead of) any work: exit 2."""
+    from ._estimate import ResourceError
+    from ._safety import FolderError
+
+    return (FolderError, FileExistsError, ResourceError)
 
 
 def _load(config: Path, workspace: bool = True):
@@ -62,6 +76,9 @@ def validate(
         except ConfigError as exc:
             bad += 1
             typer.echo(str(exc), err=True)
+        except Exception as exc:  # noqa: BLE001 - one file's failure must not stop the others
+            bad += 1
+            typer.echo(f"{path}: cannot be checked: {type(exc).__name__}: {exc}", err=True)
     if bad:
         raise typer.Exit(EXIT_USAGE)
 
@@ -69,22 +86,49 @@ def validate(
 @app.command()
 def run(
     config: Annotated[Path, typer.Argument(help="study YAML file")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="result folder")],
-    force: Annotated[bool, typer.Option(help="replace an existing result folder")] = False,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="result folder (a new one)")
+    ] = None,
+    force: Annotated[
+        bool, typer.Option(help="replace an existing complete result of cdpr-mc (only that)")
+    ] = False,
     progress: Annotated[bool, typer.Option(help="show a progress bar")] = True,
+    dry_run: Annotated[
+        bool,
+        typer.Option(
+            "--dry-run", help="validate, estimate memory and time (a short timed probe), stop"
+        ),
+    ] = False,
 ) -> None:
     """Run one study: a single simulation, or a Monte-Carlo study if it has `montecarlo`."""
-    from ._run import run_into, run_study
+    from ._run import AllSamplesLost, check_target, run_into, run_study
 
+    if out is None and not dry_run:
+        _fail("Missing option '--out' / '-o' (the result folder).", EXIT_USAGE)
     cfg = _load(config)
     if cfg.sweep is not None:
         _fail(f"{config}: has a sweep block; use `cdpr-mc sweep`", EXIT_USAGE)
+    if dry_run:
+        _dry_run(cfg, out, force)
+        return
     try:
+        check_target(out, force)  # before any work
         summary = run_into(
-            out, lambda folder: run_study(cfg, folder, progress=progress), force=force
+            out,
+            lambda folder: run_study(cfg, folder, progress=progress, status=_status),
+            force=force,
+            echo=_status,
         )
-    except FileExistsError as exc:
+    except KeyboardInterrupt:
+        _fail(
+            f"interrupted (Ctrl-C): nothing was written to {out} (its temporary folder was "
+            "removed); run the command again to start over",
+            EXIT_INTERRUPTED,
+        )
+    except _refusals() as exc:
         _fail(str(exc), EXIT_USAGE)
+    except AllSamplesLost as exc:
+        _fail(f"run failed: {exc}", EXIT_RUNTIME)
     except Exception as exc:  # noqa: BLE001 - the CLI reports any failure as exit 1
         _fail(f"run failed: {type(exc).__name__}: {exc}", EXIT_RUNTIME)
     typer.echo(f"wrote {out}")
@@ -92,13 +136,44 @@ def run(
         typer.echo(f"  {k}: {v}")
 
 
+def _dry_run(cfg, out: Path | None, force: bool) -> None:
+    """`run --dry-run`: the checks and the estimate of a run, nothing written."""
+    from ._estimate import check_memory, estimate
+    from ._run import check_target
+
+    try:
+        if out is not None:
+            check_target(out, force)
+            typer.echo(f"{out}: may receive the result")
+        if cfg.montecarlo is None:
+            typer.echo(
+                f"single run: {round(cfg.duration / cfg.controller.dt2)} inner steps (one "
+                "compilation of 10-60 s, then seconds); nothing to estimate"
+            )
+            return
+        _status("estimating: a short timed probe of the study (it compiles first, 10-60 s) ...")
+        est = estimate(cfg, probe=True)
+        for line in est.lines():
+            typer.echo(line)
+        check_memory(est)
+    except KeyboardInterrupt:
+        _fail("interrupted (Ctrl-C); nothing was written", EXIT_INTERRUPTED)
+    except _refusals() as exc:
+        _fail(str(exc), EXIT_USAGE)
+    typer.echo("dry run: nothing was written")
+
+
 @app.command()
 def sweep(
     config: Annotated[Path, typer.Argument(help="study YAML file with a sweep block")],
     out: Annotated[Path, typer.Option("--out", "-o", help="sweep root folder")],
     progress: Annotated[bool, typer.Option(help="show progress bars")] = True,
+    recompute: Annotated[
+        bool,
+        typer.Option(help="recompute the finished points whose config changed (else refused)"),
+    ] = False,
 ) -> None:
-    """Run every unfinished point of a sweep (a rerun skips finished points)."""
+    """Run every unfinished point of a sweep (a rerun skips the finished, unchanged points)."""
     from ._run import run_study
     from ._sweep import run_sweep
 
@@ -110,9 +185,18 @@ def sweep(
             cfg,
             _raw(config),
             out,
-            lambda c, folder: run_study(c, folder, progress=progress),
+            lambda c, folder: run_study(c, folder, progress=progress, status=_status),
             echo=typer.echo,
+            recompute=recompute,
         )
+    except KeyboardInterrupt:
+        _fail(
+            f"interrupted (Ctrl-C): the finished points are kept in {out}; run the same "
+            "command again to resume",
+            EXIT_INTERRUPTED,
+        )
+    except _refusals() as exc:
+        _fail(str(exc), EXIT_USAGE)
     except Exception as exc:  # noqa: BLE001
         _fail(f"sweep failed: {type(exc).__name__}: {exc}", EXIT_RUNTIME)
     typer.echo(f"wrote {out}")
@@ -121,19 +205,26 @@ def sweep(
 @app.command()
 def certify(
     folder: Annotated[Path, typer.Argument(help="Monte-Carlo result folder")],
-    n_jobs: Annotated[int | None, typer.Option(help="worker processes")] = None,
+    n_jobs: Annotated[
+        int | None, typer.Option(help="worker processes (at most the CPU count)")
+    ] = None,
 ) -> None:
     """Re-verify the flagged steps of an existing Monte-Carlo result folder."""
     from ._run import certify_folder
 
-    if not (folder / "manifest.json").is_file():
-        _fail(f"{folder}: not a result folder (no manifest.json)", EXIT_USAGE)
+    if n_jobs is not None and n_jobs < 1:
+        _fail(f"--n-jobs: must be >= 1, got {n_jobs}", EXIT_USAGE)
     try:
-        s = certify_folder(folder, n_jobs=n_jobs)
-    except ValueError as exc:
+        s = certify_folder(folder, n_jobs=n_jobs, echo=_status)
+    except KeyboardInterrupt:
+        _fail(f"interrupted (Ctrl-C): {folder} is left as it was", EXIT_INTERRUPTED)
+    except _refusals() as exc:
         _fail(str(exc), EXIT_USAGE)
     except Exception as exc:  # noqa: BLE001
-        _fail(f"certify failed: {type(exc).__name__}: {exc}", EXIT_RUNTIME)
+        _fail(
+            f"certify failed ({folder} is left as it was): {type(exc).__name__}: {exc}",
+            EXIT_RUNTIME,
+        )
     typer.echo(
         f"{s['verified']} steps verified: {s['certified']} certified, {s['refuted']} refuted, "
         f"{s['undecided']} undecided"
@@ -150,12 +241,16 @@ def report(folder: Annotated[Path, typer.Argument(help="result folder or sweep r
     """Write report.md (figures beside it) and a self-contained report.html."""
     from ._report import make_report
 
-    if not (folder / "manifest.json").is_file():
-        _fail(f"{folder}: not a result folder (no manifest.json)", EXIT_USAGE)
     try:
-        md, page = make_report(folder)
+        md, page = make_report(folder, echo=_status)
+    except KeyboardInterrupt:
+        _fail(f"interrupted (Ctrl-C): {folder} is left as it was", EXIT_INTERRUPTED)
+    except _refusals() as exc:
+        _fail(str(exc), EXIT_USAGE)
     except Exception as exc:  # noqa: BLE001
-        _fail(f"report failed: {type(exc).__name__}: {exc}", EXIT_RUNTIME)
+        _fail(
+            f"report failed ({folder} is left as it was): {type(exc).__name__}: {exc}", EXIT_RUNTIME
+        )
     typer.echo(f"wrote {md} and {page}")
 
 
@@ -187,3 +282,7 @@ def main() -> None:
     """Entry point of the `cdpr-mc` script."""
     _cpu_flags()
     app()
+
+
+if __name__ == "__main__":
+    main()

@@ -164,8 +164,9 @@ def _store_and_certify(tmp_path, stand_in):
     cfg_path.write_text(MC)
     config = experiments.load_config(cfg_path, workspace=False)
     out = tmp_path / "mc"
-    out.mkdir()
-    experiments._run.write_mc_result(config, out, stand_in, 0.1)
+    experiments._store.publish_folder(
+        out, lambda folder: experiments._run.write_mc_result(config, folder, stand_in, 0.1)
+    )
     result = runner.invoke(app, ["certify", str(out)])
     assert result.exit_code == 0, result.output
     return out, result.output

@@ -45,6 +45,13 @@ def test_zip_lengths_must_match(tmp_path):
         load_config(path, workspace=False)
 
 
+def fake_run(cfg, folder):
+    """A point's run without JAX: the manifest and metrics a single run writes."""
+    (folder / "manifest.json").write_text(json.dumps({"kind": "run"}))
+    (folder / "metrics.json").write_text("{}")
+    return {"ok": 1}
+
+
 def test_resume_after_interruption(tmp_path):
     path = tmp_path / "s.yaml"
     path.write_text(
@@ -57,19 +64,19 @@ def test_resume_after_interruption(tmp_path):
 
     def runner(cfg, folder):
         calls.append(cfg.uncertainty.stiffness.fraction)
-        (folder / "metrics.json").write_text("{}")
+        fake_run(cfg, folder)
         if len(calls) == 2:
             raise KeyboardInterrupt
         return {"fraction": cfg.uncertainty.stiffness.fraction}
 
     with pytest.raises(KeyboardInterrupt):
         run_sweep(config, raw, root, runner, echo=lambda s: None)
-    names = sorted(p.name for p in root.iterdir())
+    names = sorted(p.name for p in root.iterdir() if not p.name.startswith("."))
     assert names == ["manifest.json", "p000_fraction=0"], names  # nothing half-written
     assert (root / "p000_fraction=0" / "_COMPLETE").is_file()
 
     calls.clear()
-    manifest = run_sweep(config, raw, root, lambda c, f: {"ok": 1}, echo=lambda s: None)
+    manifest = run_sweep(config, raw, root, fake_run, echo=lambda s: None)
     assert [e["status"] for e in manifest["points"]] == ["complete"] * 3
     assert manifest["points"][0]["summary"] == {"fraction": 0.0}  # kept from the first run
     on_disk = json.loads((root / "manifest.json").read_text())
