@@ -29,20 +29,31 @@ __all__ = ["RobotFileModel", "RobotInfo", "check_robot", "MIN_CABLES"]
 MIN_CABLES = 6
 
 
+def _number(name: str, x: Any) -> float:
+    """A number as ``cdpr_jax.load_robot`` reads it (YAML 1.1 reads ``5.0e4`` as a string)."""
+    if isinstance(x, bool):
+        raise ValueError(f"{name} must be a number or a list of numbers, got {x!r}")
+    if isinstance(x, str) and x.strip().lower() in (".inf", "+.inf"):
+        return math.inf
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number or a list of numbers, got {x!r}") from None
+
+
 def _per_cable(name: str, v: Any, *, positive: bool, allow_inf: bool) -> Any:
     if v is None:
         return v
-    vals = v if isinstance(v, list | tuple) else [v]
+    scalar = not isinstance(v, list | tuple)
+    vals = [_number(name, x) for x in ([v] if scalar else v)]
     for x in vals:
-        if isinstance(x, bool) or not isinstance(x, int | float):
-            raise ValueError(f"{name} must be a number or a list of numbers, got {x!r}")
         if math.isnan(x) or (math.isinf(x) and not (allow_inf and x > 0)):
             raise ValueError(f"{name} must be finite{' or +inf' if allow_inf else ''}, got {x}")
         if positive and not x > 0:
             raise ValueError(f"{name} must be > 0, got {x}")
         if not positive and x < 0:
             raise ValueError(f"{name} must be >= 0, got {x}")
-    return v
+    return vals[0] if scalar else vals
 
 
 class RobotFileModel(BaseModel):
@@ -76,8 +87,6 @@ class RobotFileModel(BaseModel):
     @field_validator("tension_max")
     @classmethod
     def _tmax(cls, v):
-        if isinstance(v, str) and v.strip().lower() in ("inf", ".inf", "+inf"):
-            return math.inf
         return _per_cable("tension_max (N)", v, positive=True, allow_inf=True)
 
 

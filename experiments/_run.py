@@ -459,6 +459,15 @@ def _check_result(folder: Path, verb: str, kinds: tuple[str, ...]) -> None:
             "finished"
         )
         raise FolderError(f"{folder}: not a complete result folder of cdpr-mc ({why})")
+    from ._safety import read_complete
+
+    missing = [f for f in read_complete(folder).get("files", []) if not (folder / f).is_file()]
+    if missing:
+        more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
+        raise FolderError(
+            f"{folder}: a damaged result: {', '.join(missing[:5])}{more} missing (listed in "
+            "_COMPLETE); it is left as it is"
+        )
     kind = read_json(folder / "manifest.json").get("kind")
     if kind not in kinds:
         raise FolderError(
