@@ -457,15 +457,18 @@ def _start_offsets(config: StudyConfig, model):
         return np.asarray(cdpr_jax.initial_pose_offset(model, key))[None], 1
     n = config.montecarlo.samples
     k = min(n, VALIDATE_MAX_STARTS)
-    base = jax.random.key(config.montecarlo.seed)
-    fn = jax.jit(
-        jax.vmap(
-            lambda i: cdpr_jax.initial_pose_offset(
-                model, jax.random.fold_in(jax.random.fold_in(base, i), 2)
-            )
-        )
-    )
-    return np.asarray(fn(np.arange(k))), n
+    fn = _OFFSETS_FN.get(model)
+    if fn is None:  # one compiled program per model (its kind and spreads are static)
+
+        def offsets(base, i):
+            key = jax.random.fold_in(jax.random.fold_in(base, i), 2)
+            return cdpr_jax.initial_pose_offset(model, key)
+
+        fn = _OFFSETS_FN[model] = jax.jit(jax.vmap(offsets, in_axes=(None, 0)))
+    return np.asarray(fn(jax.random.key(config.montecarlo.seed), np.arange(k))), n
+
+
+_OFFSETS_FN: dict[Any, Any] = {}
 
 
 _START_FN: dict[str, Any] = {}

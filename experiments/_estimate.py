@@ -38,6 +38,8 @@ STATE_BYTES_PER_CABLE = 135
 # Before a real run, the probe runs only for studies of at least this many sample-steps: it
 # compiles a program of its own (10-60 s), a small price only for long studies.
 PROBE_ABOVE_SAMPLE_STEPS = 5e7
+# Samples per device in one block when cdpr_jax is not imported (its DEFAULT_BLOCK).
+DEFAULT_BLOCK = 256
 # The probe covers the whole study when it is at most this many chunks long.
 WHOLE_STUDY_CHUNKS = 4
 
@@ -142,11 +144,21 @@ class Estimate:
         return d
 
 
-def _layout(config, n_devices: int) -> dict[str, int]:
-    from cdpr_jax import _montecarlo
+def _default_block() -> int:
+    """The engine's samples per device in one block (read only when cdpr_jax is already
+    imported: `validate --no-workspace` does not import JAX)."""
+    import sys
 
+    if "cdpr_jax" in sys.modules:
+        from cdpr_jax import _montecarlo
+
+        return int(getattr(_montecarlo, "DEFAULT_BLOCK", DEFAULT_BLOCK))
+    return DEFAULT_BLOCK
+
+
+def _layout(config, n_devices: int) -> dict[str, int]:
     mc = config.montecarlo
-    block_default = int(getattr(_montecarlo, "DEFAULT_BLOCK", 256))
+    block_default = _default_block()
     per_device = min(block_default, math.ceil(mc.samples / n_devices))
     blocks = math.ceil(mc.samples / (per_device * n_devices))
     dt1, dt2 = config.controller.dt1, config.controller.dt2

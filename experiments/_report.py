@@ -268,8 +268,8 @@ def _report_mc(doc: _Doc, res: Results, fig_dir: Path, prefix: str = "") -> None
             f"statistics below are over the {lost['alive']} samples not lost."
         )
     else:
-        alive = "No sample was lost."
-    doc.p(f"{n} samples. {alive} {_certified_sentence(res.certification, fc)}")
+        alive = f"{n} samples, none lost."
+    doc.p(f"{alive} {_certified_sentence(res.certification, fc)}")
     nom = _read_optional_json(Path(res.path) / "nominal_metrics.json")
     rows = []
     for c in cols:
@@ -495,17 +495,18 @@ def make_report(folder: str | Path, *, echo=None) -> tuple[Path, Path]:
     folder = Path(folder)
     _check_result(folder, "report", kinds=("run", "montecarlo", "sweep"))
     with folder_lock(folder, "the result folder", echo=echo):
-        update_folder(folder, _write_report, echo=echo)
+        update_folder(folder, lambda tmp: _write_report(tmp, folder.name), echo=echo)
     return folder / "report.md", folder / "report.html"
 
 
-def _write_report(folder: Path) -> None:
+def _write_report(folder: Path, name: str) -> None:
+    """The report of ``folder`` (a copy of the result folder ``name``) written into it."""
     from ._store import _atomic_write
 
     res = load(folder)
     fig_dir = folder / "figures"
     fig_dir.mkdir(exist_ok=True)
-    title = f"cdpr-mc report: {res.manifest.get('name') or folder.name}"
+    title = f"cdpr-mc report: {res.manifest.get('name') or name}"
     doc = _Doc(folder)
     doc.h(1, title)
     if res.kind == "run":

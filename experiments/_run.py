@@ -486,10 +486,11 @@ def _certify_into(
     `certify_folder`); everything is read before anything is written."""
     import numpy as np
     import pandas as pd
+    from pydantic import ValidationError
 
     import certify
 
-    from ._config import validate_data
+    from ._schema import CertificationConfig
     from ._stats import clopper_pearson
 
     folder = Path(folder)
@@ -499,8 +500,17 @@ def _certify_into(
             f"{folder}: not a Monte-Carlo result folder (kind {manifest.get('kind')})"
         )
     if config is None:
-        config = validate_data(manifest["config"], str(folder / "manifest.json"), workspace=False)
-    cc = config.certification
+        # what certification needs of the stored config: its own block and the seed (the
+        # study's robot file may have moved or changed since the run)
+        stored = manifest.get("config", {})
+        try:
+            cc = CertificationConfig.model_validate(stored.get("certification") or {})
+        except ValidationError as exc:
+            raise ValueError(f"{folder / 'manifest.json'}: config.certification: {exc}") from None
+        mc_seed = (stored.get("montecarlo") or {}).get("seed", stored.get("seed", 0))
+    else:
+        cc = config.certification
+        mc_seed = config.montecarlo.seed if config.montecarlo else config.seed
     per_sample = read_table(folder / "per_sample.parquet")
     records_path = folder / "records.jsonl"
     records = []
@@ -525,7 +535,7 @@ def _certify_into(
         k = min(n_cand, math.ceil(cc.fraction * n_cand))
     subset = k < n_cand
     if subset:
-        rng = np.random.default_rng(config.montecarlo.seed if config.montecarlo else config.seed)
+        rng = np.random.default_rng(mc_seed)
         idx = np.sort(rng.choice(n_cand, size=k, replace=False))
         chosen = [candidates[i] for i in idx]
     else:
@@ -572,6 +582,7 @@ def _certify_into(
     write_table(folder / "per_sample.parquet", per_sample)
     write_json(folder / "certification.json", summary)
     manifest["certification"] = {k: v for k, v in summary.items() if k != "unreliable_samples"}
-    manifest["config"] = resolved_dict(config)
+    if config is not None:
+        manifest["config"] = resolved_dict(config)
     write_json(folder / "manifest.json", manifest)
     return summary

@@ -265,8 +265,11 @@ def check_replaceable(folder: Path, *, kinds: tuple[str, ...] = ("run", "monteca
 def clean_stale_tmp(parent: Path, name: str | None = None, echo=None) -> list[Path]:
     """Remove the temporary folders (``.tmp-NAME-PID...``) under ``parent`` that this tool
     created in a process of this host that is no longer running. Only folders with the owner
-    marker are candidates; ``name`` restricts the search to the temporaries of one target.
-    Returns the folders removed."""
+    marker are candidates; ``name`` restricts the search to the temporaries of one target,
+    whose lock the caller holds: then a previous version left aside by an interrupted
+    replacement (``.tmp-NAME-PID.old``, see `exchange`) goes back into place if the target
+    is missing (without ``name`` such folders are never touched). Returns the folders
+    removed."""
     parent = Path(parent)
     if not parent.is_dir():
         return []
@@ -276,17 +279,13 @@ def clean_stale_tmp(parent: Path, name: str | None = None, echo=None) -> list[Pa
     for p in sorted(parent.glob(pattern)):
         if not p.is_dir() or p.is_symlink():
             continue
-        if name is not None and p.name.endswith(".old") and not (parent / name).exists():
-            # an exchange without renameat2 interrupted between its two renames: the old
-            # folder goes back into place
-            if read_owner(p) is not None:
+        if p.name.endswith(".old"):
+            if name is not None and not (parent / name).exists() and read_owner(p) is not None:
                 os.rename(p, parent / name)
                 if echo is not None:
                     echo(f"restored {parent / name} from {p.name} (an interrupted replacement)")
             continue
-        owner = read_owner(p)
-        tmp_owner = _read_marker(p / TMP_OWNER)
-        who = tmp_owner or owner
+        who = _read_marker(p / TMP_OWNER) or read_owner(p)
         if who is None or who.get("host") != host:
             continue
         if pid_alive(int(who.get("pid", -1)), who.get("process_start")):

@@ -64,6 +64,7 @@ def publish_folder(
     final = Path(os.path.abspath(final))
     final.parent.mkdir(parents=True, exist_ok=True)
     clean_stale_tmp(final.parent, final.name, echo=echo)
+    clean_stale_tmp(final.parent, echo=echo)
     tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
     if tmp.exists():
         if not is_ours(tmp):
@@ -99,6 +100,7 @@ def update_folder(final: Path, fn, *, echo=None) -> Any:
     Returns what ``fn`` returns."""
     final = Path(os.path.abspath(final))
     clean_stale_tmp(final.parent, final.name, echo=echo)
+    clean_stale_tmp(final.parent, echo=echo)
     tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
     if tmp.exists():
         if not is_ours(tmp):

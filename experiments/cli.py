@@ -105,6 +105,11 @@ def run(
 
     if out is None and not dry_run:
         _fail("Missing option '--out' / '-o' (the result folder).", EXIT_USAGE)
+    if out is not None:
+        try:
+            check_target(out, force)  # before anything, validation included
+        except _refusals() as exc:
+            _fail(str(exc), EXIT_USAGE)
     cfg = _load(config)
     if cfg.sweep is not None:
         _fail(f"{config}: has a sweep block; use `cdpr-mc sweep`", EXIT_USAGE)
@@ -112,7 +117,6 @@ def run(
         _dry_run(cfg, out, force)
         return
     try:
-        check_target(out, force)  # before any work
         summary = run_into(
             out,
             lambda folder: run_study(cfg, folder, progress=progress, status=_status),

@@ -297,6 +297,19 @@ def test_changed_base_config_is_refused_naming_fields_or_recomputed(tmp_path):
     assert manifest["config"]["uncertainty"]["measurement_error"]["high"] == 0.2
 
 
+def test_report_of_a_sweep_root_only_when_finished(tmp_path):
+    config, raw = _sweep_args(tmp_path)
+    root = tmp_path / "root"
+    run_sweep(config, raw, root, fake_run, echo=lambda s: None)
+    result = runner.invoke(app, ["report", str(root)])
+    assert result.exit_code == 0, result.output
+    page = (root / "report.html").read_text()
+    assert page.index("<h2>Finding</h2>") < page.index("<h2>Points</h2>") < page.index("<details>")
+    assert "2 points, 2 complete" in page
+    (root / "_COMPLETE").unlink()  # as while a sweep runs, or after one was interrupted
+    assert runner.invoke(app, ["report", str(root)]).exit_code == 2
+
+
 def test_changed_robot_file_changes_the_key(tmp_path):
     from experiments._sweep import point_key
 
@@ -318,9 +331,7 @@ def _mc_folder(tmp_path, stand_in=None):
     config = experiments.load_config(cfg_path, workspace=False)
     out = tmp_path / "mc"
     stand_in = stand_in or _StandIn()
-    _store.publish_folder(
-        out, lambda f: experiments._run.write_mc_result(config, f, stand_in, 0.1)
-    )
+    _store.publish_folder(out, lambda f: experiments._run.write_mc_result(config, f, stand_in, 0.1))
     return out
 
 
@@ -402,6 +413,7 @@ def test_report_opens_with_the_finding_and_counts_lost_samples(tmp_path):
     finding = page.index("<h2>Finding</h2>")
     assert finding < page.index("<img") < page.index("<details>")
     assert page.index("<details>") < page.index("robot.file") < page.index("</details>")
+    assert "<h1>cdpr-mc report: mc</h1>" in page  # the folder's name, not its copy's
     head = page[finding : page.index("<img")]
     assert "2 of 6 samples lost (2 fold; the first at t = 0.02 s)" in head
     assert "over the 4 samples not lost" in head
@@ -544,4 +556,3 @@ def test_sweep_names_of_the_shipped_sweeps_are_unchanged():
     names = [p.name for p in experiments.expand_sweep(cfg.sweep.grid, cfg.sweep.zip)]
     assert len(set(names)) == len(names)
     assert all("=" in n and not n.endswith("=") for n in names)
-
