@@ -14,9 +14,8 @@
   for the whole run, so the device part is ``blocks x (arguments + 2 x outputs) +
   temporaries``. Without the probe a per-sample allowance measured on CPU stands in for it.
 
-The estimate is a guide (measured within a factor of about 2 on CPU, see
-``docs/experiments.md``); a study whose estimate exceeds the machine's memory is refused
-(`check_memory`) before anything is computed.
+The estimate is a guide, not a bound (see ``docs/experiments.md``); a study whose estimate
+exceeds the machine's memory is refused (`check_memory`) before anything is computed.
 """
 
 from __future__ import annotations

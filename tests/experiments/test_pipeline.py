@@ -34,6 +34,7 @@ def single_run(tmp_path_factory):
     out = tmp / "out"
     result = runner.invoke(app, ["run", str(cfg), "--out", str(out)])
     assert result.exit_code == 0, result.output
+    assert "compiling the step first" in result.output
     return cfg, out
 
 
@@ -217,6 +218,8 @@ def test_mc_study_with_events_end_to_end(tmp_path):
     out = tmp_path / "mc"
     result = runner.invoke(app, ["run", str(cfg), "--out", str(out), "--no-progress"])
     assert result.exit_code == 0, result.output
+    # a status line before the (silent) setup and compilation
+    assert "compiling the chunk program" in result.output
     res = experiments.load(out)
     for name in ("per_sample", "bands", "optimal", "traces", "summary", "certificates"):
         assert name in res, name

@@ -182,13 +182,19 @@ def _dead_pid() -> int:
     return proc.pid
 
 
-def test_stale_lock_of_a_dead_process_is_cleared(tmp_path):
+def test_stale_lock_and_temporaries_of_a_killed_run_are_cleared(tmp_path):
     out = tmp_path / "out"
     pid = _dead_pid()
     lock_path(out).write_text(json.dumps({"pid": pid, "host": "h", "command": "cdpr-mc run"}))
+    killed = tmp_path / f".tmp-other-{pid}"  # what a run killed with -9 leaves
+    killed.mkdir()
+    _safety.write_owner(killed)
+    marker = json.loads((killed / ".cdpr-mc").read_text())
+    (killed / ".cdpr-mc").write_text(json.dumps({**marker, "pid": pid, "process_start": None}))
     lines = []
     run_into(out, fake_result, echo=lines.append)
     assert any(f"cleared the stale lock of process {pid}" in s for s in lines)
+    assert any(f"removed {killed}" in s for s in lines) and not killed.exists()
     assert _safety.is_complete_result(out) and not lock_path(out).exists()
 
 

@@ -103,6 +103,14 @@ def test_schema_errors_do_not_hide_robot_errors(tmp_path):
     assert {i.path for i in e.issues} == {"mass", "controller.dt2", "montecarlo.samples"}
 
 
+def test_schema_errors_do_not_hide_workspace_errors(tmp_path):
+    text = GOOD.replace("radius: 1.0", "radius: 9.0") + "montecarlo: {samples: 0}\n"
+    e = errors(write(tmp_path, text), workspace=True)
+    by_path = {i.path: i.message for i in e.issues}
+    assert set(by_path) == {"trajectory", "montecarlo.samples"}
+    assert "static workspace" in by_path["trajectory"]
+
+
 def test_duplicate_keys_are_errors(tmp_path):
     path = write(tmp_path, GOOD.replace("  radius: 1.0\n", "  radius: 1.0\n  radius: 2.0\n"))
     (issue,) = errors(path).issues
