@@ -34,6 +34,7 @@ def single_run(tmp_path_factory):
     out = tmp / "out"
     result = runner.invoke(app, ["run", str(cfg), "--out", str(out)])
     assert result.exit_code == 0, result.output
+    assert "compiling the step first" in result.output
     return cfg, out
 
 
@@ -164,8 +165,9 @@ def _store_and_certify(tmp_path, stand_in):
     cfg_path.write_text(MC)
     config = experiments.load_config(cfg_path, workspace=False)
     out = tmp_path / "mc"
-    out.mkdir()
-    experiments._run.write_mc_result(config, out, stand_in, 0.1)
+    experiments._store.publish_folder(
+        out, lambda folder: experiments._run.write_mc_result(config, folder, stand_in, 0.1)
+    )
     result = runner.invoke(app, ["certify", str(out)])
     assert result.exit_code == 0, result.output
     return out, result.output
@@ -216,6 +218,8 @@ def test_mc_study_with_events_end_to_end(tmp_path):
     out = tmp_path / "mc"
     result = runner.invoke(app, ["run", str(cfg), "--out", str(out), "--no-progress"])
     assert result.exit_code == 0, result.output
+    # a status line before the (silent) setup and compilation
+    assert "compiling the chunk program" in result.output
     res = experiments.load(out)
     for name in ("per_sample", "bands", "optimal", "traces", "summary", "certificates"):
         assert name in res, name
