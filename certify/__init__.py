@@ -1,5 +1,29 @@
 """Rigorous verification of flagged simulator steps (interval / multiprecision; no JAX)."""
 
+from ._batch import (
+    METHOD_NAMES as METHOD_NAMES,
+)
+from ._batch import (
+    STATUS_NAMES as STATUS_NAMES,
+)
+from ._batch import (
+    BatchResult as BatchResult,
+)
+from ._batch import (
+    RecordBatch as RecordBatch,
+)
+from ._batch import (
+    certify_batch as certify_batch,
+)
+from ._batch import (
+    certify_chunk as certify_chunk,
+)
+from ._fast import (
+    FastResult as FastResult,
+)
+from ._fast import (
+    fast_pass as fast_pass,
+)
 from ._record import (
     CC_CHANGE as CC_CHANGE,
 )

@@ -1,5 +1,8 @@
 """All zeros in time of the event functions psi_j(T) = |A_j B_j(z(T))|^2 - l0_j(T)^2.
 
+T is the parameter of the system's rest-length path (`_paths`): the time in a period, or the
+parameter lam of a jump's continuation path (the same search in both).
+
 Inside a piece [a, b] certified by Krawczyk, the pose z(T) is the unique zero of F(., l0(T))
 in the piece box for every T, and a smooth function of T (the Jacobian is regular on the
 box). The modified systems of the paper (F = 0 and rho_j = l0_j(T), T unknown) have a
@@ -24,7 +27,6 @@ import dataclasses
 import numpy as np
 from flint import arb, arb_mat
 
-from ._actuator import l0_ball, velocity_ball
 from ._intervals import Jet, ball, lower, upper, width
 from ._krawczyk import contract, preconditioner
 
@@ -45,11 +47,10 @@ class Crossing:
 
 def slope(system, box, s: arb, j: int):
     """Enclosure of phi_j'(T) (m^2/s) for T in s, with the pose in box (n balls), or None."""
-    rec = system.record
     n = system.n
     zl = Jet.variables(list(box) + [s])
-    l0 = l0_ball(rec, s)
-    vel = velocity_ball(rec, s)
+    l0 = system.path.ball(s)
+    vel = system.path.velocity_ball(s)
     l0j = []
     for li, vi in zip(l0, vel, strict=True):
         g = arb_mat(1, n + 1)
@@ -74,20 +75,21 @@ def _phi(system, box, s: arb, j: int, precond=None, skip: bool = False):
 
     skip: the box is already the enclosure for this slice (no contraction).
     """
-    rec = system.record
-    l0 = l0_ball(rec, s)
+    l0 = system.path.ball(s)
     if skip:
         return system.psi(box, l0, j, "arb"), list(box)
-    cbox = contract(system, box, l0, rec.l0_at(float(s.mid())), precond=precond)
+    cbox = contract(system, box, l0, system.path.float(float(s.mid())), precond=precond)
     if cbox is None:
         return None, None
     return system.psi(cbox, l0, j, "arb"), cbox
 
 
-def _newton(system, box, lo: float, hi: float, j: int, d: arb, precond):
+def _newton(system, box, lo: float, hi: float, j: int, d: arb, precond, check=None):
     """1-D interval Newton on [lo, hi] where phi_j' (enclosed by d) excludes 0."""
     proven = False
     for _ in range(40):
+        if check is not None:
+            check()
         m = 0.5 * (lo + hi)
         val, _ = _phi(system, box, arb(m), j, precond)
         if val is None:
@@ -117,19 +119,29 @@ def _newton(system, box, lo: float, hi: float, j: int, d: arb, precond):
 
 
 def find_crossings(
-    system, box, a: float, b: float, j: int, min_width: float, whole_ok: bool = False
+    system,
+    box,
+    a: float,
+    b: float,
+    j: int,
+    min_width: float,
+    whole_ok: bool = False,
+    check=None,
 ) -> list[Crossing]:
-    """All zeros of phi_j on [a, b] (s from t0), box: the piece's enclosure (n balls).
+    """All zeros of phi_j on [a, b] (the path parameter: s from t0, or lam of a jump), box:
+    the piece's enclosure (n balls).
 
     whole_ok: box already encloses the solutions over exactly [a, b] (skip one contraction).
+    check: called before each slice and Newton step (the time budget; may raise).
 
-    Raises Unresolved when a slice cannot be decided at `min_width` (s).
+    Raises Unresolved when a slice cannot be decided at `min_width`.
     """
     out: list[Crossing] = []
     stack = [(a, b)]
-    rec = system.record
     precond = None
     while stack:
+        if check is not None:
+            check()
         lo, hi = stack.pop()
         s = ball(lo, hi)
         whole = lo == a and hi == b
@@ -138,10 +150,10 @@ def find_crossings(
             continue
         if precond is None:
             mid_f = np.array([float(x.mid()) for x in box])
-            precond = preconditioner(system, mid_f, rec.l0_at(0.5 * (a + b)))
+            precond = preconditioner(system, mid_f, system.path.float(0.5 * (a + b)))
         d = slope(system, cbox, s, j)
         if d is not None and not d.contains(0):
-            res, proven = _newton(system, cbox, lo, hi, j, d, precond)
+            res, proven = _newton(system, cbox, lo, hi, j, d, precond, check)
             if res is None:
                 continue
             if proven:

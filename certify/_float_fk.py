@@ -257,3 +257,96 @@ def cogiro_record(
             order[k], v0[k] = -4e-3, -4e-3
     p, r = solve_fk(robot, l0, taut, p, r)
     return make_record(robot, p, r, l0, v0, order, taut, sample_id=sample_id, step_index=step_index)
+
+
+def continue_in_l0(robot: Robot, p0, r0, taut0, l0_from, l0_to, n_steps: int = 8):
+    """The equilibrium reached by continuation along l0(lam) = l0_from + lam (l0_to - l0_from),
+    lam in [0, 1], from the equilibrium (p0, R0, taut0) at l0_from (the model's definition of
+    the equilibrium after a jump of the rest lengths). Returns (p, R, taut, events) with
+    events a list of (cable, lam_event, direction)."""
+    l0_from, l0_to = np.asarray(l0_from, float), np.asarray(l0_to, float)
+    p, r, taut = np.array(p0, float), np.array(r0, float), np.array(taut0, bool)
+    events = []
+    h = 1.0 / n_steps
+    for k in range(n_steps):
+
+        def l0_at(s, k=k):
+            return l0_from + (k * h + s) * (l0_to - l0_from)
+
+        p, r, taut, evs = simulate_period(robot, p, r, taut, l0_at, h)
+        events += [(c, k * h + s, d) for c, s, d in evs]
+    return p, r, taut, events
+
+
+def make_jump_record(
+    robot: Robot,
+    p_before,
+    r_before,
+    taut_before,
+    l0_before,
+    l0_start,
+    velocity_start,
+    order,
+    dt: float = 1e-3,
+    time_constant: float = 0.1,
+    sample_id: int = 0,
+    step_index: int = 0,
+) -> tuple[StepRecord, list, list]:
+    """A StepRecord of a period that starts at a jump of the rest lengths from l0_before to
+    l0_start: the start pose is the continuation's equilibrium, the end pose this engine's
+    float result. Returns (record, jump events (cable, lam, direction), period events)."""
+    p, r, taut, jump_events = continue_in_l0(
+        robot, p_before, r_before, taut_before, l0_before, l0_start
+    )
+    rec, events = make_record(
+        robot, p, r, l0_start, velocity_start, order, taut, dt, time_constant, sample_id,
+        step_index,
+    )  # fmt: skip
+    rec = dataclasses.replace(
+        rec,
+        l0_before=l0_before,
+        position_before=p_before,
+        rotation_before=r_before,
+        taut_before=taut_before,
+        flags=rec.flags | (CC_CHANGE if jump_events else 0),
+    )
+    return rec, jump_events, events
+
+
+def cogiro_jump_record(
+    rng: np.random.Generator,
+    jump: float = 1e-5,
+    event: str | None = None,
+    cable: int = 0,
+    speed: float = 5e-3,
+    sample_id: int = 0,
+    step_index: int = 0,
+) -> tuple[StepRecord, list, list]:
+    """A paper-like CoGiRo period that starts at a jump of every real rest length by up to
+    `jump` m (uniform, either sign). event='taut->slack': cable `cable` starts with 1 mN of
+    tension and its rest length grows by 10 um in the jump (it goes slack on the way);
+    'slack->taut': it starts 1 um slack and its rest length shrinks by 2 um; the other
+    cables then jump by a tenth of `jump`. (Cable 1 with rng seed 0 or 1 gives consistent
+    states: the other cables keep a positive tension.)"""
+    robot = cogiro_paper_robot(PAPER_CASE2_STIFFNESS)
+    p = np.array([0.0, 0.0, 2.0]) + rng.uniform(-0.05, 0.05, 3)
+    r = rotvec_matrix(rng.uniform(-0.01, 0.01, 3))
+    m = 8
+    taut = np.ones(m, dtype=bool)
+    rho = cable_lengths(robot, p, r)
+    fixed = None if event is None else {cable: 1e-3 if event == "taut->slack" else 0.0}
+    tau = min_norm_tensions(robot, p, r, fixed=fixed)
+    l0 = rho - tau / robot.stiffness
+    delta = rng.uniform(-jump, jump, m) * (1.0 if event is None else 0.1)
+    if event == "slack->taut":
+        taut[cable] = False
+        l0[cable] = rho[cable] + 1e-6
+        delta[cable] = -2e-6
+    elif event == "taut->slack":
+        delta[cable] = 1e-5
+    p, r = solve_fk(robot, l0, taut, p, r)
+    order = rng.uniform(-speed, speed, m)
+    v0 = order + rng.uniform(-speed, speed, m) * 0.2
+    return make_jump_record(
+        robot, p, r, taut, l0, l0 + delta, v0, order, sample_id=sample_id, step_index=step_index
+    )

@@ -12,7 +12,6 @@ import mpmath
 import numpy as np
 from flint import arb, fmpz
 
-from ._actuator import l0_mp
 from ._system import System
 
 
@@ -45,9 +44,11 @@ def float_newton(
 def mp_refine(
     system: System, s: float, z0: np.ndarray, dps: int, max_iter: int = 12
 ) -> list[mpmath.mpf]:
-    """Root z (n,) of F(., l0(s)) refined to about `dps` digits (mpmath) from the float z0."""
+    """Root z (n,) of F(., l0(s)) refined to about `dps` digits (mpmath) from the float z0.
+
+    s: the parameter of `system.path` (time in the period, or lam of a jump)."""
     with mpmath.workdps(dps):
-        l0 = l0_mp(system.record, s)
+        l0 = system.path.mp(s)
         l0f = np.array([float(x) for x in l0])
         _, jac = system.float_residual_jacobian(z0, l0f)
         try:
@@ -90,7 +91,7 @@ def mp_newton(system: System, s, z0: list, dps: int = 50, max_iter: int = 60) ->
 
     with mpmath.workdps(dps):
         z = [mpmath.mpf(x) for x in z0]
-        l0 = l0_mp(system.record, s)
+        l0 = system.path.mp(s)
         n = system.n
         for _ in range(max_iter):
             jets = [

@@ -39,7 +39,32 @@ _ARRAY_FIELDS = {
     "rotation_end": (3, 3),
     "taut_end": (None,),
 }
-_BOOL_FIELDS = {"taut_start", "taut_end"}
+#: Optional fields of a record whose period starts at a jump of the real rest lengths: the
+#: float equilibrium just before the jump (all four or none; None in older records).
+JUMP_FIELDS = {
+    "l0_before": (None,),
+    "position_before": (3,),
+    "rotation_before": (3, 3),
+    "taut_before": (None,),
+}
+_BOOL_FIELDS = {"taut_start", "taut_end", "taut_before"}
+#: The fields that define the model of the period (everything but the float end result).
+MODEL_FIELDS = (
+    "t0",
+    "dt",
+    "exit_points",
+    "platform_points",
+    "mass",
+    "centre_of_mass",
+    "gravity",
+    "stiffness",
+    "position_start",
+    "rotation_start",
+    "l0_start",
+    "velocity_start",
+    "order",
+    "time_constant",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,10 +92,23 @@ class StepRecord:
     rotation_end: np.ndarray
     taut_end: np.ndarray
     flags: int = 0
+    l0_before: np.ndarray | None = None
+    position_before: np.ndarray | None = None
+    rotation_before: np.ndarray | None = None
+    taut_before: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         m = None
-        for name, shape in _ARRAY_FIELDS.items():
+        given = [name for name in JUMP_FIELDS if getattr(self, name) is not None]
+        if given and len(given) != len(JUMP_FIELDS):
+            missing = sorted(set(JUMP_FIELDS) - set(given))
+            raise ValueError(
+                f"StepRecord: the jump fields come together; {given} given, {missing} missing"
+            )
+        shapes = dict(_ARRAY_FIELDS)
+        if given:
+            shapes.update(JUMP_FIELDS)
+        for name, shape in shapes.items():
             dtype = bool if name in _BOOL_FIELDS else np.float64
             value = np.array(getattr(self, name), dtype=dtype)
             if value.ndim != len(shape):
@@ -104,6 +142,28 @@ class StepRecord:
     def n_cables(self) -> int:
         return int(self.stiffness.shape[0])
 
+    @property
+    def has_jump(self) -> bool:
+        """The period starts at a jump of the real rest lengths (the jump fields are given)."""
+        return self.l0_before is not None
+
+    def invalid_inputs(self) -> list[str]:
+        """Names of the model fields (and jump fields) that cannot define a model: non-finite
+        entries, or a time constant that is not positive. Empty for a usable record."""
+        names = list(MODEL_FIELDS) + (
+            ["l0_before", "position_before", "rotation_before"] if self.has_jump else []
+        )
+        bad = [n for n in names if not np.all(np.isfinite(getattr(self, n)))]
+        if "time_constant" not in bad and not np.all(self.time_constant > 0):
+            bad.append("time_constant (not > 0)")
+        return bad
+
+    def non_finite_end(self) -> list[str]:
+        """Names of the float end-result fields with a non-finite entry."""
+        return [
+            n for n in ("position_end", "rotation_end") if not np.all(np.isfinite(getattr(self, n)))
+        ]
+
     def l0_at(self, s: float | np.ndarray) -> np.ndarray:
         """Rest lengths (m,) at time t0 + s by the closed-form actuator model (float64)."""
         u = self.time_constant
@@ -118,6 +178,8 @@ class StepRecord:
         out: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
+            if v is None and f.name in JUMP_FIELDS:
+                continue  # absent: records without a jump keep the old form
             out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
         return out
 
@@ -127,4 +189,8 @@ class StepRecord:
         unknown = set(data) - names
         if unknown:
             raise ValueError(f"StepRecord: unknown fields {sorted(unknown)}")
-        return cls(**{k: data[k] for k in names if k in data})
+        kept = {k: data[k] for k in names if k in data}
+        for k in JUMP_FIELDS:
+            if kept.get(k, 0) is None:  # written as null: absent
+                del kept[k]
+        return cls(**kept)

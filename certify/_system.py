@@ -131,12 +131,15 @@ class System:
     `taut` is a tuple of cable indices; `n = 6 + len(taut)` is the number of unknowns.
     """
 
-    def __init__(self, record: StepRecord, taut: Sequence[int]):
+    def __init__(self, record: StepRecord, taut: Sequence[int], path=None):
+        from ._paths import TimePath
+
         self.record = record
         self.taut = tuple(int(k) for k in taut)
         self.m = record.n_cables
         self.n = 6 + len(self.taut)
         self.quat = quaternion_from_matrix(np.asarray(record.rotation_start))
+        self.path = TimePath(record) if path is None else path
         self._cache: dict = {}
 
     def with_taut(self, taut: Sequence[int]) -> System:
@@ -144,8 +147,20 @@ class System:
         other.record, other.m, other.quat = self.record, self.m, self.quat
         other.taut = tuple(int(k) for k in taut)
         other.n = 6 + len(other.taut)
+        other.path = self.path
         other._cache = self._cache
         return other
+
+    def with_path(self, path) -> System:
+        """The same configuration and chart with another rest-length path (`_paths`)."""
+        other = self.with_taut(self.taut)
+        other.path = path
+        return other
+
+    def pose_point(self, position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        """z (n,) at a float pose (position (3,) m, rotation (3, 3)) in this system's chart."""
+        rel = np.asarray(rotation) @ self.rotation_base_float().T
+        return self.point_from_pose(np.asarray(position, dtype=float), gibbs_from_matrix(rel))
 
     def constants(self, kind: str) -> _Constants:
         """Constants in a backend: 'float', 'arb' (at the current ctx.prec) or 'mp'."""
@@ -167,11 +182,7 @@ class System:
 
     def start_point(self) -> np.ndarray:
         """z (n,) at the record's float start pose (g = 0 up to the R0 rounding)."""
-        rec = self.record
-        rel = np.asarray(rec.rotation_start) @ self.rotation_base_float().T
-        g = gibbs_from_matrix(rel)
-        p = np.asarray(rec.position_start, dtype=float)
-        return self.point_from_pose(p, g)
+        return self.pose_point(self.record.position_start, self.record.rotation_start)
 
     def point_from_pose(self, p: np.ndarray, g: np.ndarray) -> np.ndarray:
         c = self.constants("float")

@@ -1,0 +1,66 @@
+"""Real flagged-step records from a small run of the main job's study, for the certify tests.
+
+    python tests/certify/make_records.py [--n 48] [--out tests/data/certify_case2_records.npz]
+
+Runs configs/study_case2_quick.yaml with fewer samples, a shorter duration and short time
+chunks (the engine, its jumps of the real rest lengths and its flags unchanged), keeps the
+flagged records (the engine keeps up to 256 per block and chunk),
+drops those of samples lost before the step (NaN start pose), draws `n` of them at random
+(seed 0) and stores them as a `certify.RecordBatch` (.npz). The default test run reads the
+stored file; the slow test draws 1,000 records with `real_records`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = ROOT / "configs" / "study_case2_quick.yaml"
+DATA = ROOT / "tests" / "data" / "certify_case2_records.npz"
+
+
+def real_records(n: int, samples: int = 64, duration: float = 1.0, seed: int = 0):
+    """`n` flagged records (a RecordBatch) of the main job's study at `samples` samples and
+    `duration` s, drawn at random (numpy seed `seed`) from all its flagged records."""
+    import certify
+    from experiments._config import validate_data
+    from experiments._run import run_mc
+
+    data = yaml.safe_load(CONFIG.read_text())
+    data["controller"]["duration"] = duration
+    # short chunks: the engine records at most 256 flagged steps per (block, chunk)
+    data["montecarlo"].update(
+        samples=samples, record_capacity=100_000, trace_samples=[], chunk_steps=50
+    )
+    data["certification"] = {"enabled": False}
+    config = validate_data(data, str(CONFIG), workspace=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        run_mc(config, Path(tmp) / "run", progress=False)
+        lines = (Path(tmp) / "run" / "records.jsonl").read_text().splitlines()
+    records = [certify.StepRecord.from_dict(json.loads(x)) for x in lines if x.strip()]
+    records = [r for r in records if np.all(np.isfinite(r.position_start))]
+    if len(records) < n:
+        raise RuntimeError(f"the study flagged {len(records)} usable steps, fewer than {n}")
+    idx = np.sort(np.random.default_rng(seed).choice(len(records), size=n, replace=False))
+    return certify.RecordBatch.from_records([records[i] for i in idx])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=48)
+    ap.add_argument("--out", type=Path, default=DATA)
+    args = ap.parse_args()
+    batch = real_records(args.n)
+    batch.save(args.out)
+    n_samples = np.unique(batch.sample_id).size
+    print(f"{args.out}: {len(batch)} records of {n_samples} samples")
+
+
+if __name__ == "__main__":
+    main()
