@@ -1,0 +1,355 @@
+"""Soundness of both passes: wrong records never certified, the passes agree on real records,
+enclosures hold an independent 50-digit root; the jump certified by continuation in l0."""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import numpy as np
+import pytest
+from _mpref import inside_box, reference_pose
+
+import certify
+from certify._float_fk import (
+    PAPER_CASE2_STIFFNESS,
+    Robot,
+    cable_lengths,
+    cogiro_jump_record,
+    cogiro_paper_robot,
+    cogiro_record,
+    make_record,
+    min_norm_tensions,
+    rotvec_matrix,
+    solve_fk,
+)
+
+DATA = pathlib.Path(__file__).resolve().parents[1] / "data" / "certify_case2_records.npz"
+
+
+def _fast(records):
+    """The fast pass's (status names, decided, reasons, result) on a list of records."""
+    fr = certify.fast_pass(certify.RecordBatch.from_records(records))
+    names = [certify.STATUS_NAMES[s] for s in fr.status]
+    return names, fr.decided, fr.reason, fr
+
+
+def _fast_box_has(fr, i, p, r) -> bool:
+    """The fast pass's end enclosure of record i holds the mp pose (p, R)."""
+
+    class _Box:
+        pose_lower, pose_upper = fr.pose_lower[i], fr.pose_upper[i]
+        rotation_lower, rotation_upper = fr.rotation_lower[i], fr.rotation_upper[i]
+
+    return inside_box(_Box, p, r)
+
+
+# -- fault injection ----------------------------------------------------------------------
+def _missed_event_record():
+    rec, _ = cogiro_record(np.random.default_rng(5), event="taut->slack", slack_cable=1)
+    robot = Robot(rec.exit_points, rec.platform_points, rec.stiffness, rec.mass)
+    p, r = solve_fk(
+        robot, rec.l0_at(rec.dt), rec.taut_start, rec.position_start, rec.rotation_start
+    )  # a float engine that ignored the event
+    return dataclasses.replace(rec, position_end=p, rotation_end=r, taut_end=rec.taut_start)
+
+
+def _flipped_equilibria(l0):
+    """Two consistent far equilibria of the paper's CoGiRo at rest lengths l0: the platform
+    upside down with the even cables slack (found by Newton from flipped starts)."""
+    robot = cogiro_paper_robot(PAPER_CASE2_STIFFNESS)
+    taut = np.array([0, 1, 0, 1, 0, 1, 0, 1], dtype=bool)
+    out = []
+    for deg in (35.0, -36.0):
+        th = np.radians(deg)
+        axis = np.array([np.cos(th), np.sin(th), 0.0])
+        p, r = solve_fk(robot, l0, taut, np.array([0.0, 0.0, 4.0]), rotvec_matrix(np.pi * axis))
+        gap = cable_lengths(robot, p, r) - l0
+        assert np.all(np.where(taut, gap > 0, gap < 0)), "not a consistent equilibrium"
+        out.append((p, r))
+    return robot, taut, out
+
+
+def _far_jump_records():
+    """Jumps that landed on a far equilibrium: (a) same configuration, another equilibrium;
+    (b) from the all-taut pose near (0, 0, 2) onto the flipped one. Each record is
+    consistent but for the jump (its period is this engine's float result from there)."""
+    robot0 = cogiro_paper_robot(PAPER_CASE2_STIFFNESS)
+    p0, r0 = np.array([0.0, 0.0, 2.0]), np.eye(3)
+    l0 = cable_lengths(robot0, p0, r0) - min_norm_tensions(robot0, p0, r0) / robot0.stiffness
+    robot, alt, ((pa, ra), (pb, rb)) = _flipped_equilibria(l0)
+    rng = np.random.default_rng(3)
+    l0_after = l0 + rng.uniform(-1e-6, 1e-6, 8)
+    order = rng.uniform(-5e-3, 5e-3, 8)
+    out = []
+    for before, taut_before, after in [
+        ((pa, ra), alt, (pb, rb)),  # (a)
+        ((p0, r0), np.ones(8, dtype=bool), (pa, ra)),  # (b)
+    ]:
+        ps, rs = solve_fk(robot, l0_after, alt, *after)  # the (wrong) float pose after it
+        rec, _ = make_record(robot, ps, rs, l0_after, order, order, alt)
+        out.append(
+            dataclasses.replace(
+                rec,
+                l0_before=l0,
+                position_before=before[0],
+                rotation_before=before[1],
+                taut_before=taut_before,
+            )
+        )
+    return out
+
+
+@pytest.fixture(scope="module")
+def faults():
+    base = [cogiro_record(np.random.default_rng(30 + i))[0] for i in range(3)]
+    a, b, c = base
+    taut = c.taut_end.copy()
+    taut[4] = False
+    far_same, far_other = _far_jump_records()
+    return {
+        "position off 1e-6 m": dataclasses.replace(
+            a, position_end=a.position_end + np.array([1e-6, 0.0, 0.0])
+        ),
+        "rotation off 1e-6 rad": dataclasses.replace(
+            b, rotation_end=rotvec_matrix(np.array([0.0, 1e-6, 0.0])) @ b.rotation_end
+        ),
+        "one cable flipped": dataclasses.replace(c, taut_end=taut),
+        "skipped event": _missed_event_record(),
+        "jump onto a far equilibrium (same configuration)": far_same,
+        "jump onto a far equilibrium (other configuration)": far_other,
+    }
+
+
+def test_faults_never_certified_by_either_pass(faults):
+    names = list(faults)
+    fast, decided, reasons, _ = _fast(list(faults.values()))
+    for i, name in enumerate(names):
+        assert fast[i] in ("refuted", "undecided"), (name, reasons[i])
+        arb = certify.verify_step(faults[name], kantorovich=False)
+        assert arb.status in (certify.REFUTED, certify.UNDECIDED), (name, arb.reason)
+        # where both decide, they agree
+        if decided[i] and arb.status != certify.UNDECIDED:
+            assert fast[i] == arb.status, name
+    # the plain ones are refuted outright by both, with the gap found
+    for i in range(3):
+        assert decided[i] and fast[i] == "refuted", names[i]
+
+
+def test_far_jump_refuted_by_both(faults):
+    """The continuation from the pose before the jump exposes the far landing (refuted, not
+    merely undecided), by the pose for the same configuration, by the configuration else."""
+    names = ["jump onto a far equilibrium (same configuration)",
+             "jump onto a far equilibrium (other configuration)"]  # fmt: skip
+    fast, decided, reasons, fr = _fast([faults[n] for n in names])
+    assert list(decided) == [True, True] and fast == ["refuted", "refuted"]
+    assert "off the continuation" in reasons[0] and fr.jump_gap[0] > 0.1  # metres apart
+    assert "wrong cable configuration after the jump" in reasons[1]
+    for name in names:
+        c = certify.verify_step(faults[name], kantorovich=False)
+        assert c.status == certify.REFUTED and "jump" in c.reason, c.reason
+
+
+# -- jumps -------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def jumps():
+    out = {}
+    for seed in (0, 1):
+        out[("plain", seed)] = cogiro_jump_record(np.random.default_rng(seed))
+    out[("taut->slack", 0)] = cogiro_jump_record(
+        np.random.default_rng(0), event="taut->slack", cable=1
+    )
+    out[("slack->taut", 1)] = cogiro_jump_record(
+        np.random.default_rng(1), event="slack->taut", cable=1
+    )
+    return out
+
+
+def test_jump_without_event_certified_by_both(jumps):
+    recs = [jumps[("plain", s)][0] for s in (0, 1)]
+    fast, decided, reasons, fr = _fast(recs)
+    for i, rec in enumerate(recs):
+        c = certify.verify_step(rec, kantorovich=False)
+        assert c.status == certify.CERTIFIED and c.jump_events == (), c.reason
+        assert c.jump_gap < 1e-12 and c.krawczyk["jump_pieces"] >= 1
+        assert decided[i] and fast[i] == "certified", reasons[i]
+        assert fr.jump_gap[i] < 1e-12
+
+
+@pytest.mark.parametrize("kind", [("taut->slack", 0), ("slack->taut", 1)])
+def test_jump_with_event_certified_by_arb_with_the_true_parameter(jumps, kind):
+    rec, float_events, _ = jumps[kind]
+    assert [(e[0], e[2]) for e in float_events] == [(1, kind[0])]
+    fast, decided, reasons, _ = _fast([rec])
+    assert not decided[0] and "event" in reasons[0]  # the fast pass hands it on
+    c = certify.verify_step(rec, kantorovich=False)
+    assert c.status == certify.CERTIFIED, c.reason
+    (ev,) = c.jump_events
+    assert (ev.cable, ev.direction) == (1, kind[0])
+    assert 0 < ev.t_lo <= ev.t_hi < 1 and ev.t_hi - ev.t_lo < 1e-12
+    assert abs(float_events[0][1] - 0.5 * (ev.t_lo + ev.t_hi)) < 1e-8  # the float bisection
+
+
+def test_jump_start_off_the_continuation_refuted(jumps):
+    rec = jumps[("plain", 0)][0]
+    moved = dataclasses.replace(rec, position_start=rec.position_start + np.array([0, 0, 1e-6]))
+    fast, decided, reasons, _ = _fast([moved])
+    assert decided[0] and fast[0] == "refuted" and "jump" in reasons[0]
+    c = certify.verify_step(moved, kantorovich=False)
+    assert c.status == certify.REFUTED and 0.9e-6 < c.jump_gap < 1.1e-6
+    taut = rec.taut_start.copy()
+    taut[2] = False
+    wrong = dataclasses.replace(rec, taut_start=taut, taut_end=taut)
+    fast, decided, reasons, _ = _fast([wrong])
+    assert decided[0] and fast[0] == "refuted" and "after the jump" in reasons[0]
+    c = certify.verify_step(wrong, kantorovich=False)
+    assert c.status == certify.REFUTED and "after the jump" in c.reason
+
+
+# -- real records -------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def real():
+    return certify.RecordBatch.load(DATA)
+
+
+@pytest.fixture(scope="module")
+def real_results(real):
+    fr = certify.fast_pass(real)
+    arb = [certify.verify_step(real.record(i), kantorovich=False) for i in range(len(real))]
+    return fr, arb
+
+
+def test_passes_agree_on_real_records(real, real_results):
+    fr, arb = real_results
+    assert np.all(fr.decided)  # the main job's records are decided by the fast pass
+    for i, c in enumerate(arb):
+        assert certify.STATUS_NAMES[fr.status[i]] == c.status, (i, fr.reason[i], c.reason)
+        if c.pose_lower is not None:
+            # both enclose the same zero: the boxes meet
+            assert np.all(fr.pose_lower[i] <= c.pose_upper) and np.all(
+                c.pose_lower <= fr.pose_upper[i]
+            )
+            assert np.all(fr.rotation_lower[i] <= c.rotation_upper)
+            assert np.all(c.rotation_lower <= fr.rotation_upper[i])
+        np.testing.assert_array_equal(fr.taut_end[i], c.taut_end)
+    assert np.max(fr.pose_upper - fr.pose_lower) < 1e-11  # tight enough for the tolerance
+
+
+def test_fast_enclosures_hold_50_digit_roots(real, real_results):
+    """An independent 50-digit root (mpmath, rotation-vector parametrisation) lies in the fast
+    pass's end enclosure: six real records and a synthetic one with a slack cable."""
+    fr, _ = real_results
+    picks = list(range(0, len(real), len(real) // 6))[:6]
+    cases = [(real.record(i), fr, i) for i in picks]
+    rec, _ = cogiro_record(np.random.default_rng(6), event="slack->taut", slack_cable=6)
+    slack = dataclasses.replace(rec, dt=rec.dt / 50)  # before the cable's event: still slack
+    slack, _ = make_record(
+        Robot(rec.exit_points, rec.platform_points, rec.stiffness, rec.mass),
+        rec.position_start, rec.rotation_start, rec.l0_start, rec.velocity_start, rec.order,
+        rec.taut_start, dt=slack.dt,
+    )  # fmt: skip
+    assert not slack.taut_start[6] and not slack.taut_end[6]
+    fs = certify.fast_pass(certify.RecordBatch.from_records([slack]))
+    cases.append((slack, fs, 0))
+    for rec, res, k in cases:
+        assert certify.STATUS_NAMES[res.status[k]] == "certified", res.reason[k]
+        p, r = reference_pose(rec, rec.dt, rec.taut_end, rec.position_end, rec.rotation_end)
+        assert _fast_box_has(res, k, p, r), "50-digit root outside the fast enclosure"
+
+
+def test_fast_gap_is_the_distance_to_the_enclosure(real):
+    """A shifted end pose: the fast pass's gap brackets the shift (refuted past tolerance,
+    certified well inside it)."""
+    recs = [real.record(i) for i in range(4)]
+    shifted = [
+        dataclasses.replace(r, position_end=r.position_end + np.array([0.0, d, 0.0]))
+        for r, d in zip(recs, (3e-8, 5e-10, 2e-9, 1e-12), strict=True)
+    ]
+    fast, decided, _, fr = _fast(shifted)
+    assert fast == ["refuted", "certified", "refuted", "certified"]
+    assert 2.9e-8 < fr.gap[0] < 3.1e-8 and 1.9e-9 < fr.gap[2] < 2.1e-9
+
+
+# -- batches ------------------------------------------------------------------------------
+def test_record_batch_round_trips(real, tmp_path):
+    rec0 = real.record(3)
+    batch = certify.RecordBatch.from_records([rec0, real.record(5)])
+    back = batch.record(0)
+    for f in dataclasses.fields(certify.StepRecord):
+        a, b = getattr(rec0, f.name), getattr(back, f.name)
+        assert (a is None and b is None) or np.array_equal(a, b), f.name
+    batch.save(tmp_path / "b.npz")
+    loaded = certify.RecordBatch.load(tmp_path / "b.npz")
+    assert len(loaded) == 2 and np.array_equal(loaded.l0_start, batch.l0_start)
+    jrec = cogiro_jump_record(np.random.default_rng(0))[0]
+    mixed = certify.RecordBatch.from_records([cogiro_record(np.random.default_rng(0))[0], jrec])
+    assert mixed.has_jump.tolist() == [False, True]
+    assert mixed.record(1).has_jump and not mixed.record(0).has_jump
+    parts = list(real.chunks(20))
+    assert [len(p) for p in parts] == [20, 20, len(real) - 40]
+    assert np.array_equal(certify.RecordBatch.concat(parts).l0_start, real.l0_start)
+
+
+def test_record_batch_refuses_mixed_robots():
+    a = cogiro_record(np.random.default_rng(0))[0]
+    b = dataclasses.replace(a, mass=2 * a.mass)
+    with pytest.raises(ValueError, match="mass"):
+        certify.RecordBatch.from_records([a, b])
+
+
+def test_certify_batch_counts_and_independence(real, faults):
+    recs = [real.record(i) for i in range(10)] + [faults["skipped event"]]
+    recs += [faults["position off 1e-6 m"]]
+    batch = certify.RecordBatch.from_records(recs[:10])
+    whole = certify.certify_batch(batch)
+    chunked = certify.certify_batch(batch, chunk_size=3, n_jobs=2)  # loky workers
+    assert np.array_equal(whole.status, chunked.status)
+    assert np.array_equal(whole.pose_lower, chunked.pose_lower)
+    assert whole.counts() == {"certified": 10, "refuted": 0, "undecided": 0}
+    assert set(whole.method.tolist()) == {certify.METHOD_NAMES.index("fast")}
+    # flag kinds and samples count every record once per kind / sample
+    by_flag = whole.counts_by_flag()
+    for bit, name in certify.FLAG_NAMES.items():
+        assert sum(by_flag[name].values()) == int(np.sum((batch.flags & bit) != 0))
+    by_sample = whole.counts_by_sample()
+    assert by_sample["certified"].sum() == 10
+    assert set(by_sample["sample_id"].tolist()) == set(batch.sample_id.tolist())
+    n_cpu = certify._batch.cpu_count()
+    assert certify.certify_batch(batch, n_jobs=10 * n_cpu).counts() == whole.counts()
+
+
+def test_certify_batch_hands_the_rest_to_arb(faults):
+    """Different robots go in different batches; in each, what the fast pass leaves goes to
+    verify_step (method 'arb')."""
+    ev = faults["skipped event"]
+    res = certify.certify_batch(certify.RecordBatch.from_records([ev]))
+    assert res.method[0] == certify.METHOD_NAMES.index("arb")
+    assert certify.STATUS_NAMES[res.status[0]] == "refuted" and "missed event" in res.reason[0]
+    assert res.fast_reason[0].startswith("event candidate")
+    off = certify.certify_batch(certify.RecordBatch.from_records([ev]), arb=False)
+    assert certify.STATUS_NAMES[off.status[0]] == "undecided"
+    cols = res.columns()
+    assert cols["status"][0] == "refuted" and cols["method"][0] == "arb"
+    assert res.time_s[0] > 0
+
+
+@pytest.mark.slow
+def test_passes_agree_on_1000_real_records():
+    """1,000 records drawn from a run of the main job's study (JAX; a few minutes): every
+    record the fast pass decides gets the same status from verify_step."""
+    from make_records import real_records
+
+    batch = real_records(1000)
+    fr = certify.fast_pass(batch)
+    recs = [batch.record(i) for i in range(len(batch))]
+    arb = certify.verify_steps(recs, n_jobs=2, kantorovich=False)
+    fast = [certify.STATUS_NAMES[s] for s in fr.status]
+    mismatch = [i for i in range(len(batch)) if fr.decided[i] and fast[i] != arb[i].status]
+    assert not mismatch, [(i, fr.reason[i], arb[i].reason) for i in mismatch[:5]]
+    assert np.mean(fr.decided) > 0.95, "the fast pass should decide the main job's steps"
+    print(
+        f"fast pass decided {int(fr.decided.sum())} of {len(batch)}; statuses",
+        {s: fast.count(s) for s in certify.STATUS_NAMES},
+        "arb",
+        {s: [c.status for c in arb].count(s) for s in certify.STATUS_NAMES},
+    )
