@@ -1,20 +1,30 @@
 """Certification benchmark on CoGiRo steps like the paper's case 2 (prints figures; no asserts).
 
-    python benchmarks/bench_certify.py [--n 20] [--jobs 2]
+    python benchmarks/bench_certify.py [--n 20] [--jobs 2] [--fast-n 4096] [--fast-only]
 
-Prints: median / p90 time per step without and with events, the certified / refuted /
-undecided fractions on a set that includes deliberately wrong records, and the largest time
-interval [t0, t0 + T] that the Kantorovich test and the Krawczyk test each validate from the
-same start (T found by halving / doubling dt; the paper halves dt until Kantorovich passes).
+First, the two passes side by side on the same records: the fast float64 interval pass
+(`certify.fast_pass`, whole batches) and the ball-arithmetic path (`certify.verify_step`),
+on real flagged steps of the main job's study (tests/data/certify_case2_records.npz, tiled to
+--fast-n records for the fast pass) and on synthetic ones: time per step in one process and
+with --jobs worker processes, the ratio, and whether the statuses agree.
+
+Then (unless --fast-only) the ball-arithmetic path alone: median / p90 time per step without
+and with events, the certified / refuted / undecided fractions on a set that includes
+deliberately wrong records, and the largest time interval [t0, t0 + T] that the Kantorovich
+test and the Krawczyk test each validate from the same start (T found by halving / doubling
+dt; the paper halves dt until Kantorovich passes).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
+import os
 import platform
 import time
 from collections import Counter
+from pathlib import Path
 
 import flint
 import mpmath
@@ -90,16 +100,84 @@ def _largest_dt(rec, test: str, max_doublings: int = 12) -> tuple[float, int]:
         return rec.dt * 2.0**k, k
 
 
+REAL = Path(__file__).resolve().parents[1] / "tests" / "data" / "certify_case2_records.npz"
+
+
+def _best(fn, repeat: int = 3, clock=time.perf_counter) -> float:
+    best = math.inf
+    for _ in range(repeat):
+        t = clock()
+        fn()
+        best = min(best, clock() - t)
+    return best
+
+
+def _side_by_side(name: str, batch, n_fast: int, n_arb: int, jobs: int) -> None:
+    """The fast pass and the arb path on the same records (the fast pass on the batch tiled
+    to n_fast records: the same steps repeated, the same work)."""
+    reps = max(1, math.ceil(n_fast / len(batch)))
+    big = certify.RecordBatch.concat([batch] * reps).take(slice(0, n_fast))
+    fr = certify.fast_pass(batch)
+    t_fast = _best(lambda: certify.fast_pass(big)) / len(big)
+    cpu_fast = _best(lambda: certify.fast_pass(big), clock=time.process_time) / len(big)
+    chunk = math.ceil(len(big) / jobs)
+    certify.certify_batch(big, n_jobs=jobs, arb=False, chunk_size=chunk)  # start the workers
+    t_fast_j = _best(
+        lambda: certify.certify_batch(big, n_jobs=jobs, arb=False, chunk_size=chunk)
+    ) / len(big)
+    idx = list(range(min(n_arb, len(batch))))
+    recs = [batch.record(i) for i in idx]
+    t, c = time.perf_counter(), time.process_time()
+    certs = [certify.verify_step(r, kantorovich=False) for r in recs]
+    t_arb = (time.perf_counter() - t) / len(recs)
+    cpu_arb = (time.process_time() - c) / len(recs)
+    t = time.perf_counter()
+    certify.verify_steps(recs, n_jobs=jobs, kantorovich=False)
+    t_arb_j = (time.perf_counter() - t) / len(recs)
+    fast_status = [certify.STATUS_NAMES[s] for s in fr.status[idx]]
+    agree = sum(fr.decided[i] and fast_status[k] == certs[k].status for k, i in enumerate(idx))
+    decided = int(fr.decided.sum())
+    print(f"\n{name}: {len(batch)} records; fast pass decides {decided} "
+          f"({Counter(certify.STATUS_NAMES[s] for s in fr.status[fr.decided])}), "
+          f"hands {len(batch) - decided} to arb")  # fmt: skip
+    print(f"  {'':28s} {'fast pass':>14s} {'arb path':>14s} {'ratio':>8s}")
+    print(f"  {'per step, 1 process':28s} {t_fast * 1e6:11.1f} us {t_arb * 1e3:11.2f} ms "
+          f"{t_arb / t_fast:8.0f}")  # fmt: skip
+    print(f"  {'  its CPU time':28s} {cpu_fast * 1e6:11.1f} us {cpu_arb * 1e3:11.2f} ms "
+          f"{cpu_arb / cpu_fast:8.0f}")  # fmt: skip
+    print(f"  {f'per step, {jobs} processes':28s} {t_fast_j * 1e6:11.1f} us {t_arb_j * 1e3:11.2f}"
+          f" ms {t_arb_j / t_fast_j:8.0f}")  # fmt: skip
+    print(
+        f"  (fast pass on {len(big)} records, chunks of {chunk}; arb on {len(recs)} of the "
+        f"same records, Kantorovich figures off; statuses agree on {agree}/{len(recs)})"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--fast-n", type=int, default=4096)
+    ap.add_argument("--fast-only", action="store_true")
     args = ap.parse_args()
     print(
         f"certify benchmark: python {platform.python_version()}, python-flint {flint.__version__},"
-        f" mpmath {mpmath.__version__}, numpy {np.__version__}, {platform.processor() or 'cpu'}"
+        f" mpmath {mpmath.__version__}, numpy {np.__version__}, {platform.processor() or 'cpu'},"
+        f" {os.cpu_count()} CPUs (load average {os.getloadavg()[0]:.1f})"
     )
     plain, events, wrong = _records(args.n)
+    print("\n== fast pass vs arb path, same records ==")
+    if REAL.exists():
+        _side_by_side(
+            "main job's flagged steps (case 2, jumps at every measurement)",
+            certify.RecordBatch.load(REAL), args.fast_n, 20, args.jobs,
+        )  # fmt: skip
+    _side_by_side(
+        "synthetic CoGiRo steps without event",
+        certify.RecordBatch.from_records(plain), args.fast_n, args.n, args.jobs,
+    )  # fmt: skip
+    if args.fast_only:
+        return
     certify.verify_step(plain[0])  # warm imports / caches
 
     def timed(recs, **opts):
