@@ -31,360 +31,261 @@ import dataclasses
 
 import numpy as np
 
-from ._fastiv import Iv, dn, eye_minus_point_times, mr_times, point_times, up
+from ._fastevents import narrow, search, slope
+from ._fastiv import Iv, dn, up
 from ._fastpaths import JumpPathV, TimePathV
-from ._fastsys import (
-    Consts,
-    jacobian,
-    make_consts,
-    newton,
-    pose_point,
-    psi,
-    residual,
-    residual_jacobian,
-    rotation,
-)
+from ._fastpieces import Pieces, contract, krawczyk_pieces, point_box, quadratic, safe_pieces
+from ._fastsys import make_consts, pose_point, psi, rotation
+from ._verify import Event
 
 CERTIFIED_CODE, REFUTED_CODE, UNDECIDED_CODE = 0, 1, 2
 
 
 @dataclasses.dataclass
-class _Pieces:
-    """Krawczyk pieces, flat over (record, piece); rec: index into the followed subset."""
-
-    rec: np.ndarray
-    a: np.ndarray
-    b: np.ndarray
-    za: np.ndarray
-    zm: np.ndarray
-    zb: np.ndarray
-    y: np.ndarray
-    r: np.ndarray
-    cm: np.ndarray  # I - R J(Y, L) over the piece, in [cm - cr, cm + cr]
-    cr: np.ndarray
-    enc: Iv  # K(Y): the branch over the whole piece
-
-    def take(self, idx) -> _Pieces:
-        return _Pieces(*(getattr(self, f.name)[idx] for f in dataclasses.fields(self)))
-
-    @staticmethod
-    def join(parts: list[_Pieces]) -> _Pieces:
-        def cat(name):
-            vals = [getattr(p, name) for p in parts]
-            if isinstance(vals[0], Iv):
-                return Iv(
-                    np.concatenate([v.lo for v in vals]), np.concatenate([v.hi for v in vals])
-                )
-            return np.concatenate(vals)
-
-        return _Pieces(*(cat(f.name) for f in dataclasses.fields(_Pieces)))
-
-    def outer(self) -> Iv:
-        """An enclosure of the real box Y = zm + [-y, y]."""
-        return Iv(dn(self.zm - self.y), up(self.zm + self.y))
-
-    def inner(self) -> tuple[np.ndarray, np.ndarray]:
-        """Float bounds inside the real box Y (a float point between them lies in Y)."""
-        return up(self.zm - self.y), dn(self.zm + self.y)
-
-
-def _inverse(jac: np.ndarray) -> np.ndarray:
-    with np.errstate(all="ignore"):
-        try:
-            return np.linalg.inv(jac)
-        except np.linalg.LinAlgError:
-            out = np.full_like(jac, np.nan)
-            for i in range(jac.shape[0]):
-                try:
-                    out[i] = np.linalg.inv(jac[i])
-                except np.linalg.LinAlgError:
-                    pass
-            return out
-
-
-def _solve(jac, f):
-    with np.errstate(all="ignore"):
-        try:
-            return np.linalg.solve(jac, f[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            return np.full_like(f, np.nan)
-
-
-def _three_points(cons, path, taut, z_guess, a, sm, b):
-    """Float points at a, sm, b and a preconditioner R.
-
-    za: one Newton step from the guess (a start pose: already near the zero); zm: two chord
-    steps from za with J(guess) (a centre need not be a zero); zb: a chord predictor and
-    one Newton step (the end box is tight only around an accurate zero; rows whose step is
-    still large get plain Newton). R = J(guess)^-1 (any R is valid for Krawczyk)."""
-    l0a, l0m, l0b = path.float(a), path.float(sm), path.float(b)
-    f, jg = residual_jacobian(cons, z_guess, l0a, taut)
-    r = _inverse(jg)
-    za = z_guess - np.einsum("nij,nj->ni", r, f)
-    zm = za
-    for _ in range(2):
-        zm = zm - np.einsum("nij,nj->ni", r, residual(cons, zm, l0m, taut))
-    z1 = zm - np.einsum("nij,nj->ni", r, residual(cons, zm, l0b, taut))
-    f1, j1 = residual_jacobian(cons, z1, l0b, taut)
-    step = _solve(j1, f1)
-    zb = z1 - step
-    scale = np.maximum(1.0, np.max(np.abs(zb), axis=1))
-    big = ~(np.max(np.abs(step), axis=1) <= 1e-12 * scale)
-    if np.any(big):
-        idx = np.flatnonzero(big)
-        zb[idx], _ = newton(cons.take(idx), l0b[idx], zb[idx], taut[idx])
-    ok = np.all(np.isfinite(za) & np.isfinite(zm) & np.isfinite(zb), axis=1)
-    return za, zm, zb, r, ok
-
-
-def _krawczyk_pieces(cons, path, taut, z_guess, a, b, need, max_iter: int = 6):
-    """One Krawczyk piece [a, b] per row; need: a box (or None) that must lie in Y.
-
-    Returns (ok (n,), _Pieces for every row; rows with ok False hold garbage)."""
-    n_rec = a.shape[0]
-    sm = 0.5 * a + 0.5 * b
-    za, zm, zb, r, ok = _three_points(cons, path, taut, z_guess, a, sm, b)
-    ok &= np.all(np.isfinite(r), axis=(1, 2))
-    L = path.over(a, b)
-    rf = point_times(r, residual(cons, Iv(zm), L, taut)[..., None])[..., 0]
-    spread = np.maximum(np.abs(zb - zm), np.abs(za - zm))
-    if need is not None:
-        spread = np.maximum(spread, np.maximum(need.hi - zm, zm - need.lo))
-    mag = rf.mag() + 1.5 * spread
-    n = zm.shape[1]
-    y_out = np.full((n_rec, n), np.nan)
-    c_m = np.full((n_rec, n, n), np.nan)
-    c_r = np.full((n_rec, n, n), np.nan)
-    e_lo = np.full((n_rec, n), np.nan)
-    e_hi = np.full((n_rec, n), np.nan)
-    done = np.zeros(n_rec, dtype=bool)
-    active = np.flatnonzero(ok & np.all(np.isfinite(mag), axis=1))
-    for _ in range(max_iter):
-        if active.size == 0:
-            break
-        y = 1.1 * mag[active] + 1e-300
-        zma = zm[active]
-        box = Iv(dn(zma - y), up(zma + y))
-        cons_a = cons.take(active)
-        jac = jacobian(cons_a, box, L[active], taut[active])
-        cm, cr = eye_minus_point_times(r[active], jac)
-        k = -rf[active] + mr_times(cm, cr, Iv(-y, y)[..., None])[..., 0]
-        good = np.all(k.lo > -y, axis=1) & np.all(k.hi < y, axis=1)
-        if need is not None:
-            nd = need[active]
-            good &= np.all(nd.lo >= up(zma - y), axis=1) & np.all(nd.hi <= dn(zma + y), axis=1)
-        win = active[good]
-        done[win] = True
-        y_out[win] = y[good]
-        c_m[win], c_r[win] = cm[good], cr[good]
-        enc = k[good] + zma[good]
-        e_lo[win], e_hi[win] = enc.lo, enc.hi
-        keep = ~good & np.all(np.isfinite(k.lo) & np.isfinite(k.hi), axis=1)
-        mag[active[keep]] = k.mag()[keep]
-        active = active[keep]
-    pieces = _Pieces(np.arange(n_rec), a, b, za, zm, zb, y_out, r, c_m, c_r, Iv(e_lo, e_hi))
-    return done, pieces
-
-
-def _contract(cons, l0: Iv, taut, center, box: Iv, pc: _Pieces, rounds: int, c=None):
-    """Krawczyk contraction rounds E <- K(E) & E inside the pieces' boxes Y: every zero in
-    box for the rest lengths l0 stays inside. The centre is moved into Y (the mean-value
-    argument needs the segment from it to the zero inside the box where J is enclosed).
-    c: (cm, cr) of another valid I - R J (default: the pieces')."""
-    lo, hi = pc.inner()
-    center = np.minimum(np.maximum(center, lo), hi)
-    cm, cr = (pc.cm, pc.cr) if c is None else c
-    rf = point_times(pc.r, residual(cons, Iv(center), l0, taut)[..., None])[..., 0]
-    e = box
-    for _ in range(rounds):
-        k = (mr_times(cm, cr, (e - center)[..., None])[..., 0] - rf) + center
-        e = k.intersect(e)
-    return e
-
-
-def _point_box(cons, l0: Iv, taut, center, pieces: _Pieces, rounds: int = 8, first: int = 3):
-    """Tight enclosure of the piece's zero for the point rest lengths l0 (rows of pieces).
-
-    `first` rounds with the piece's C; where that contracts slowly, C is formed again on the
-    small box for `rounds` more (rounds=0: no second stage)."""
-    e = _contract(cons, l0, taut, center, pieces.outer(), pieces, first)
-    slow = np.any(e.width() > 1e-12 * np.maximum(1.0, np.abs(center)), axis=1)
-    slow &= rounds > 0
-    slow &= np.all(e.lo <= e.hi, axis=1)
-    if np.any(slow):
-        # C formed again on the contracted box (it lies in Y, so J over it is valid there)
-        idx = np.flatnonzero(slow)
-        sub, pc = e[idx], pieces.take(idx)
-        lo, hi = pc.inner()
-        cen = np.minimum(np.maximum(center[idx], lo), hi)
-        region = sub.hull(Iv(cen))  # holds the segment from the centre to the zero
-        c2 = eye_minus_point_times(pc.r, jacobian(cons.take(idx), region, l0[idx], taut[idx]))
-        e2 = _contract(cons.take(idx), l0[idx], taut[idx], cen, sub, pc, rounds, c2)
-        e = Iv(e.lo.copy(), e.hi.copy())
-        e.lo[idx], e.hi[idx] = e2.lo, e2.hi
-    return e
-
-
-def _quadratic(pc: _Pieces, t: np.ndarray) -> np.ndarray:
-    """Interpolation of (a, za), (mid, zm), (b, zb) at t (a float point for each row)."""
-    a, b = pc.a, pc.b
-    m = 0.5 * a + 0.5 * b
-    with np.errstate(invalid="ignore", divide="ignore"):
-        la = (t - m) * (t - b) / ((a - m) * (a - b))
-        lm = (t - a) * (t - b) / ((m - a) * (m - b))
-        lb = (t - a) * (t - m) / ((b - a) * (b - m))
-    return la[:, None] * pc.za + lm[:, None] * pc.zm + lb[:, None] * pc.zb
-
-
-def _exclude(cons, path, taut, pc: _Pieces, slices: int, max_depth: int):
-    """Per piece: True when every cable's sign is proven to match its configuration on the
-    whole piece (no event); also the pieces with a proven wrong sign somewhere."""
-    n_p = pc.rec.shape[0]
-    clean = np.ones(n_p, dtype=bool)
-    wrong = np.zeros(n_p, dtype=bool)
-    # first the whole piece with its Krawczyk enclosure, then `slices` slices, halved on
-    frac = np.arange(slices + 1) / slices
-    pid = np.arange(n_p)
-    lo, hi = pc.a.copy(), pc.b.copy()
-    for depth in range(max_depth + 2):
-        if pid.size == 0:
-            break
-        sp = pc.take(pid)
-        rec = sp.rec
-        cons_s = cons.take(rec)
-        tt = taut[rec]
-        L = path.take(rec).over(lo, hi)
-        if depth == 0:
-            e = sp.enc
-        else:
-            center = _quadratic(sp, 0.5 * lo + 0.5 * hi)
-            e = _contract(cons_s, L, tt, center, sp.outer(), sp, 3)
-        ps = psi(cons_s, e, L)
-        empty = np.any(e.lo > e.hi, axis=1)
-        # taut: psi > 0 (|A B| > l0, positive tension) on a branch with rho > 0; slack: psi < 0
-        good = np.all(np.where(tt, (ps.lo > 0) & (e.lo[:, 6:] > 0), ps.hi < 0), axis=1) & ~empty
-        bad = np.any(np.where(tt, ps.hi < 0, ps.lo > 0), axis=1) & ~empty
-        wrong[pid[bad]] = True
-        rest = ~good & ~bad
-        if depth == max_depth + 1:
-            clean[pid[rest | bad]] = False
-            break
-        clean[pid[bad | empty]] = False
-        split = rest & ~empty & ~wrong[pid]
-        if depth == 0:
-            sel = np.flatnonzero(split)
-            k = slices
-            pid = np.repeat(pid[sel], k)
-            a_, w_ = np.repeat(lo[sel], k), np.repeat(hi[sel] - lo[sel], k)
-            last = np.tile(np.arange(k) == k - 1, sel.size)
-            lo_new = a_ + w_ * np.tile(frac[:-1], sel.size)
-            hi = np.where(last, np.repeat(hi[sel], k), a_ + w_ * np.tile(frac[1:], sel.size))
-            lo = lo_new
-            continue
-        mid = 0.5 * lo[split] + 0.5 * hi[split]
-        pid = np.repeat(pid[split], 2)
-        lo, hi = (
-            np.stack([lo[split], mid], 1).ravel(),
-            np.stack([mid, hi[split]], 1).ravel(),
-        )
-    clean &= ~wrong
-    return clean, wrong
-
-
-@dataclasses.dataclass
 class _Followed:
-    ok: np.ndarray  # (n,) the branch was followed and proven free of events
+    ok: np.ndarray  # (n,) the branch was followed to the end, every event proven
     why: np.ndarray  # (n,) object: reason when not ok
-    start: Iv  # (n, 6 + m) enclosure at a
-    end: Iv  # (n, 6 + m) enclosure at b
-    z_end: np.ndarray  # (n, 6 + m) float zero at b
+    start: Iv  # (n, 6 + m) enclosure at the path's start
+    end: Iv  # (n, 6 + m) enclosure at its end
+    z_end: np.ndarray  # (n, 6 + m) float zero at the end
+    taut_end: np.ndarray  # (n, m) the configuration proven at the end
+    events: list  # per row: [(cable, direction, lo, hi)] (path parameter)
 
 
-def _follow(cons, path, taut, z_guess, need, opts) -> _Followed:
-    """Follow the branch of every row from a (0) to b (path.end) in the configuration taut."""
-    n_rec = taut.shape[0]
-    n = z_guess.shape[1]
-    a = np.zeros(n_rec)
+def _nan_iv(shape) -> Iv:
+    return Iv(np.full(shape, np.nan), np.full(shape, np.nan))
+
+
+def _cover(cons, path, taut, z_guess, a, need, opts):
+    """Pieces covering [a, path.end] for every row: 1 piece, else 2, 4, 8 equal ones.
+
+    Returns (ok (n,), Pieces of the rows that passed (rec = row), first-piece row of each row
+    in those Pieces (-1 if not ok), start box (n, .) at a, end box (n, .), z at the end)."""
+    n_rec, n = z_guess.shape
     b = np.asarray(path.end, dtype=float)
-    why = np.full(n_rec, "", dtype=object)
-    za = np.asarray(z_guess, dtype=float)
-    ok = np.all(np.isfinite(za), axis=1)
-    why[~ok] = "no finite start point"
-    todo = np.flatnonzero(ok)
-    start = Iv(np.full((n_rec, n), np.nan), np.full((n_rec, n), np.nan))
-    end = Iv(np.full((n_rec, n), np.nan), np.full((n_rec, n), np.nan))
+    ok = np.zeros(n_rec, dtype=bool)
+    start, end = _nan_iv((n_rec, n)), _nan_iv((n_rec, n))
     z_end = np.full((n_rec, n), np.nan)
-    done = np.zeros(n_rec, dtype=bool)
+    kept: list[Pieces] = []
+    todo = np.flatnonzero(np.all(np.isfinite(z_guess), axis=1))
     n_pieces = 1
     while todo.size and n_pieces <= opts["max_pieces"]:
         c_t, p_t, tt = cons.take(todo), path.take(todo), taut[todo]
         ok_t = np.ones(todo.size, dtype=bool)
         parts = []
-        z_lo = za[todo]
+        z_lo = z_guess[todo]
         nd = None if need is None else need[todo]
         h = (b[todo] - a[todo]) / n_pieces
         first_box = None
         for i in range(n_pieces):
             lo = a[todo] + i * h
             hi = b[todo] if i == n_pieces - 1 else a[todo] + (i + 1) * h
-            good, pc = _krawczyk_pieces(c_t, p_t, tt, z_lo, lo, hi, nd)
+            good, pc = krawczyk_pieces(c_t, p_t, tt, z_lo, lo, hi, nd)
             ok_t &= good
-            pc_safe = _safe(pc, good)
+            pc = safe_pieces(pc, good)
             if i == 0:
-                za_safe = np.where(good[:, None], pc.za, 0.0)
-                # the start box only serves start_gap: two rounds, no second stage
-                first_box = _point_box(c_t, p_t.at(lo), tt, za_safe, pc_safe, 0, 2)
-            edge = _point_box(c_t, p_t.at(hi), tt, np.where(good[:, None], pc.zb, 0.0), pc_safe)
+                # the start box: the configuration check at a and start_gap
+                za = np.where(good[:, None], pc.za, 0.0)
+                first_box = point_box(c_t, p_t.at(lo), tt, za, pc, 0, 3)
+            edge = point_box(c_t, p_t.at(hi), tt, np.where(good[:, None], pc.zb, 0.0), pc)
             ok_t &= np.all(edge.lo <= edge.hi, axis=1) & np.all(np.isfinite(edge.lo), axis=1)
+            pc.rec = todo.copy()
             parts.append(pc)
             nd, z_lo = edge, np.where(good[:, None], pc.zb, z_lo)
-        flat = _Pieces.join(parts)
-        clean, wrong = _exclude(
-            c_t, p_t, tt, _safe(flat, np.tile(ok_t, n_pieces)), opts["slices"], opts["max_depth"]
-        )
-        clean_rec = np.all(clean.reshape(n_pieces, todo.size), axis=0)
-        wrong_rec = np.any(wrong.reshape(n_pieces, todo.size), axis=0)
-        win = ok_t & clean_rec
+        win = np.flatnonzero(ok_t)
         sel = todo[win]
-        done[sel] = True
+        ok[sel] = True
         start.lo[sel], start.hi[sel] = first_box.lo[win], first_box.hi[win]
         end.lo[sel], end.hi[sel] = nd.lo[win], nd.hi[win]
         z_end[sel] = z_lo[win]
-        why[todo[ok_t & wrong_rec]] = "event candidate (a sign change of an event function)"
-        why[todo[ok_t & ~clean_rec & ~wrong_rec]] = "event candidate not excluded"
-        why[todo[~ok_t]] = f"Krawczyk failed with {n_pieces} piece(s)"
-        # more pieces only where Krawczyk failed (an event candidate goes to the arb path)
+        kept += [pc.take(win) for pc in parts]
         todo = todo[~ok_t]
         n_pieces *= 2
-    why[done] = ""
-    return _Followed(done, why, start, end, z_end)
+    pieces = Pieces.join(kept) if kept else None
+    first = np.full(n_rec, -1)
+    if pieces is not None:
+        # the first piece of a row is its piece with the smallest start
+        order = np.lexsort((pieces.a, pieces.rec))
+        rec_sorted = pieces.rec[order]
+        head = np.ones(order.size, dtype=bool)
+        head[1:] = rec_sorted[1:] != rec_sorted[:-1]
+        first[rec_sorted[head]] = order[head]
+    return ok, pieces, first, start, end, z_end
 
 
-def _safe(pc: _Pieces, good: np.ndarray) -> _Pieces:
-    """Rows that failed get a harmless empty-ish piece (their results are discarded)."""
-    if np.all(good):
-        return pc
-    bad = ~good
-    y = np.where(bad[:, None], 0.0, pc.y)
-    r = np.where(bad[:, None, None], 0.0, pc.r)
-    cm = np.where(bad[:, None, None], 0.0, pc.cm)
-    cr = np.where(bad[:, None, None], 0.0, pc.cr)
-    zm = np.where(bad[:, None], 0.0, pc.zm)
-    zero = np.zeros_like(pc.za)
-    enc = Iv(np.where(bad[:, None], 0.0, pc.enc.lo), np.where(bad[:, None], 0.0, pc.enc.hi))
-    return _Pieces(
-        pc.rec,
-        pc.a,
-        pc.b,
-        np.where(bad[:, None], zero, pc.za),
-        zm,
-        np.where(bad[:, None], zero, pc.zb),
-        y,
-        r,
-        cm,
-        cr,
-        enc,
-    )
+def _window(cons, path, taut, pc: Pieces, first, cable, rising, t_hi):
+    """For rows that just changed `cable` (its zero lies before t_hi): the largest
+    c = t_hi + (b1 - t_hi) 2^-k (k = 0..8, b1 the end of the row's first piece) such that the
+    new configuration's phi' of that cable has the sign `rising` on [a1, c]; NaN if none.
+    Then the cable has its new configuration's sign on (zero, c]."""
+    rows = np.flatnonzero(cable >= 0)
+    c_best = np.full(cable.shape, np.nan)
+    if rows.size == 0:
+        return c_best
+    sp = pc.take(first[rows])
+    undone = np.ones(rows.size, dtype=bool)
+    for k in range(9):
+        idx = np.flatnonzero(undone)
+        if idx.size == 0:
+            break
+        r = rows[idx]
+        s_k = sp.take(idx)
+        c = np.minimum(s_k.b, t_hi[r] + (s_k.b - t_hi[r]) * 2.0**-k)
+        c = np.where(k == 0, s_k.b, c)
+        c_r, p_r, t_r = cons.take(s_k.rec), path.take(s_k.rec), taut[s_k.rec]
+        mid = 0.5 * s_k.a + 0.5 * c
+        e = contract(c_r, p_r.over(s_k.a, c), t_r, quadratic(s_k, mid), s_k.outer(), s_k, 3)
+        d = slope(c_r, p_r, t_r, s_k, e, s_k.a, c)[np.arange(idx.size), cable[r]]
+        good = np.where(rising[r], d.lo > 0, d.hi < 0) & (c > t_hi[r])
+        c_best[r[good]] = c[good]
+        undone[idx[good]] = False
+    return c_best
+
+
+def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
+    """Follow every row's branch from 0 to path.end from the configuration taut0, through
+    its configuration changes (at most opts['max_events'] per row)."""
+    n_rec, m = taut0.shape
+    n = 6 + m
+    taut = taut0.copy()
+    a = np.zeros(n_rec)
+    guess = np.asarray(z_guess, dtype=float).copy()
+    need_lo = np.full((n_rec, n), np.inf) if need is None else need.lo.copy()
+    need_hi = np.full((n_rec, n), -np.inf) if need is None else need.hi.copy()
+    why = np.full(n_rec, "", dtype=object)
+    out = _Followed(
+        np.zeros(n_rec, dtype=bool), why, _nan_iv((n_rec, n)), _nan_iv((n_rec, n)),
+        np.full((n_rec, n), np.nan), taut0.copy(), [[] for _ in range(n_rec)],
+    )  # fmt: skip
+    changed = np.full(n_rec, -1)  # the cable of the last event, per row
+    rising = np.zeros(n_rec, dtype=bool)
+    last_hi = np.full(n_rec, -np.inf)
+    active = np.arange(n_rec)
+    for seg in range(opts["max_events"] + 1):
+        if active.size == 0:
+            break
+        c_a, p_a, t_a = cons.take(active), path.take(active), taut[active]
+        nd = Iv(need_lo[active], need_hi[active])
+        ok, pc, first, start, end, z_end = _cover(c_a, p_a, t_a, guess[active], a[active], nd, opts)
+        why[active[~ok]] = (
+            "no finite start point"
+            if seg == 0 and not np.all(np.isfinite(guess))
+            else "Krawczyk failed (near-singular, or too much motion for 8 pieces)"
+        )
+        if seg == 0:
+            out.start.lo[active], out.start.hi[active] = start.lo, start.hi
+            ps = psi(c_a, start, p_a.at(a[active]))
+            sign = np.where(t_a, ps.lo > 0, ps.hi < 0)
+            bad = ok & ~np.all(sign, axis=1)
+            why[active[bad]] = "configuration at the start not proven consistent"
+            ok &= ~bad
+        # the cable changed at the last event: its new sign by the derivative just after it
+        cab = np.where(ok, changed[active], -1)
+        c_win = np.full(active.size, np.nan)
+        if pc is not None and np.any(cab >= 0):
+            c_win = _window(c_a, p_a, t_a, pc, first, cab, rising[active], last_hi[active])
+            bad = (cab >= 0) & ~np.isfinite(c_win)
+            why[active[bad]] = "no sign of the changed cable proven after its event"
+            ok &= ~bad
+        if pc is None or not np.any(ok):
+            active = np.array([], dtype=int)
+            break
+        keep = ok[pc.rec]
+        pc = pc.take(np.flatnonzero(keep))
+        closed = np.zeros((pc.rec.size, m), dtype=bool)
+        is_first = np.zeros(pc.rec.size, dtype=bool)
+        # first piece of each row: the one with the smallest start among the kept pieces
+        order = np.lexsort((pc.a, pc.rec))
+        rs = pc.rec[order]
+        head = np.ones(order.size, dtype=bool)
+        head[1:] = rs[1:] != rs[:-1]
+        is_first[order[head]] = True
+        extra = []
+        for i in np.flatnonzero(is_first & (cab[pc.rec] >= 0)):
+            j = cab[pc.rec[i]]
+            closed[i, j] = True
+            if c_win[pc.rec[i]] < pc.b[i]:
+                extra.append((i, j, c_win[pc.rec[i]]))
+        start_par = None
+        if extra:
+            ex = np.array([e[0] for e in extra])
+            pc = Pieces.join([pc, pc.take(ex)])
+            closed_ex = np.ones((ex.size, m), dtype=bool)
+            closed_ex[np.arange(ex.size), [e[1] for e in extra]] = False
+            closed = np.concatenate([closed, closed_ex])
+            start_par = np.concatenate([pc.a[: pc.a.size - ex.size], [e[2] for e in extra]])
+        fail, cr = search(c_a, p_a, t_a, pc, opts["slices"], opts["max_depth"], closed, start_par)
+        row_fail = np.zeros(active.size, dtype=bool)
+        np.logical_or.at(row_fail, pc.rec, fail)
+        why[active[ok & row_fail]] = "event candidate not resolved"
+        ok &= ~row_fail
+        # per row: the earliest crossing, and whether a second one meets it
+        cross_rec = pc.rec[cr.piece]
+        has = np.zeros(active.size, dtype=bool)
+        has[cross_rec] = True
+        done = ok & ~has
+        sel = active[done]
+        out.ok[sel] = True
+        out.end.lo[sel], out.end.hi[sel] = end.lo[done], end.hi[done]
+        out.z_end[sel] = z_end[done]
+        out.taut_end[sel] = t_a[done]
+        nxt = []
+        for r in np.flatnonzero(ok & has):
+            mine = np.flatnonzero(cross_rec == r)
+            mine = mine[np.argsort(cr.lo[mine])]
+            k0 = mine[0]
+            row = active[r]
+            if mine.size > 1 and cr.lo[mine[1]] <= cr.hi[k0]:
+                why[row] = "simultaneous events (enclosures overlap)"
+                continue
+            if cr.lo[k0] <= last_hi[row]:
+                why[row] = "event enclosure overlaps the previous event"
+                continue
+            cable = cr.cable[k0]
+            if bool(t_a[r, cable]) == bool(cr.rising[k0]):
+                why[row] = f"cable {cable}: crossing in the impossible direction"
+                continue
+            nxt.append((r, k0))
+        if not nxt:
+            active = np.array([], dtype=int)
+            break
+        rr = np.array([x[0] for x in nxt])
+        kk = np.array([x[1] for x in nxt])
+        piece_rows = cr.piece[kk]
+        sp = pc.take(piece_rows)
+        rows_c = sp.rec
+        c_n, p_n, t_n = c_a.take(rows_c), p_a.take(rows_c), t_a[rows_c]
+        lo, hi = narrow(c_n, p_n, t_n, sp, cr.cable[kk], cr.lo[kk], cr.hi[kk])
+        box = contract(c_n, p_n.over(lo, hi), t_n, quadratic(sp, 0.5 * lo + 0.5 * hi),
+                       sp.outer(), sp, 3)  # fmt: skip
+        l_ev = p_n.over(lo, hi)
+        new_active = []
+        for i, r in enumerate(rr):
+            row = active[r]
+            j = cr.cable[kk[i]]
+            if np.any(box.lo[i] > box.hi[i]):
+                why[row] = "empty event box"
+                continue
+            was_taut = bool(taut[row, j])
+            out.events[row].append(
+                (int(j), "taut->slack" if was_taut else "slack->taut", float(lo[i]), float(hi[i]))
+            )
+            blo, bhi = box.lo[i].copy(), box.hi[i].copy()
+            if was_taut:  # rho_j becomes the dummy 0
+                blo[6 + j] = bhi[6 + j] = 0.0
+            else:  # at the event |A_j B_j| = l0_j: rho_j in l0_j over the event enclosure
+                blo[6 + j], bhi[6 + j] = l_ev.lo[i, j], l_ev.hi[i, j]
+            taut[row, j] = not was_taut
+            need_lo[row], need_hi[row] = blo, bhi
+            guess[row] = 0.5 * blo + 0.5 * bhi
+            a[row] = lo[i]
+            last_hi[row] = hi[i]
+            changed[row], rising[row] = j, not was_taut
+            new_active.append(row)
+        active = np.array(new_active, dtype=int)
+    why[active] = "too many events"
+    why[out.ok] = ""
+    return out
 
 
 # -- gaps ----------------------------------------------------------------------------------
@@ -424,16 +325,25 @@ class FastResult:
     rotation_gap: np.ndarray
     start_gap: np.ndarray
     jump_gap: np.ndarray
+    events: np.ndarray
+    jump_events: np.ndarray
 
 
-DEFAULT_FAST = {"slices": 4, "max_depth": 6, "max_pieces": 8}
+DEFAULT_FAST = {"slices": 4, "max_depth": 6, "max_pieces": 8, "max_events": 4}
+
+
+def _empty_objects(n: int) -> np.ndarray:
+    out = np.empty(n, dtype=object)
+    for i in range(n):
+        out[i] = ()
+    return out
 
 
 def fast_pass(batch, pose_tolerance: float = 1e-9, **opts) -> FastResult:
     """The fast sound pass over a `RecordBatch` (see the module docstring).
 
     opts: slices (first slices per piece, 4), max_depth (halvings of an undecided slice, 6),
-    max_pieces (most pieces per path, 8)."""
+    max_pieces (most pieces per path, 8), max_events (configuration changes per path, 4)."""
     opts = {**DEFAULT_FAST, **opts}
     with np.errstate(all="ignore"):  # inf / NaN are data here: they fail every test
         return _fast_pass(batch, float(pose_tolerance), opts)
@@ -461,6 +371,8 @@ def _fast_pass(batch, pose_tolerance: float, opts: dict) -> FastResult:
         np.full(n_rec, nan),
         np.full(n_rec, nan),
         np.full(n_rec, nan),
+        _empty_objects(n_rec),
+        _empty_objects(n_rec),
     )
     invalid = batch.invalid_inputs()
     for i in np.flatnonzero([bool(x) for x in invalid]):
@@ -499,9 +411,14 @@ def _fast_pass(batch, pose_tolerance: float, opts: dict) -> FastResult:
         fj = _follow(cons, jpath, tb, guess, None, opts)
         reason[jr[~fj.ok]] = ["jump: " + w for w in fj.why[~fj.ok]]
         okj = fj.ok
-        diff = okj & np.any(tb != batch.taut_start[jr], axis=1)
+        for i in np.flatnonzero(okj):
+            out.jump_events[jr[i]] = tuple(
+                Event(k, d, float(dn(lo)), float(up(hi))) for k, d, lo, hi in fj.events[i]
+            )
+        after = fj.taut_end
+        diff = okj & np.any(after != batch.taut_start[jr], axis=1)
         for i in np.flatnonzero(diff):
-            cables = np.flatnonzero(tb[i] != batch.taut_start[jr[i]]).tolist()
+            cables = np.flatnonzero(after[i] != batch.taut_start[jr[i]]).tolist()
             status[jr[i]], decided[jr[i]] = REFUTED_CODE, True
             reason[jr[i]] = f"wrong cable configuration after the jump (cables {cables})"
         e = fj.end
@@ -549,7 +466,15 @@ def _fast_pass(batch, pose_tolerance: float, opts: dict) -> FastResult:
     out.pose_lower[idx], out.pose_upper[idx] = e.lo[:, :6], e.hi[:, :6]
     rot = rotation(cons_ok, e[:, 3:6])
     out.rotation_lower[idx], out.rotation_upper[idx] = rot.lo, rot.hi
-    out.taut_end[idx] = ts[ok]
+    proven = ft.taut_end[ok]
+    out.taut_end[idx] = proven
+    t0 = batch.t0
+    for j, i in enumerate(idx):
+        evs = ft.events[np.flatnonzero(ok)[j]]
+        if evs:
+            out.events[i] = tuple(
+                Event(k, d, float(dn(t0[i] + lo)), float(up(t0[i] + hi))) for k, d, lo, hi in evs
+            )
     pn, pf = _gaps(e.lo[:, :3], e.hi[:, :3], batch.position_end[idx])
     rn, rf = _gaps(rot.lo, rot.hi, batch.rotation_end[idx])
     out.position_gap[idx], out.rotation_gap[idx] = pn, rn
@@ -559,7 +484,7 @@ def _fast_pass(batch, pose_tolerance: float, opts: dict) -> FastResult:
     out.start_gap[idx[no_jump]] = sg[no_jump]
     fin_p = np.all(np.isfinite(batch.position_end[idx]), axis=1)
     fin_r = np.all(np.isfinite(batch.rotation_end[idx]), axis=(1, 2))
-    diff = ts[ok] != batch.taut_end[idx]
+    diff = proven != batch.taut_end[idx]
     wrong = np.any(diff, axis=1)
     far = out.gap[idx] > pose_tolerance
     cert = fin_p & fin_r & ~wrong & ~far & (out.gap_upper[idx] <= pose_tolerance)
@@ -576,10 +501,12 @@ def _fast_pass(batch, pose_tolerance: float, opts: dict) -> FastResult:
             reason[i] = f"float end pose not finite ({', '.join(names)})"
         elif wrong[j]:
             cables = np.flatnonzero(diff[j]).tolist()
-            reason[i] = f"wrong cable configuration at t0+dt (cables {cables}: wrong configuration)"
+            missed = bool(out.events[i]) and np.array_equal(batch.taut_end[i], ts[ok][j])
+            kind = "missed event" if missed else "wrong configuration"
+            reason[i] = f"wrong cable configuration at t0+dt (cables {cables}: {kind})"
         else:
             reason[i] = f"float end pose outside the enclosure by {out.gap[i]:.3g}"
     return out
 
 
-__all__ = ["fast_pass", "FastResult", "Consts"]
+__all__ = ["fast_pass", "FastResult"]

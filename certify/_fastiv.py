@@ -34,17 +34,28 @@ INF = np.inf
 
 def up(x):
     """A float >= every real that rounds to x (x: a correctly rounded result or an exact float)."""
-    return x + (np.abs(x) * ULP1 + ETA)
+    t = np.abs(x)
+    t *= ULP1
+    t += ETA
+    t += x
+    return t
 
 
 def dn(x):
     """A float <= every real that rounds to x."""
-    return x - (np.abs(x) * ULP1 + ETA)
+    t = np.abs(x)
+    t *= -ULP1
+    t -= ETA
+    t += x
+    return t
 
 
 def up_nonneg(x):
     """up(x) for x >= 0 (one operation less)."""
-    return x + (x * ULP1 + ETA)
+    t = x * ULP1
+    t += ETA
+    t += x
+    return t
 
 
 class Iv:
@@ -235,11 +246,16 @@ def point_times(r: np.ndarray, x: Iv) -> Iv:
 
 
 def eye_minus_point_times(r: np.ndarray, x: Iv) -> tuple[np.ndarray, np.ndarray]:
-    """(cm, cr): I - r @ X inside [cm - cr, cm + cr], r float (..., n, n), X intervals."""
+    """(cm, cr): I - r @ X inside [cm - cr, cm + cr], r float (..., n, n), X intervals.
+
+    With c = fl(r @ xm): |r X - c| <= |r| xr + gamma_k |r| |xm| + k eta (any X in x), and
+    |r| (xr + phi_k |xm|) <= matmul_upper(|r|, up(xr + phi_k |xm|)): one product for both."""
     xm, xr = x.mid_rad()
-    c, e = matmul_enclose(r, xm)
-    rad = up_nonneg(e + matmul_upper(np.abs(r), xr))
-    cm = np.eye(r.shape[-1]) - c
+    k = r.shape[-1]
+    c = r @ xm
+    w = up_nonneg(xr + up_nonneg(_phi(k) * np.abs(xm)))
+    rad = up_nonneg(matmul_upper(np.abs(r), w) + k * ETA)
+    cm = np.eye(k) - c
     # the subtraction's own rounding: at most half an ulp of cm
     return cm, up_nonneg(rad + (np.abs(cm) * ULP1 + ETA))
 

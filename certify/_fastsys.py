@@ -330,6 +330,27 @@ def _jacobian(q, taut):
     return out.value()
 
 
+def slope_terms(cons: Consts, z: Iv, l0: Iv, vel: Iv, taut: np.ndarray):
+    """Pieces of phi_k' = grad_z psi_k . dz/ds + d psi_k / ds over a box, for every cable.
+
+    Returns (b, grad_p, grad_g, direct): b (n_rec, 6 + m) = -dF/dl0 . V (so that
+    J dz/ds = b), grad_p / grad_g (n_rec, m, 3) the gradients of psi_k in p and g, direct
+    (n_rec, m) = -2 l0_k V_k. vel: V = d l0 / ds (n_rec, m)."""
+    q = _parts(cons, z, l0, taut)
+    d, rb, ap, g, f = q["d"], q["rb"], q["ap"], q["g"], q["f"]
+    n_rec, m = taut.shape
+    coef = where(taut, (cons.k * vel) / q["rho_s"], 0.0)  # = -(d t_k / d l0_k) V_k
+    mo = cross3(rb, ap)
+    out = _Out((n_rec, 6 + m), True)
+    out[:, 0:3] = total(d * coef[..., None], axis=1)
+    out[:, 3:6] = total(mo * coef[..., None], axis=1)
+    db = cayley_jacobian(g[:, None, :], q["b0"], q["wb"], f[:, None])
+    grad_p = d * -2.0
+    grad_g = total(d[..., :, None] * db, axis=2) * -2.0
+    direct = (l0 * vel) * -2.0
+    return out.value(), grad_p, grad_g, direct
+
+
 def psi(cons: Consts, z, l0):
     """Event functions psi_k = |A_k - B_k|^2 - l0_k^2 (n_rec, m) m^2 of every cable."""
     iv = isinstance(z, Iv) or isinstance(l0, Iv)

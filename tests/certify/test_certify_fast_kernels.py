@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from certify._fastiv import ETA, Iv, dn, matmul_enclose, matmul_upper, point_times, up
-from certify._fastpaths import TimePathV, expm1_neg
+from certify._fastpaths import TimePathV, _series_terms, expm1_neg, expm1_neg_bounds
 from certify._fastsys import jacobian, make_consts, pose_point, psi, residual
 from certify._float_fk import cogiro_record
 from certify._system import System
@@ -104,6 +104,17 @@ def test_expm1_series_encloses_mpmath():
             for y, lo, hi in zip(ys, e.lo, e.hi, strict=True):
                 exact = -mpmath.expm1(-mpmath.mpf(float(y)))
                 assert mpmath.mpf(lo) <= exact <= mpmath.mpf(hi), (terms, y)
+    # the Horner form used by the time path, with its a-priori bound
+    for ymax in (1e-9, 1e-3, 0.01, 0.3, 1.0):
+        k = _series_terms(ymax)
+        y = np.concatenate([np.linspace(0.0, ymax, 40), [5e-324, 1e-310, 1e-200]])
+        e = expm1_neg_bounds(y, y, k)
+        with mpmath.workdps(60):
+            for yi, lo, hi in zip(y, e.lo, e.hi, strict=True):
+                exact = -mpmath.expm1(-mpmath.mpf(float(yi)))
+                assert mpmath.mpf(lo) <= exact <= mpmath.mpf(hi), (ymax, yi)
+        typical = y[1:40]
+        assert np.max((e.hi - e.lo)[1:40] / typical) < 1e-13  # tight
 
 
 def test_actuator_enclosure_contains_mp_values():
@@ -183,3 +194,22 @@ def test_interval_jacobian_encloses_sampled_jacobians(batch_system):
         assert np.all((j_iv.lo <= js) & (js <= j_iv.hi))
         assert np.all((f_iv.lo <= fs) & (fs <= f_iv.hi))
     assert np.all(j_iv.hi - j_iv.lo >= 0) and ETA > 0
+
+
+def test_eye_minus_point_times_encloses_every_matrix():
+    from certify._fastiv import eye_minus_point_times
+
+    rng = np.random.default_rng(7)
+    r = rng.normal(size=(3, 5, 5)) * 10.0 ** rng.integers(-2, 3, (3, 5, 5))
+    lo = rng.normal(size=(3, 5, 5))
+    x = Iv(lo, lo + np.abs(rng.normal(size=(3, 5, 5))) * 1e-6)
+    cm, cr = eye_minus_point_times(r, x)
+    for t in (0.0, 0.3, 1.0):
+        xs = x.lo + t * (x.hi - x.lo)
+        for k in range(3):
+            for i in range(5):
+                for j in range(5):
+                    exact = Fraction(int(i == j)) - sum(
+                        _fr(r[k, i, q]) * _fr(xs[k, q, j]) for q in range(5)
+                    )
+                    assert abs(exact - _fr(cm[k, i, j])) <= _fr(cr[k, i, j])

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 
+import mpmath
 import numpy as np
 import pytest
 from _mpref import inside_box, reference_pose
@@ -176,18 +177,65 @@ def test_jump_without_event_certified_by_both(jumps):
         assert fr.jump_gap[i] < 1e-12
 
 
+def _overlap(e, f) -> bool:
+    return (
+        (e.cable, e.direction) == (f.cable, f.direction) and e.t_lo <= f.t_hi and f.t_lo <= e.t_hi
+    )
+
+
 @pytest.mark.parametrize("kind", [("taut->slack", 0), ("slack->taut", 1)])
-def test_jump_with_event_certified_by_arb_with_the_true_parameter(jumps, kind):
+def test_jump_with_event_certified_by_both_with_the_true_parameter(jumps, kind):
     rec, float_events, _ = jumps[kind]
     assert [(e[0], e[2]) for e in float_events] == [(1, kind[0])]
-    fast, decided, reasons, _ = _fast([rec])
-    assert not decided[0] and "event" in reasons[0]  # the fast pass hands it on
     c = certify.verify_step(rec, kantorovich=False)
     assert c.status == certify.CERTIFIED, c.reason
     (ev,) = c.jump_events
     assert (ev.cable, ev.direction) == (1, kind[0])
     assert 0 < ev.t_lo <= ev.t_hi < 1 and ev.t_hi - ev.t_lo < 1e-12
     assert abs(float_events[0][1] - 0.5 * (ev.t_lo + ev.t_hi)) < 1e-8  # the float bisection
+    fast, decided, reasons, fr = _fast([rec])
+    assert decided[0] and fast[0] == "certified", reasons[0]
+    (fe,) = fr.jump_events[0]
+    assert _overlap(fe, ev) and fe.t_hi - fe.t_lo < 1e-5
+    assert fr.events[0] == ()
+
+
+def _psi_mp(rec, s, taut, cable):
+    """|A B| - l0 of a cable at t0 + s on the 50-digit equilibrium of configuration taut."""
+    p, r = reference_pose(rec, s, taut, rec.position_start, rec.rotation_start)
+    with mpmath.workdps(50):
+        b = r * mpmath.matrix([mpmath.mpf(float(x)) for x in rec.platform_points[cable]])
+        a = mpmath.matrix([mpmath.mpf(float(x)) for x in rec.exit_points[cable]])
+        d = a - mpmath.matrix(p) - b
+        u, vc, v0 = (
+            mpmath.mpf(float(x[cable])) for x in (rec.time_constant, rec.order, rec.velocity_start)
+        )
+        l0 = (
+            mpmath.mpf(float(rec.l0_start[cable]))
+            + vc * s
+            + (v0 - vc) * u * (-mpmath.expm1(-s / u))
+        )
+        return mpmath.norm(d) - l0
+
+
+@pytest.mark.parametrize("kind,cable", [("taut->slack", 7), ("slack->taut", 6)])
+def test_period_event_found_by_both_with_the_true_time_inside(kind, cable):
+    rec, float_events = cogiro_record(np.random.default_rng(5), event=kind, slack_cable=cable)
+    assert [(e[0], e[2]) for e in float_events] == [(cable, kind)]
+    c = certify.verify_step(rec, kantorovich=False)
+    fast, decided, reasons, fr = _fast([rec])
+    assert c.status == certify.CERTIFIED and decided[0] and fast[0] == "certified", reasons[0]
+    (ev,), (fe,) = c.events, fr.events[0]
+    assert _overlap(fe, ev)
+    # 50 digits: the event function changes sign across the fast enclosure
+    lo, hi = (mpmath.mpf(t) - mpmath.mpf(rec.t0) for t in (fe.t_lo, fe.t_hi))
+    before, after = _psi_mp(rec, lo, rec.taut_start, cable), _psi_mp(rec, hi, rec.taut_start, cable)
+    if kind == "taut->slack":
+        assert before > 0 > after
+    else:
+        assert before < 0 < after
+    p, r = reference_pose(rec, rec.dt, rec.taut_end, rec.position_end, rec.rotation_end)
+    assert _fast_box_has(fr, 0, p, r)
 
 
 def test_jump_start_off_the_continuation_refuted(jumps):
@@ -319,13 +367,14 @@ def test_certify_batch_counts_and_independence(real, faults):
 
 
 def test_certify_batch_hands_the_rest_to_arb(faults):
-    """Different robots go in different batches; in each, what the fast pass leaves goes to
-    verify_step (method 'arb')."""
-    ev = faults["skipped event"]
+    """What the fast pass leaves (here a period longer than the actuator time constant, out
+    of its series enclosure of exp) goes to verify_step (method 'arb')."""
+    a = faults["position off 1e-6 m"]
+    ev = dataclasses.replace(a, time_constant=np.full(8, 0.5 * a.dt))
     res = certify.certify_batch(certify.RecordBatch.from_records([ev]))
     assert res.method[0] == certify.METHOD_NAMES.index("arb")
-    assert certify.STATUS_NAMES[res.status[0]] == "refuted" and "missed event" in res.reason[0]
-    assert res.fast_reason[0].startswith("event candidate")
+    assert certify.STATUS_NAMES[res.status[0]] == "refuted", res.reason[0]
+    assert "time constant" in res.fast_reason[0]
     off = certify.certify_batch(certify.RecordBatch.from_records([ev]), arb=False)
     assert certify.STATUS_NAMES[off.status[0]] == "undecided"
     cols = res.columns()
