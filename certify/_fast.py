@@ -3,18 +3,19 @@
 For every record of a batch at once (arrays with a leading record axis):
 
 1. Pieces. The path [a, b] (the period, or a jump's lam in [0, 1]) is covered by 1, 2, 4 or
-   8 equal pieces; each piece gets the parametric Krawczyk test of `_krawczyk` (float Newton
-   point x~ at the piece's middle, R = float inverse of J(x~), epsilon-inflation of
+   8 equal pieces; each piece gets the parametric Krawczyk test of `_krawczyk` (`_fastpieces`:
+   x~ a float point at the piece's middle, R = float inverse of J at its start, inflation of
    Y = x~ + [-y, y], success when K(Y) - x~ = -R F(x~, L) + (I - R J(Y, L)) [-y, y] lies in
    (-y, y), L the enclosure of l0 over the piece). Consecutive pieces are chained by a box at
    the common parameter, proven to hold the earlier piece's zero, inside the next piece's Y.
    The first piece's Y must hold the given start box (the jump's end box) when there is one.
-2. No event. Each piece is cut into slices; on a slice S the Krawczyk contraction
-   E <- (x~_S - R F(x~_S, L(S)) + C (E - x~_S)) & E with the piece's C = I - R J(Y, L)
-   (valid: J(E, L(S)) lies in J(Y, L)) encloses the branch over S; the sign of every
-   cable's psi_k over E and L(S) must be proven and match the configuration. Undecided
-   slices are halved a few times. A proven wrong sign (an event) or a slice still undecided
-   hands the record to the ball-arithmetic path.
+2. Events (`_fastevents`). Every zero of every cable's event function on the pieces, by
+   exclusion or by monotonicity with proven end signs on slices; the earliest crossing
+   changes the configuration and the path goes on from its event box in the new
+   configuration (new pieces, the changed cable's new sign proven by its derivative just
+   after the event). The configuration at the start must be proven. What stays undecided
+   (a slice at the last halving, overlapping events, a piece Krawczyk cannot prove) hands
+   the record to the ball-arithmetic path.
 3. End. The same contraction at the end parameter (a point l0) gives a tight enclosure of the
    branch's end equilibrium, compared with the float end pose (or the float pose after the
    jump) and configuration.
