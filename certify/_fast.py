@@ -58,50 +58,90 @@ def _nan_iv(shape) -> Iv:
 
 
 def _cover(cons, path, taut, z_guess, a, need, opts):
-    """Pieces covering [a, path.end] for every row: 1 piece, else 2, 4, 8 equal ones.
+    """Pieces covering [a, path.end] for every row, sized per row as in `_verify._cover`:
+    the first tries the whole path, the next a length aimed from the last piece's bound of
+    ||I - R J(Y)|| (about proportional to the length; between half and twice the last); a
+    piece that fails (or passes with that bound over max_contraction while it may still be
+    shortened) is shortened, down to path.end * 2**-max_halvings.
 
     Returns (ok (n,), Pieces of the rows that passed (rec = row), first-piece row of each row
     in those Pieces (-1 if not ok), start box (n, .) at a, end box (n, .), z at the end)."""
     n_rec, n = z_guess.shape
     b = np.asarray(path.end, dtype=float)
-    ok = np.zeros(n_rec, dtype=bool)
+    min_len = b * 2.0 ** -opts["max_halvings"]
     start, end = _nan_iv((n_rec, n)), _nan_iv((n_rec, n))
-    z_end = np.full((n_rec, n), np.nan)
+    ok = np.zeros(n_rec, dtype=bool)
+    failed = ~np.all(np.isfinite(z_guess), axis=1)
+    z_cur = z_guess.copy()
+    cur = np.asarray(a, dtype=float).copy()
+    h = b - cur
+    nd_lo = np.full((n_rec, n), np.inf) if need is None else need.lo.copy()
+    nd_hi = np.full((n_rec, n), -np.inf) if need is None else need.hi.copy()
+    have_first = np.zeros(n_rec, dtype=bool)
+    prev_c = np.full(n_rec, np.inf)  # ||C|| bound of the last piece refused as loose
+    count = np.zeros(n_rec, dtype=int)
     kept: list[Pieces] = []
-    todo = np.flatnonzero(np.all(np.isfinite(z_guess), axis=1))
-    n_pieces = 1
-    while todo.size and n_pieces <= opts["max_pieces"]:
-        c_t, p_t, tt = cons.take(todo), path.take(todo), taut[todo]
-        ok_t = np.ones(todo.size, dtype=bool)
-        parts = []
-        z_lo = z_guess[todo]
-        nd = None if need is None else need[todo]
-        h = (b[todo] - a[todo]) / n_pieces
-        first_box = None
-        for i in range(n_pieces):
-            lo = a[todo] + i * h
-            hi = b[todo] if i == n_pieces - 1 else a[todo] + (i + 1) * h
-            good, pc = krawczyk_pieces(c_t, p_t, tt, z_lo, lo, hi, nd)
-            ok_t &= good
-            pc = safe_pieces(pc, good)
-            if i == 0:
-                # the start box: the configuration check at a and start_gap
-                za = np.where(good[:, None], pc.za, 0.0)
-                first_box = point_box(c_t, p_t.at(lo), tt, za, pc, 0, 3)
-            edge = point_box(c_t, p_t.at(hi), tt, np.where(good[:, None], pc.zb, 0.0), pc)
-            ok_t &= np.all(edge.lo <= edge.hi, axis=1) & np.all(np.isfinite(edge.lo), axis=1)
-            pc.rec = todo.copy()
-            parts.append(pc)
-            nd, z_lo = edge, np.where(good[:, None], pc.zb, z_lo)
-        win = np.flatnonzero(ok_t)
-        sel = todo[win]
-        ok[sel] = True
-        start.lo[sel], start.hi[sel] = first_box.lo[win], first_box.hi[win]
-        end.lo[sel], end.hi[sel] = nd.lo[win], nd.hi[win]
-        z_end[sel] = z_lo[win]
-        kept += [pc.take(win) for pc in parts]
-        todo = todo[~ok_t]
-        n_pieces *= 2
+    for _ in range(4 * opts["max_halvings"] + 64):
+        act = np.flatnonzero(~ok & ~failed)
+        if act.size == 0:
+            break
+        c_t, p_t, tt = cons.take(act), path.take(act), taut[act]
+        lo = cur[act]
+        last = lo + h[act] >= b[act]
+        hi = np.where(last, b[act], lo + h[act])
+        good, pc = krawczyk_pieces(c_t, p_t, tt, z_cur[act], lo, hi, Iv(nd_lo[act], nd_hi[act]))
+        may_halve = 0.5 * (hi - lo) >= min_len[act]
+        # a loose piece (large ||C||) makes every later box and slope loose: halve it while
+        # it may be, rather than search events on it
+        # the contraction factor of Krawczyk in the norm scaled by Y's radii (unit-free)
+        w = np.maximum(pc.y, 1e-300)
+        cw = np.einsum("nij,nj->ni", np.abs(pc.cm) + pc.cr, w)
+        cnorm = np.max(cw / w, axis=1)
+        cap = opts["max_contraction"]
+        # ... unless shortening did not help (ill-conditioning rather than motion)
+        stuck = cnorm > 0.75 * prev_c[act]
+        loose = good & (cnorm > cap) & may_halve & ~stuck
+        prev_c[act[loose]] = cnorm[loose]
+        good &= ~loose
+        # ||C|| grows about linearly with the piece's length: aim the next length at 0.7 cap
+        with np.errstate(all="ignore"):
+            aim = np.where(np.isfinite(cnorm) & (cnorm > 0), 0.7 * cap / cnorm, 0.5)
+        pc = safe_pieces(pc, good)
+        edge = point_box(c_t, p_t.at(hi), tt, np.where(good[:, None], pc.zb, 0.0), pc)
+        good &= np.all(edge.lo <= edge.hi, axis=1) & np.all(np.isfinite(edge.lo), axis=1)
+        first_now = good & ~have_first[act]
+        if np.any(first_now):
+            # the start box: the configuration check at a and start_gap
+            fi = np.flatnonzero(first_now)
+            sb = point_box(
+                c_t.take(fi), p_t.take(fi).at(lo[fi]), tt[fi], pc.za[fi], pc.take(fi), 0, 3
+            )
+            start.lo[act[fi]], start.hi[act[fi]] = sb.lo, sb.hi
+            have_first[act[fi]] = True
+        win = np.flatnonzero(good)
+        if win.size:
+            rows = act[win]
+            prev_c[rows] = np.inf
+            count[rows] += 1
+            failed[rows[count[rows] >= opts["max_pieces"]]] = True
+            piece = pc.take(win)
+            piece.rec = rows.copy()
+            kept.append(piece)
+            nd_lo[rows], nd_hi[rows] = edge.lo[win], edge.hi[win]
+            z_cur[rows] = pc.zb[win]
+            length = hi[win] - lo[win]
+            cur[rows] = hi[win]
+            fin = last[win]
+            ok[rows[fin]] = True
+            end.lo[rows[fin]], end.hi[rows[fin]] = edge.lo[win][fin], edge.hi[win][fin]
+            grow = np.clip(aim[win], 0.5, 2.0)
+            h[rows] = np.where(fin, 0.0, np.minimum(grow * length, b[rows] - hi[win]))
+        lose = np.flatnonzero(~good)
+        rows = act[lose]
+        shrink = np.clip(aim[lose], 1.0 / 64, 0.5)
+        h[rows] = np.maximum(shrink * (hi[lose] - lo[lose]), min_len[rows])
+        failed[rows[~may_halve[lose]]] = True
+    z_end = np.where(ok[:, None], z_cur, np.nan)
     pieces = Pieces.join(kept) if kept else None
     first = np.full(n_rec, -1)
     if pieces is not None:
@@ -171,7 +211,7 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
         why[active[~ok]] = (
             "no finite start point"
             if seg == 0 and not np.all(np.isfinite(guess))
-            else "Krawczyk failed (near-singular, or too much motion for 8 pieces)"
+            else "Krawczyk failed (near-singular, or too much motion for the pieces)"
         )
         if seg == 0:
             out.start.lo[active], out.start.hi[active] = start.lo, start.hi
@@ -220,6 +260,14 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
         np.logical_or.at(row_fail, pc.rec, fail)
         why[active[ok & row_fail]] = "event candidate not resolved"
         ok &= ~row_fail
+        # every crossing narrowed (interval Newton) before they are compared
+        if cr.piece.size:
+            sp_all = pc.take(cr.piece)
+            rows_all = sp_all.rec
+            cr.lo, cr.hi = narrow(
+                c_a.take(rows_all), p_a.take(rows_all), t_a[rows_all], sp_all, cr.cable,
+                cr.lo, cr.hi,
+            )  # fmt: skip
         # per row: the earliest crossing, and whether a second one meets it
         cross_rec = pc.rec[cr.piece]
         has = np.zeros(active.size, dtype=bool)
@@ -256,7 +304,7 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
         sp = pc.take(piece_rows)
         rows_c = sp.rec
         c_n, p_n, t_n = c_a.take(rows_c), p_a.take(rows_c), t_a[rows_c]
-        lo, hi = narrow(c_n, p_n, t_n, sp, cr.cable[kk], cr.lo[kk], cr.hi[kk])
+        lo, hi = cr.lo[kk], cr.hi[kk]
         box = contract(c_n, p_n.over(lo, hi), t_n, quadratic(sp, 0.5 * lo + 0.5 * hi),
                        sp.outer(), sp, 3)  # fmt: skip
         l_ev = p_n.over(lo, hi)
@@ -330,7 +378,20 @@ class FastResult:
     jump_events: np.ndarray
 
 
-DEFAULT_FAST = {"slices": 4, "max_depth": 6, "max_pieces": 8, "max_events": 4}
+DEFAULT_FAST = {
+    "slices": 4,
+    "max_depth": 6,
+    "max_halvings": 10,
+    "max_pieces": 64,
+    "max_events": 4,
+    "max_contraction": 0.1,
+    "retry_contraction": 0.02,
+}
+
+
+def _retry(reason: str) -> bool:
+    """Hand-overs that shorter pieces (tighter boxes and slopes) may resolve."""
+    return any(w in reason for w in ("event", "configuration at the start", "sign"))
 
 
 def _empty_objects(n: int) -> np.ndarray:
@@ -344,10 +405,24 @@ def fast_pass(batch, pose_tolerance: float = 1e-9, **opts) -> FastResult:
     """The fast sound pass over a `RecordBatch` (see the module docstring).
 
     opts: slices (first slices per piece, 4), max_depth (halvings of an undecided slice, 6),
-    max_pieces (most pieces per path, 8), max_events (configuration changes per path, 4)."""
+    max_halvings (the shortest piece is the path's length / 2**max_halvings, 10), max_pieces
+    (most pieces per path, 64), max_events
+    (configuration changes per path, 4), max_contraction (a piece with a larger bound of
+    ||I - R J(Y)|| is shortened while it may be, 0.1), retry_contraction (the records left
+    are run again with this bound, 0.02; None: no second run)."""
     opts = {**DEFAULT_FAST, **opts}
     with np.errstate(all="ignore"):  # inf / NaN are data here: they fail every test
-        return _fast_pass(batch, float(pose_tolerance), opts)
+        out = _fast_pass(batch, float(pose_tolerance), opts)
+        retry = np.flatnonzero(~out.decided & np.array([_retry(r) for r in out.reason], bool))
+        tight = opts["retry_contraction"]
+        if retry.size and tight is not None and tight < opts["max_contraction"]:
+            # shorter pieces (tighter boxes and slopes) for what the first run left
+            again = _fast_pass(
+                batch.take(retry), float(pose_tolerance), {**opts, "max_contraction": tight}
+            )
+            for f in dataclasses.fields(FastResult):
+                getattr(out, f.name)[retry] = getattr(again, f.name)
+        return out
 
 
 def _fast_pass(batch, pose_tolerance: float, opts: dict) -> FastResult:

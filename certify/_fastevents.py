@@ -4,15 +4,17 @@ On a piece proven by Krawczyk (`_fastpieces`), the branch z(s) is smooth and
 phi_k(s) = psi_k(z(s), l0(s)) = |A_k B_k|^2 - l0_k^2 for every cable k. For every piece and
 cable, the search proves, on slices S of the piece (halved where undecided):
 
-- exclusion: 0 is not in psi_k(E(S), L(S)), E(S) the contracted box of the branch over S;
+- exclusion: 0 is not in psi_k(E(S), L(S)), E(S) the contracted box of the branch over S,
+  nor in the mean-value form phi_k(m) + phi_k'(S) (S - m), m the middle of S;
 - or monotonicity and the signs at the ends: phi_k'(S) excludes 0 and the signs of phi_k
   at both ends of S are proven. The same sign: no zero in S; opposite signs: exactly one
   simple zero in S (a crossing, rising when phi_k' > 0).
 
 phi_k' = grad_z psi_k . v + d psi_k / ds with v = dz/ds the solution of J v = -dF/dl0 . V:
 for every J in the piece's J(Y, L) and R its preconditioner, any solution satisfies
-v = R b + (I - R J) v, so with ||C|| < 1 (C = I - R J(Y, L), max norm) every solution has
-||v|| <= ||R b|| / (1 - ||C||), and v lies in (R b + C V) & V for any box V holding it.
+v = R b + (I - R J) v, so with q < 1 (q bounds C = I - R J(Y, L) in the max norm scaled by
+the radii of Y) every solution has |v| <= |R b| / (1 - q) in that norm, and v lies in
+(R b + C V) & V for any box V holding it.
 
 A crossing's enclosure is narrowed by the interval Newton operator N(S) = m - phi_k(m) / D,
 D an enclosure of phi_k' over S (every zero in S lies in N(S)).
@@ -24,22 +26,26 @@ import dataclasses
 
 import numpy as np
 
-from ._fastiv import Iv, dn, matmul_upper, mr_times, point_times, up_nonneg
+from ._fastiv import Iv, dn, matmul_upper, mr_times, point_times, up, up_nonneg
 from ._fastpieces import Pieces, contract, point_box, quadratic
 from ._fastsys import psi, slope_terms
 
 
 def _linear_enclosure(pc: Pieces, b: Iv, rounds: int = 2) -> Iv:
-    """A box holding every solution of J v = b, J in the pieces' J(Y, L) (rows of pc)."""
-    n = pc.cm.shape[-1]
+    """A box holding every solution of J v = b, J in the pieces' J(Y, L) (rows of pc).
+
+    In the norm |v|_w = max_i |v_i| / w_i (w = the radii of Y): every solution satisfies
+    v = R b + C v, so |v|_w <= |R b|_w / (1 - q), q >= max_i (|C| w)_i / w_i, when q < 1."""
     rb = point_times(pc.r, b[..., None])[..., 0]
-    row = matmul_upper(up_nonneg(np.abs(pc.cm) + pc.cr), np.ones((n, 1)))[..., 0]
-    cnorm = np.max(row, axis=1)
-    ok = cnorm < 1.0
+    w = np.maximum(pc.y, 2.0**-1000)
+    cw = matmul_upper(up_nonneg(np.abs(pc.cm) + pc.cr), w[..., None])[..., 0]
+    q = np.max(up_nonneg(cw / w), axis=1)
+    ok = q < 1.0
     with np.errstate(all="ignore"):
-        vmax = up_nonneg(np.max(rb.mag(), axis=1) / dn(1.0 - cnorm))
-    vmax = np.where(ok, vmax, np.inf)
-    v = Iv(np.broadcast_to(-vmax[:, None], rb.shape), np.broadcast_to(vmax[:, None], rb.shape))
+        scale = up_nonneg(np.max(up_nonneg(rb.mag() / w), axis=1) / dn(1.0 - q))
+    vmax = up_nonneg(scale[:, None] * w)
+    vmax = np.where(ok[:, None], vmax, np.inf)
+    v = Iv(-vmax, vmax)
     for _ in range(rounds):
         step = rb + mr_times(pc.cm, pc.cr, v[..., None])[..., 0]
         v = step.intersect(v)
@@ -138,6 +144,15 @@ def search(cons, path, taut, pc: Pieces, slices: int, max_depth: int, closed=Non
                 sub = open_[rows_m]
                 sub &= ~(same | cross)
                 open_[rows_m] = sub
+            # the mean-value form: phi_k(S) in phi_k(mid) + phi_k'(S) (S - mid)
+            iv = np.flatnonzero(np.any(open_[ib], axis=1))
+            if iv.size:
+                rows_v = ib[iv]
+                mid = 0.5 * lo[rows_v] + 0.5 * hi[rows_v]
+                pm = psi_at(c_s.take(rows_v), p_s.take(rows_v), t_s[rows_v], sp.take(rows_v), mid)
+                ds = Iv(dn(lo[rows_v] - mid), up(hi[rows_v] - mid))[:, None]
+                mv = pm + d[iv] * ds
+                open_[rows_v] &= ~((mv.lo > 0) | (mv.hi < 0))
         still = np.any(open_, axis=1)
         if depth == max_depth + 1:
             fail[pid[still]] = True

@@ -122,33 +122,45 @@ def faults():
     }
 
 
-def test_faults_never_certified_by_either_pass(faults):
+@pytest.fixture(scope="module")
+def fault_results(faults):
+    """Both passes on every fault: (names, fast statuses, decided, reasons, fast result,
+    arb certificates)."""
     names = list(faults)
-    fast, decided, reasons, _ = _fast(list(faults.values()))
+    fast, decided, reasons, fr = _fast(list(faults.values()))
+    arb = [certify.verify_step(faults[n], kantorovich=False) for n in names]
+    return names, fast, decided, reasons, fr, arb
+
+
+def test_faults_never_certified_by_either_pass(fault_results):
+    names, fast, decided, reasons, _, arb = fault_results
     for i, name in enumerate(names):
         assert fast[i] in ("refuted", "undecided"), (name, reasons[i])
-        arb = certify.verify_step(faults[name], kantorovich=False)
-        assert arb.status in (certify.REFUTED, certify.UNDECIDED), (name, arb.reason)
-        # where both decide, they agree
-        if decided[i] and arb.status != certify.UNDECIDED:
-            assert fast[i] == arb.status, name
+        assert arb[i].status in (certify.REFUTED, certify.UNDECIDED), (name, arb[i].reason)
+        if decided[i] and arb[i].status != certify.UNDECIDED:
+            assert fast[i] == arb[i].status, name  # where both decide, they agree
     # the plain ones are refuted outright by both, with the gap found
     for i in range(3):
-        assert decided[i] and fast[i] == "refuted", names[i]
+        assert decided[i] and fast[i] == "refuted" and arb[i].status == "refuted", names[i]
+    i = names.index("skipped event")
+    assert arb[i].status == "refuted" and "missed event" in arb[i].reason
+    assert fast[i] == "refuted" and "missed event" in reasons[i]
 
 
-def test_far_jump_refuted_by_both(faults):
-    """The continuation from the pose before the jump exposes the far landing (refuted, not
-    merely undecided), by the pose for the same configuration, by the configuration else."""
-    names = ["jump onto a far equilibrium (same configuration)",
-             "jump onto a far equilibrium (other configuration)"]  # fmt: skip
-    fast, decided, reasons, fr = _fast([faults[n] for n in names])
-    assert list(decided) == [True, True] and fast == ["refuted", "refuted"]
-    assert "off the continuation" in reasons[0] and fr.jump_gap[0] > 0.1  # metres apart
-    assert "wrong cable configuration after the jump" in reasons[1]
-    for name in names:
-        c = certify.verify_step(faults[name], kantorovich=False)
-        assert c.status == certify.REFUTED and "jump" in c.reason, c.reason
+def test_far_jump_refuted(fault_results):
+    """The continuation from the pose before the jump exposes the far landing: refuted by the
+    arb path (by the pose for the same configuration, by the configuration else); the fast
+    pass refutes the second and hands the first on (the upside-down platform moves too far
+    over the jump for its pieces) or refutes it too."""
+    names, fast, decided, reasons, fr, arb = fault_results
+    same = names.index("jump onto a far equilibrium (same configuration)")
+    other = names.index("jump onto a far equilibrium (other configuration)")
+    assert fast[same] in ("refuted", "undecided") and (fast[same] == "refuted") == decided[same]
+    assert decided[other] and fast[other] == "refuted"
+    assert "wrong cable configuration after the jump" in reasons[other]
+    assert arb[same].status == certify.REFUTED and "off the continuation" in arb[same].reason
+    assert arb[same].jump_gap > 0.1  # metres apart
+    assert arb[other].status == certify.REFUTED and "after the jump" in arb[other].reason
 
 
 # -- jumps -------------------------------------------------------------------------------
