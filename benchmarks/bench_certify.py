@@ -101,6 +101,7 @@ def _largest_dt(rec, test: str, max_doublings: int = 12) -> tuple[float, int]:
 
 
 REAL = Path(__file__).resolve().parents[1] / "tests" / "data" / "certify_case2_records.npz"
+JUMPS = REAL.with_name("certify_case2_jumps.npz")
 
 
 def _best(fn, repeat: int = 3, clock=time.perf_counter) -> float:
@@ -112,7 +113,7 @@ def _best(fn, repeat: int = 3, clock=time.perf_counter) -> float:
     return best
 
 
-def _side_by_side(name: str, batch, n_fast: int, n_arb: int, jobs: int) -> None:
+def _side_by_side(name: str, batch, n_fast: int, n_arb: int, jobs: int, arb_rows=None) -> None:
     """The fast pass and the arb path on the same records (the fast pass on the batch tiled
     to n_fast records: the same steps repeated, the same work)."""
     reps = max(1, math.ceil(n_fast / len(batch)))
@@ -125,14 +126,15 @@ def _side_by_side(name: str, batch, n_fast: int, n_arb: int, jobs: int) -> None:
     t_fast_j = _best(
         lambda: certify.certify_batch(big, n_jobs=jobs, arb=False, chunk_size=chunk)
     ) / len(big)
-    idx = list(range(min(n_arb, len(batch))))
+    idx = list(range(min(n_arb, len(batch)))) if arb_rows is None else list(arb_rows)
     recs = [batch.record(i) for i in idx]
+    opts = {"kantorovich": False, "time_budget": 60.0}
     t, c = time.perf_counter(), time.process_time()
-    certs = [certify.verify_step(r, kantorovich=False) for r in recs]
+    certs = [certify.verify_step(r, **opts) for r in recs]
     t_arb = (time.perf_counter() - t) / len(recs)
     cpu_arb = (time.process_time() - c) / len(recs)
     t = time.perf_counter()
-    certify.verify_steps(recs, n_jobs=jobs, kantorovich=False)
+    certify.verify_steps(recs, n_jobs=jobs, **opts)
     t_arb_j = (time.perf_counter() - t) / len(recs)
     fast_status = [certify.STATUS_NAMES[s] for s in fr.status[idx]]
     agree = sum(fr.decided[i] and fast_status[k] == certs[k].status for k, i in enumerate(idx))
@@ -176,6 +178,13 @@ def main() -> None:
         "synthetic CoGiRo steps without event",
         certify.RecordBatch.from_records(plain), args.fast_n, args.n, args.jobs,
     )  # fmt: skip
+    if JUMPS.exists():
+        jumps = certify.RecordBatch.load(JUMPS)
+        _side_by_side(
+            "the same steps with their jump (~1 mm, continuation certified; most with "
+            "configuration changes on the way)",
+            jumps, min(args.fast_n, 1024), 4, args.jobs, arb_rows=range(4),
+        )  # fmt: skip
     if args.fast_only:
         return
     certify.verify_step(plain[0])  # warm imports / caches

@@ -261,7 +261,8 @@ class BatchResult:
     pose_lower / pose_upper (n, 6), rotation_lower / rotation_upper (n, 3, 3), taut_end
     (n, m): the enclosure at t0 + dt and the proven configuration (NaN / False where none);
     gap, position_gap, rotation_gap, start_gap, jump_gap (n,) as in `Certificate`;
-    events, jump_events (n,) tuples of `Event` (only the ball-arithmetic path finds events);
+    events, jump_events (n,) tuples of `Event` (period events in absolute time; jump events
+    in lam);
     fast_reason (n,): why the fast pass handed a record on ("" where it decided);
     time_s (n,): seconds per record (the fast pass's share of its chunk, plus verify_step's).
     """
@@ -377,9 +378,11 @@ def certify_chunk(
     fast_options: dict | None = None,
     **arb_options,
 ) -> BatchResult:
-    """Certify one chunk in this process: the fast pass, then `verify_step` on the rest."""
+    """Certify one chunk in this process: the fast pass, then `verify_step` on the rest
+    (`arb_options` go to verify_step; its Kantorovich figures are off unless asked for)."""
     from ._verify import verify_step
 
+    arb_options.setdefault("kantorovich", False)  # its figures are not part of a BatchResult
     n, m = len(batch), batch.n_cables
     t_start = time.perf_counter()
     if fast:
@@ -411,8 +414,8 @@ def certify_chunk(
     method = np.where(is_input, INPUT, FAST).astype(np.int8)
     fast_reason = np.where(decided, "", fast_reason).astype(object)
     time_s = np.full(n, (time.perf_counter() - t_start) / max(n, 1))
-    events = [()] * n
-    jump_events = [()] * n
+    events = list(fr.events) if fast else [()] * n
+    jump_events = list(fr.jump_events) if fast else [()] * n
     todo = np.flatnonzero(~decided)
     if arb:
         for i in todo:

@@ -2,8 +2,8 @@
 
 For every record of a batch at once (arrays with a leading record axis):
 
-1. Pieces. The path [a, b] (the period, or a jump's lam in [0, 1]) is covered by 1, 2, 4 or
-   8 equal pieces; each piece gets the parametric Krawczyk test of `_krawczyk` (`_fastpieces`:
+1. Pieces. The path [a, b] (the period, or a jump's lam in [0, 1]) is covered by pieces sized
+   per record (`_cover`); each gets the parametric Krawczyk test of `_krawczyk` (`_fastpieces`:
    x~ a float point at the piece's middle, R = float inverse of J at its start, inflation of
    Y = x~ + [-y, y], success when K(Y) - x~ = -R F(x~, L) + (I - R J(Y, L)) [-y, y] lies in
    (-y, y), L the enclosure of l0 over the piece). Consecutive pieces are chained by a box at

@@ -26,6 +26,7 @@ from certify._float_fk import (
 )
 
 DATA = pathlib.Path(__file__).resolve().parents[1] / "data" / "certify_case2_records.npz"
+JUMPS = DATA.with_name("certify_case2_jumps.npz")
 
 
 def _fast(records):
@@ -248,6 +249,32 @@ def test_period_event_found_by_both_with_the_true_time_inside(kind, cable):
         assert before < 0 < after
     p, r = reference_pose(rec, rec.dt, rec.taut_end, rec.position_end, rec.rotation_end)
     assert _fast_box_has(fr, 0, p, r)
+
+
+def test_main_job_like_jumps_by_both():
+    """Jumps of about a millimetre (the main job's measurement errors) on real records: the
+    fast pass certifies every one, with configuration changes on the way whose count per
+    cable has the parity of its change across the jump; the arb path agrees (on the
+    cheaper ones: it takes seconds per jump)."""
+    batch = certify.RecordBatch.load(JUMPS)
+    fr = certify.fast_pass(batch)
+    assert np.all(fr.decided) and np.all(fr.status == 0), list(fr.reason)
+    assert sum(len(e) for e in fr.jump_events) >= 5
+    for i in range(len(batch)):
+        flips = np.zeros(batch.n_cables, dtype=int)
+        for ev in fr.jump_events[i]:
+            flips[ev.cable] += 1
+            assert 0 < ev.t_lo <= ev.t_hi < 1
+        np.testing.assert_array_equal(flips % 2 == 1, batch.taut_before[i] != batch.taut_start[i])
+        assert fr.jump_gap[i] < 1e-11
+    res = certify.certify_batch(batch.take([0, 4]))  # the batch entry point reports them
+    assert [len(e) for e in res.jump_events] == [len(fr.jump_events[0]), len(fr.jump_events[4])]
+    assert res.counts() == {"certified": 2, "refuted": 0, "undecided": 0}
+    for i in (5, 6, 7):
+        c = certify.verify_step(batch.record(i), kantorovich=False, time_budget=30.0)
+        assert c.status == certify.CERTIFIED, c.reason
+        assert len(c.jump_events) == len(fr.jump_events[i])
+        assert all(_overlap(e, f) for e, f in zip(c.jump_events, fr.jump_events[i], strict=True))
 
 
 def test_jump_start_off_the_continuation_refuted(jumps):
