@@ -208,11 +208,9 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
         c_a, p_a, t_a = cons.take(active), path.take(active), taut[active]
         nd = Iv(need_lo[active], need_hi[active])
         ok, pc, first, start, end, z_end = _cover(c_a, p_a, t_a, guess[active], a[active], nd, opts)
-        why[active[~ok]] = (
-            "no finite start point"
-            if seg == 0 and not np.all(np.isfinite(guess))
-            else "Krawczyk failed (near-singular, or too much motion for the pieces)"
-        )
+        finite = np.all(np.isfinite(guess[active]), axis=1)
+        why[active[~ok & finite]] = "Krawczyk failed (near-singular, or too much motion)"
+        why[active[~finite]] = "no finite start point"
         if seg == 0:
             out.start.lo[active], out.start.hi[active] = start.lo, start.hi
             ps = psi(c_a, start, p_a.at(a[active]))
