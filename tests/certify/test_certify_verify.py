@@ -26,9 +26,7 @@ from certify._float_fk import (
     solve_fk,
 )
 
-FK_CASES = (
-    pathlib.Path(__file__).resolve().parents[2].parent / "shared" / "reference" / "fk_cases.json"
-)
+FK_CASES = pathlib.Path(__file__).resolve().parents[1] / "data" / "fk_cases.json"
 
 
 @pytest.fixture(scope="module")
