@@ -33,6 +33,12 @@ from ._kinematics import wrench_matrix as wrench_matrix  # noqa: E402
 from ._montecarlo import MonteCarloResult as MonteCarloResult  # noqa: E402
 from ._montecarlo import Study as Study  # noqa: E402
 from ._montecarlo import run_montecarlo as run_montecarlo  # noqa: E402
+from ._objective import FIGURES as FIGURES  # noqa: E402
+from ._objective import Constraint as Constraint  # noqa: E402
+from ._objective import Evaluator as Evaluator  # noqa: E402
+from ._objective import Objective as Objective  # noqa: E402
+from ._objective import draw_samples as draw_samples  # noqa: E402
+from ._objective import risk as risk  # noqa: E402
 from ._robot import Robot as Robot  # noqa: E402
 from ._robot import RobotFileError as RobotFileError  # noqa: E402
 from ._robot import load_robot as load_robot  # noqa: E402
@@ -41,6 +47,9 @@ from ._schedule import CommandSchedule as CommandSchedule  # noqa: E402
 from ._schedule import ControllerSettings as ControllerSettings  # noqa: E402
 from ._schedule import WorkspaceError as WorkspaceError  # noqa: E402
 from ._schedule import command_schedule as command_schedule  # noqa: E402
+from ._sensitivity import gradient_sensitivity as gradient_sensitivity  # noqa: E402
+from ._sensitivity import sobol_indices as sobol_indices  # noqa: E402
+from ._sensitivity import sobol_inputs as sobol_inputs  # noqa: E402
 from ._simulate import SimResult as SimResult  # noqa: E402
 from ._simulate import default_gains as default_gains  # noqa: E402
 from ._simulate import simulate as simulate  # noqa: E402
@@ -64,6 +73,10 @@ from ._trajectory import Circle as Circle  # noqa: E402
 from ._trajectory import Line as Line  # noqa: E402
 from ._trajectory import ViaPoints as ViaPoints  # noqa: E402
 from ._trajectory import make_trajectory as make_trajectory  # noqa: E402
+from ._tune import TuneResult as TuneResult  # noqa: E402
+from ._tune import Variable as Variable  # noqa: E402
+from ._tune import tune as tune  # noqa: E402
+from ._tune import tuned_study as tuned_study  # noqa: E402
 from ._uncertainty import InitialPoseErrorModel as InitialPoseErrorModel  # noqa: E402
 from ._uncertainty import MeasurementErrorModel as MeasurementErrorModel  # noqa: E402
 from ._uncertainty import StiffnessModel as StiffnessModel  # noqa: E402

@@ -163,6 +163,10 @@ def validate_data(
     _physical_checks(config, issues, invalid)
     if not issues.items and workspace:
         _workspace_check(config, issues)
+    if not issues.items and config.tune is not None:
+        from ._tune import check_tune
+
+        check_tune(config, issues, workspace=workspace)
     if not issues.items and config.sweep is not None:
         from ._sweep import check_sweep
 

@@ -355,6 +355,10 @@ def make_report(folder: str | Path) -> tuple[Path, Path]:
         _report_mc(doc, res, fig_dir)
     elif res.kind == "sweep":
         _report_sweep(doc, res, fig_dir)
+    elif res.kind == "tune":
+        from ._tune import report_tune
+
+        report_tune(doc, res, fig_dir)
     md, page = folder / "report.md", folder / "report.html"
     from ._store import _atomic_write
 

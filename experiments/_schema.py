@@ -307,6 +307,133 @@ class SweepConfig(_Model):
         return self
 
 
+FigureName = Literal[
+    "max_position_error_m",
+    "mean_position_error_m",
+    "max_orientation_error_rad",
+    "mean_orientation_error_rad",
+    "max_tension_deviation_N",
+    "mean_tension_deviation_N",
+    "max_tension_deviation_pct",
+    "mean_tension_deviation_pct",
+]
+RiskName = Literal["mean", "quantile", "cvar"]
+OptimiserName = Literal[
+    "adam",
+    "adamw",
+    "adamax",
+    "adabelief",
+    "adagrad",
+    "amsgrad",
+    "lamb",
+    "lion",
+    "nadam",
+    "novograd",
+    "radam",
+    "rmsprop",
+    "sgd",
+    "yogi",
+]
+Level = Annotated[float, Field(gt=0, lt=1)]
+
+
+class TuneVariableConfig(_Model):
+    """Bounds of one decision variable (``cdpr_jax.Variable``), SI units."""
+
+    lower: float
+    upper: float
+    initial: float | None = None
+    scale: Literal["linear", "log"] = "linear"
+
+    @model_validator(mode="after")
+    def _bounds(self) -> TuneVariableConfig:
+        if not (math.isfinite(self.lower) and math.isfinite(self.upper)):
+            raise ValueError("lower, upper: must be finite")
+        if not self.lower < self.upper:
+            raise ValueError(f"upper: must exceed lower = {self.lower:g}, got {self.upper:g}")
+        if self.initial is not None and not self.lower <= self.initial <= self.upper:
+            raise ValueError(f"initial: {self.initial:g} outside [{self.lower:g}, {self.upper:g}]")
+        if self.scale == "log" and self.lower <= 0:
+            raise ValueError("lower: a log scale needs lower > 0")
+        return self
+
+
+class TuneObjectiveConfig(_Model):
+    """``cdpr_jax.Objective``: a risk measure of one figure over the samples; ``temperature``
+    (the figure's unit) smooths a maximum for the gradient."""
+
+    figure: FigureName
+    risk: RiskName = "mean"
+    level: Level = 0.95
+    temperature: PosFloat | None = None
+
+
+class TuneConstraintConfig(TuneObjectiveConfig):
+    """``cdpr_jax.Constraint``: the risk measure kept under ``limit`` (the figure's unit) by
+    the penalty weight (max(0, value / limit - 1))^2."""
+
+    risk: RiskName = "quantile"
+    limit: PosFloat
+    weight: NonNegFloat = 100.0
+
+
+class TuneOptimiserConfig(_Model):
+    """An optax optimiser by name, its learning rate (in units of the variables' ranges),
+    the step limit and early stopping."""
+
+    name: OptimiserName = "adam"
+    learning_rate: PosFloat = 0.05
+    steps: Annotated[int, Field(ge=1)] = 40
+    patience: Annotated[int, Field(ge=1)] = 8
+    tolerance: NonNegFloat = 1e-4
+
+
+class TuneHeldoutConfig(_Model):
+    """The before/after comparison: ``samples`` fresh samples from ``seed`` (run_montecarlo)."""
+
+    samples: Annotated[int, Field(ge=2)] = 256
+    seed: int = 1
+
+
+class TuneSensitivityConfig(_Model):
+    """Gradients of the mean figures (``samples`` samples) and Sobol indices (``sobol_base``
+    (D + 2) runs, a power of 2) at the tuned settings."""
+
+    enabled: bool = True
+    samples: Annotated[int, Field(ge=2)] = 64
+    sobol_base: Annotated[int, Field(ge=2)] = 64
+    seed: int = 2
+    figures: list[FigureName] | None = None
+
+    @field_validator("sobol_base")
+    @classmethod
+    def _power_of_two(cls, v: int) -> int:
+        if v & (v - 1):
+            raise ValueError(f"sobol_base: must be a power of 2, got {v}")
+        return v
+
+
+class TuneConfig(_Model):
+    """``cdpr-mc tune``: decision variables with bounds (keys: proportional_gain,
+    velocity_gain, tau_min, stiffness_assumed, velocity_limit), the objective and
+    constraints, the training samples (common random numbers), the optimiser, the held-out
+    evaluation and the sensitivity analysis. See docs/experiments.md."""
+
+    samples: Annotated[int, Field(ge=1)] = 64
+    seed: int = 0
+    variables: dict[
+        Literal[
+            "proportional_gain", "velocity_gain", "tau_min", "stiffness_assumed", "velocity_limit"
+        ],
+        TuneVariableConfig,
+    ] = Field(min_length=1)
+    objective: TuneObjectiveConfig
+    constraints: list[TuneConstraintConfig] = []
+    optimiser: TuneOptimiserConfig = TuneOptimiserConfig()
+    heldout: TuneHeldoutConfig = TuneHeldoutConfig()
+    sensitivity: TuneSensitivityConfig = TuneSensitivityConfig()
+
+
 SECTIONS: dict[str, Any] = {
     "robot": RobotConfig,
     "trajectory": TrajectoryConfig,
@@ -317,6 +444,7 @@ SECTIONS: dict[str, Any] = {
     "certification": CertificationConfig,
     "outputs": OutputsConfig,
     "sweep": SweepConfig,
+    "tune": TuneConfig,
 }
 REQUIRED = ("robot", "trajectory")
 
@@ -336,6 +464,7 @@ class StudyConfig(_Model):
     certification: CertificationConfig = CertificationConfig()
     outputs: OutputsConfig = OutputsConfig()
     sweep: SweepConfig | None = None
+    tune: TuneConfig | None = None
     # Where the file was read from (resolves relative robot paths); not part of the schema.
     source: str | None = None
 

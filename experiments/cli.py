@@ -119,6 +119,35 @@ def sweep(
 
 
 @app.command()
+def tune(
+    config: Annotated[Path, typer.Argument(help="study YAML file with a tune block")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="result folder")],
+    force: Annotated[bool, typer.Option(help="replace an existing result folder")] = False,
+    progress: Annotated[bool, typer.Option(help="show progress bars")] = True,
+) -> None:
+    """Tune the controller settings of the `tune` block against its objective (optax on
+    gradients through the simulator), compare on held-out samples, run the sensitivity."""
+    from ._run import run_into
+    from ._tune import run_tune
+
+    cfg = _load(config)
+    if cfg.tune is None:
+        _fail(f"{config}: has no tune block", EXIT_USAGE)
+    raw = _raw(config)
+    try:
+        summary = run_into(
+            out, lambda folder: run_tune(cfg, raw, folder, progress=progress), force=force
+        )
+    except FileExistsError as exc:
+        _fail(str(exc), EXIT_USAGE)
+    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure as exit 1
+        _fail(f"tune failed: {type(exc).__name__}: {exc}", EXIT_RUNTIME)
+    typer.echo(f"wrote {out}")
+    for k, v in summary.items():
+        typer.echo(f"  {k}: {v}")
+
+
+@app.command()
 def certify(
     folder: Annotated[Path, typer.Argument(help="Monte-Carlo result folder")],
     n_jobs: Annotated[int | None, typer.Option(help="worker processes")] = None,

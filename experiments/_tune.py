@@ -1,0 +1,507 @@
+"""`cdpr-mc tune`: the config checks of a `tune` block, the tuning run into a result folder
+(history, best settings as a ready-to-run config, before/after figures on held-out samples
+with confidence intervals, sensitivity), its figures and its report section. Layout of the
+folder: docs/experiments.md."""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._config import build, robot_file
+from ._schema import StudyConfig
+from ._store import manifest_base, write_json, write_table
+
+__all__ = ["check_tune", "run_tune", "report_tune", "risk_ci", "best_config"]
+
+FIGURES = (
+    "max_position_error_m",
+    "mean_position_error_m",
+    "max_orientation_error_rad",
+    "mean_orientation_error_rad",
+    "max_tension_deviation_N",
+    "mean_tension_deviation_N",
+    "max_tension_deviation_pct",
+    "mean_tension_deviation_pct",
+)
+BOOTSTRAP = 2000
+
+
+# ------------------------------------------------------------------ config checks
+
+
+def check_tune(config: StudyConfig, issues, *, workspace: bool = True) -> None:
+    """Cross-field checks of the `tune` block (`issues.add(loc, message)`): each variable
+    applies to the study (a gain of its inner law, the assumed stiffness only with a fixed
+    real stiffness, a start value for a velocity limit the study does not have), and, with
+    `workspace`, that tau_min's upper bound keeps the trajectory in the static workspace."""
+    t = config.tune
+    c = config.controller
+    u = config.uncertainty
+    for name, v in t.variables.items():
+        loc = ("tune", "variables", name)
+        if name == "proportional_gain" and c.law != "proportional":
+            issues.add(loc, f"the inner law is {c.law!r}; proportional_gain needs 'proportional'")
+        if name == "velocity_gain" and c.law != "velocity":
+            issues.add(loc, f"the inner law is {c.law!r}; velocity_gain needs 'velocity'")
+        if name != "tau_min" and v.lower <= 0:
+            issues.add((*loc, "lower"), f"must be > 0, got {v.lower:g}")
+        if name == "tau_min":
+            if v.lower < 0:
+                issues.add((*loc, "lower"), f"must be >= 0 N, got {v.lower:g}")
+            if not v.upper < c.tau_max:
+                issues.add((*loc, "upper"), f"must be below controller.tau_max = {c.tau_max:g} N")
+        if name == "stiffness_assumed":
+            if u.stiffness.kind != "fixed":
+                issues.add(
+                    loc,
+                    "needs uncertainty.stiffness.kind 'fixed': the Monte-Carlo engine draws the "
+                    "real stiffness around the controller's assumed one, so a held-out run of "
+                    f"another assumed stiffness would change the real cables of kind "
+                    f"{u.stiffness.kind!r} too",
+                )
+            sa = u.stiffness_assumed
+            if isinstance(sa, list) and len(set(sa)) > 1:
+                issues.add(loc, "uncertainty.stiffness_assumed differs per cable; give one value")
+        if name == "velocity_limit" and v.initial is None and not math.isfinite(c.velocity_limit):
+            issues.add(loc, "controller.velocity_limit is inf: give `initial`")
+    if workspace and "tau_min" in t.variables and not issues.items:
+        from ._config import _Issues, _workspace_check
+
+        upper = t.variables["tau_min"].upper
+        probe = config.model_copy(update={"controller": c.model_copy(update={"tau_min": upper})})
+        found = _Issues(issues.file, issues.lines)
+        _workspace_check(probe, found)
+        for issue in found.items:
+            issues.add(
+                ("tune", "variables", "tau_min", "upper"),
+                f"tau_min = {upper:g} N: the trajectory {issue.message}",
+            )
+
+
+# ------------------------------------------------------------------ statistics
+
+
+def risk_ci(values, measure: str, level: float, confidence: float = 0.95, seed: int = 0):
+    """A risk measure of per-sample values and its confidence interval: (value, lo, hi).
+    The mean with its normal interval; a quantile or a CVaR with a bootstrap percentile
+    interval (BOOTSTRAP resamples, seeded). Non-finite values (lost samples) make it NaN."""
+    import cdpr_jax
+
+    x = np.asarray(values, float)
+    if not np.all(np.isfinite(x)):
+        return math.nan, math.nan, math.nan
+    if measure == "mean":
+        return cdpr_jax.mean_ci(x, confidence)
+    value = float(cdpr_jax.risk(x, measure, level))
+    idx = np.random.default_rng(seed).integers(0, x.size, (BOOTSTRAP, x.size))
+    boot = np.asarray([float(cdpr_jax.risk(x[i], measure, level)) for i in idx])
+    a = (1.0 - confidence) / 2.0
+    return value, float(np.quantile(boot, a)), float(np.quantile(boot, 1.0 - a))
+
+
+def _paired_change(before, after, measure, level, confidence=0.95, seed=0):
+    """after - before of a risk measure on the same samples, with its interval (normal of
+    the paired differences for the mean; a paired bootstrap otherwise)."""
+    import cdpr_jax
+
+    b, a = np.asarray(before, float), np.asarray(after, float)
+    if not (np.all(np.isfinite(b)) and np.all(np.isfinite(a))):
+        return math.nan, math.nan, math.nan
+    if measure == "mean":
+        return cdpr_jax.mean_ci(a - b, confidence)
+    diff = float(cdpr_jax.risk(a, measure, level)) - float(cdpr_jax.risk(b, measure, level))
+    idx = np.random.default_rng(seed).integers(0, a.size, (BOOTSTRAP, a.size))
+    boot = np.asarray(
+        [
+            float(cdpr_jax.risk(a[i], measure, level)) - float(cdpr_jax.risk(b[i], measure, level))
+            for i in idx
+        ]
+    )
+    q = (1.0 - confidence) / 2.0
+    return diff, float(np.quantile(boot, q)), float(np.quantile(boot, 1.0 - q))
+
+
+# ------------------------------------------------------------------ the run
+
+
+def _study(cdpr_jax, b):
+    return cdpr_jax.Study(
+        b.robot,
+        b.trajectory,
+        b.settings,
+        b.stiffness_model,
+        b.error_model,
+        gains=b.gains,
+        thresholds=b.thresholds,
+        stiffness_assumed=b.stiffness_assumed,
+        initial_pose_error=b.pose_error_model,
+    )
+
+
+def best_config(config: StudyConfig, raw: dict[str, Any], best: dict[str, float]) -> dict:
+    """The study file's content with the tuned settings in place (controller gains, tau_min,
+    velocity_limit; uncertainty.stiffness_assumed), the robot file as an absolute path, no
+    `tune` block, and a `montecarlo` block of the held-out size when it had none: a config
+    that `cdpr-mc run` runs as it is."""
+    data = copy.deepcopy(raw)
+    data.pop("tune", None)
+    data.pop("sweep", None)
+    path = robot_file(config)
+    if path is not None:
+        if isinstance(data.get("robot"), dict):
+            data["robot"]["file"] = str(path)
+        else:
+            data["robot"] = str(path)
+    controller = data.setdefault("controller", {}) or {}
+    data["controller"] = controller
+    for name in ("proportional_gain", "velocity_gain", "tau_min", "velocity_limit"):
+        if name in best:
+            controller[name] = float(best[name])
+    if "stiffness_assumed" in best:
+        data.setdefault("uncertainty", {})["stiffness_assumed"] = float(best["stiffness_assumed"])
+    if data.get("montecarlo") is None:
+        h = config.tune.heldout
+        data["montecarlo"] = {"samples": h.samples, "seed": h.seed}
+    data["name"] = f"{config.name or 'study'}_tuned"
+    data["description"] = (
+        f"{config.name or 'the study'} with the settings found by cdpr-mc tune: "
+        + ", ".join(f"{k} = {v:.6g}" for k, v in best.items())
+    )
+    return data
+
+
+def _heldout(cdpr_jax, study, config: StudyConfig, key, progress: bool):
+    mc = config.montecarlo
+    opts = {}
+    if mc is not None:
+        opts = {"chunk_steps": mc.chunk_steps, "band_stride": mc.band_stride}
+    return cdpr_jax.run_montecarlo(
+        study,
+        config.tune.heldout.samples,
+        key,
+        trace_samples=(),
+        record_capacity=0,
+        progress=progress,
+        **opts,
+    )
+
+
+def _risks(t):
+    """(label, figure, measure, level) of the objective and each constraint."""
+    o = t.objective
+    out = [("objective", o.figure, o.risk, o.level)]
+    out += [(f"constraint {i + 1}", c.figure, c.risk, c.level) for i, c in enumerate(t.constraints)]
+    return out
+
+
+def run_tune(
+    config: StudyConfig, raw: dict[str, Any], folder: Path, *, progress: bool = True
+) -> dict[str, Any]:
+    """Tune the study's `tune.variables` (cdpr_jax.tune), compare the study and the tuned
+    settings on held-out samples (run_montecarlo, a fresh seed), and run the sensitivity
+    analysis at the tuned settings; write everything into `folder`."""
+    import jax
+    import pandas as pd
+    import yaml
+
+    import cdpr_jax
+
+    folder = Path(folder)
+    t = config.tune
+    b = build(config)
+    study = _study(cdpr_jax, b)
+    variables = [
+        cdpr_jax.Variable(name, v.lower, v.upper, v.initial, v.scale)
+        for name, v in t.variables.items()
+    ]
+    o = t.objective
+    objective = cdpr_jax.Objective(o.figure, o.risk, o.level, o.temperature)
+    constraints = [
+        cdpr_jax.Constraint(c.figure, c.limit, c.risk, c.level, c.weight, c.temperature)
+        for c in t.constraints
+    ]
+    t0 = time.perf_counter()
+    result = cdpr_jax.tune(
+        study,
+        variables,
+        objective,
+        constraints,
+        n_samples=t.samples,
+        key=jax.random.key(t.seed),
+        optimiser=t.optimiser.name,
+        learning_rate=t.optimiser.learning_rate,
+        steps=t.optimiser.steps,
+        patience=t.optimiser.patience,
+        tolerance=t.optimiser.tolerance,
+        progress=progress,
+    )
+    tune_s = time.perf_counter() - t0
+    write_table(folder / "history.parquet", result.history)
+    tuned = cdpr_jax.tuned_study(study, result.best)
+
+    t0 = time.perf_counter()
+    key = jax.random.key(t.heldout.seed)
+    runs = {
+        "before": _heldout(cdpr_jax, study, config, key, progress),
+        "after": _heldout(cdpr_jax, tuned, config, key, progress),
+    }
+    heldout_s = time.perf_counter() - t0
+    cols = ["sample_id", *FIGURES, "configuration_changes", "lost_steps"]
+    table = pd.concat(
+        [r.per_sample[cols].assign(setting=name) for name, r in runs.items()], ignore_index=True
+    )
+    write_table(folder / "heldout.parquet", table)
+    rows = []
+    risks = _risks(t) + [("figure", f, "mean", 0.5) for f in FIGURES]
+    for label, figure, measure, level in risks:
+        before = runs["before"].per_sample[figure].to_numpy(float)
+        after = runs["after"].per_sample[figure].to_numpy(float)
+        vb, lb, hb = risk_ci(before, measure, level)
+        va, la, ha = risk_ci(after, measure, level)
+        d, ld, hd = _paired_change(before, after, measure, level)
+        rows.append(
+            {
+                "role": label,
+                "figure": figure,
+                "risk": measure if measure == "mean" else f"{measure} {level:g}",
+                "before": vb,
+                "before_ci_low": lb,
+                "before_ci_high": hb,
+                "after": va,
+                "after_ci_low": la,
+                "after_ci_high": ha,
+                "change": d,
+                "change_ci_low": ld,
+                "change_ci_high": hd,
+                "change_pct": 100.0 * d / vb if vb else math.nan,
+            }
+        )
+    summary_table = pd.DataFrame(rows)
+    write_table(folder / "heldout_summary.parquet", summary_table)
+
+    sens_s = 0.0
+    if t.sensitivity.enabled:
+        s = t.sensitivity
+        figures = s.figures or list(dict.fromkeys([o.figure, *(c.figure for c in t.constraints)]))
+        t0 = time.perf_counter()
+        grads = cdpr_jax.gradient_sensitivity(tuned, s.samples, jax.random.key(s.seed), figures)
+        write_table(folder / "sensitivity_gradients.parquet", grads)
+        if cdpr_jax.sobol_inputs(tuned):
+            sobol = cdpr_jax.sobol_indices(
+                tuned, s.sobol_base, jax.random.key(s.seed), figures, seed=s.seed
+            )
+            write_table(folder / "sobol.parquet", sobol)
+        sens_s = time.perf_counter() - t0
+
+    best = best_config(config, raw, result.best)
+    text = yaml.safe_dump(best, sort_keys=False)
+    (folder / "best_config.yaml").write_text(
+        "# The settings found by cdpr-mc tune; run: cdpr-mc run best_config.yaml --out DIR\n" + text
+    )
+    objective_row = summary_table.iloc[0]
+    manifest = manifest_base(config, kind="tune")
+    manifest.update(
+        initial=result.initial,
+        best=result.best,
+        best_step=result.best_step,
+        steps=len(result.history),
+        stop_reason=result.stop_reason,
+        objective=objective.label(),
+        temperature=objective.smoothing,
+        training={"samples": t.samples, "seed": t.seed},
+        heldout={"samples": t.heldout.samples, "seed": t.heldout.seed},
+        timings={
+            "tune_s": tune_s,
+            "first_step_s": result.timings["compile_s"],
+            "step_s": result.timings["step_s"],
+            "heldout_s": heldout_s,
+            "sensitivity_s": sens_s,
+        },
+    )
+    write_json(folder / "manifest.json", manifest)
+    if config.outputs.figures:
+        fig_dir = folder / "figures"
+        fig_dir.mkdir(exist_ok=True)
+        figure_history(result.history, fig_dir / "tune_history.png")
+        figure_distributions(table, [r[1] for r in _risks(t)], fig_dir / "tune_heldout.png")
+    return {
+        "best": {k: round(v, 6) for k, v in result.best.items()},
+        "stop": result.stop_reason,
+        f"held-out {objective_row['risk']} of {objective_row['figure']}": (
+            f"{objective_row['before']:.4g} -> {objective_row['after']:.4g} "
+            f"({objective_row['change_pct']:+.1f} %)"
+        ),
+    }
+
+
+# ------------------------------------------------------------------ figures
+
+
+def figure_history(history, path: Path) -> Path:
+    """The objective (smoothed and exact) and the variables over the iterations."""
+    from ._figures import _plt, _save
+
+    plt = _plt()
+    names = [c.removeprefix("grad_") for c in history.columns if c.startswith("grad_")]
+    fig, axes = plt.subplots(1, 1 + len(names), figsize=(3.6 * (1 + len(names)), 3.2))
+    ax = axes[0]
+    ax.plot(history["step"], history["objective"], "o-", ms=3, label="smoothed (the gradient's)")
+    ax.plot(history["step"], history["objective_exact"], "s-", ms=3, label="exact")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("objective")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    for ax, name in zip(axes[1:], names, strict=True):
+        ax.plot(history["step"], history[name], "o-", ms=3, color="C2")
+        ax.set_xlabel("iteration")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def figure_distributions(table, figures, path: Path) -> Path:
+    """Per-sample distributions of the figures before and after tuning (held-out samples)."""
+    from ._figures import _plt, _save
+
+    plt = _plt()
+    figures = list(dict.fromkeys(figures))
+    fig, axes = plt.subplots(1, len(figures), figsize=(4.2 * len(figures), 3.2), squeeze=False)
+    for ax, f in zip(axes[0], figures, strict=True):
+        for setting, colour in (("before", "C0"), ("after", "C1")):
+            x = table.loc[table["setting"] == setting, f].to_numpy(float)
+            x = x[np.isfinite(x)]
+            ax.hist(x, bins=30, alpha=0.5, color=colour, label=setting)
+        ax.set_xlabel(f)
+        ax.set_ylabel("samples")
+        ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def figure_gradients(grads, path: Path) -> Path:
+    """Change of each mean figure for a 1 % change of each input, with its CI."""
+    from ._figures import _plt, _save
+
+    plt = _plt()
+    figures = list(dict.fromkeys(grads["figure"]))
+    fig, axes = plt.subplots(1, len(figures), figsize=(5 * len(figures), 3.4), squeeze=False)
+    for ax, f in zip(axes[0], figures, strict=True):
+        g = grads[grads["figure"] == f]
+        scale = (g["per_pct"] / g["derivative"]).to_numpy(float)
+        y = g["per_pct"].to_numpy(float)
+        err = np.abs(np.vstack([g["derivative"] - g["ci_low"], g["ci_high"] - g["derivative"]]))
+        ax.bar(np.arange(len(g)), y, color="C4", alpha=0.8)
+        ax.errorbar(np.arange(len(g)), y, yerr=err * np.abs(scale), fmt="none", color="k")
+        ax.set_xticks(np.arange(len(g)), g["input"], rotation=60, fontsize=7)
+        ax.set_ylabel(f"change of mean {f}\nper 1 % of the input")
+        ax.axhline(0.0, color="k", lw=0.5)
+    return _save(fig, path)
+
+
+def figure_sobol(sobol, path: Path) -> Path:
+    """First-order and total Sobol indices per input, with SALib's bootstrap intervals."""
+    from ._figures import _plt, _save
+
+    plt = _plt()
+    figures = list(dict.fromkeys(sobol["figure"]))
+    fig, axes = plt.subplots(1, len(figures), figsize=(5 * len(figures), 3.4), squeeze=False)
+    for ax, f in zip(axes[0], figures, strict=True):
+        s = sobol[sobol["figure"] == f]
+        x = np.arange(len(s))
+        ax.bar(x - 0.2, s["S1"], 0.4, yerr=s["S1_conf"], label="first order S1", color="C0")
+        ax.bar(x + 0.2, s["ST"], 0.4, yerr=s["ST_conf"], label="total ST", color="C3")
+        ax.set_xticks(x, s["input"], rotation=60, fontsize=7)
+        ax.set_ylabel("Sobol index")
+        ax.set_title(f, fontsize=9)
+        ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+# ------------------------------------------------------------------ report
+
+
+def report_tune(doc, res, fig_dir: Path) -> None:
+    """The report section of a tune folder (`experiments._report.make_report`)."""
+    import pandas as pd
+
+    m = res.manifest
+    doc.h(2, "Tuning")
+    doc.p(
+        f"Objective: {m['objective']} over {m['training']['samples']} training samples (seed "
+        f"{m['training']['seed']}, kept for every iteration); maxima smoothed for the gradient "
+        f"by log-sum-exp (temperature {m['temperature']} in the figure's unit; the exact "
+        f"figures are reported). {m['steps']} iterations, best at {m['best_step']}; stopped: "
+        f"{m['stop_reason']}."
+    )
+    bounds = (m.get("config", {}).get("tune") or {}).get("variables", {})
+    doc.table(
+        pd.DataFrame(
+            [
+                {
+                    "variable": k,
+                    "lower": bounds.get(k, {}).get("lower"),
+                    "upper": bounds.get(k, {}).get("upper"),
+                    "start": m["initial"][k],
+                    "best": m["best"][k],
+                }
+                for k in m["best"]
+            ]
+        )
+    )
+    h = res.tables.get("history")
+    if h is not None:
+        doc.fig(figure_history(h, fig_dir / "report_tune_history.png"), "Objective and settings")
+    s = res.tables.get("heldout_summary")
+    if s is not None:
+        ho = m["heldout"]
+        doc.h(3, f"Held-out comparison ({ho['samples']} fresh samples, seed {ho['seed']})")
+        doc.p(
+            "The study's settings (before) and the tuned ones (after) on the same fresh samples, "
+            "exact figures; 95 % intervals: normal for means, bootstrap for quantiles and CVaR; "
+            "the change is paired (same samples)."
+        )
+
+        def ci(lo, hi):
+            return [f"[{x:.4g}, {y:.4g}]" for x, y in zip(s[lo], s[hi], strict=True)]
+
+        cols = ["role", "figure", "risk", "before", "after", "change", "change_pct"]
+        doc.table(
+            s[cols].assign(
+                before_ci=ci("before_ci_low", "before_ci_high"),
+                after_ci=ci("after_ci_low", "after_ci_high"),
+                change_ci=ci("change_ci_low", "change_ci_high"),
+            )
+        )
+        table = res.tables.get("heldout")
+        if table is not None:
+            figures = list(s.loc[s["role"] != "figure", "figure"])
+            doc.fig(
+                figure_distributions(table, figures, fig_dir / "report_tune_heldout.png"),
+                "Per-sample distributions before and after tuning (held-out samples)",
+            )
+    g = res.tables.get("sensitivity_gradients")
+    if g is not None:
+        doc.h(3, "Sensitivity: gradients of the mean figures at the tuned settings")
+        doc.p(
+            "d mean / d input over fixed samples (forward mode): per N/m of one cable's real "
+            "stiffness in every sample, per unit of the error model for its bounds; 95 % normal "
+            "intervals over the samples; per_pct: the change of the mean for a 1 % change of "
+            "the input."
+        )
+        doc.table(g[["input", "figure", "mean", "derivative", "ci_low", "ci_high", "per_pct"]])
+        doc.fig(figure_gradients(g, fig_dir / "report_tune_gradients.png"), "Gradient sensitivity")
+    sob = res.tables.get("sobol")
+    if sob is not None:
+        doc.h(3, "Sensitivity: Sobol indices of the uncertain inputs at the tuned settings")
+        doc.p(
+            "First-order (S1) and total (ST) indices, SALib's estimators on the Saltelli design "
+            "run by the engine's step; conf: half-width of the bootstrap 95 % interval. "
+            "measurement_error is the realisation of the whole error sequence of a run."
+        )
+        doc.table(sob[["input", "figure", "S1", "S1_conf", "ST", "ST_conf"]])
+        doc.fig(figure_sobol(sob, fig_dir / "report_tune_sobol.png"), "Sobol indices")

@@ -1,0 +1,296 @@
+"""Robust tuning and sensitivity: forward-mode gradients through the whole step against
+central finite differences of the same figures, the risk measures, the optimiser loop, the
+draws of the samples, Sobol indices (SALib) on a function with known indices."""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import cdpr_jax as cj
+from cdpr_jax import _objective as ob
+from cdpr_jax import _sensitivity as sens
+from cdpr_jax import _tune
+from tests.helpers import ROBOTS
+
+ROBOT = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
+# a short line at constant speed (0.27 m/s) from the first period on: the commands move
+LINE = cj.Line(start=(0.0, 0.0, 2.0), end=(0.05, 0.02, 2.01), duration=0.2, time_law="constant")
+# two Newton iterations per solve: the residual is at round-off after them, so that the
+# computed figures are smooth functions of the settings (no tolerance-driven extra
+# iterations switching on and off between two nearby settings)
+SETTINGS = cj.ControllerSettings(
+    duration=0.1,
+    law="velocity",
+    measure_every="inner",
+    locate_events=False,
+    newton_iterations=2,
+)
+# the case-2 error: fresh at every measurement, between encoder and cable (the real rest
+# length jumps at every measurement), with bounds that are variables of the evaluation
+ERRORS = cj.MeasurementErrorModel(
+    "uniform", low=-0.01, high=0.1, unit="cm", mode="fresh", location="encoder"
+)
+STUDY = cj.Study(
+    ROBOT,
+    LINE,
+    SETTINGS,
+    cj.StiffnessModel("uniform_pct", fraction=0.05),
+    ERRORS,
+    gains=(100.0, 2.0),
+    stiffness_assumed=1000.0,
+)
+NAMES = ("velocity_gain", "tau_min", "stiffness_assumed", "error_low", "error_high")
+# tau_min above the smallest optimal tension on the line (0.390 N, feasible to 0.405 N), so
+# that it is active; errors of at most 10 micrometres: every cable stays taut
+SMOOTH = np.array([2.0, 0.4, 1000.0, -1e-4, 1e-3])
+# the paper's error range (cm): cables go slack and taut again
+CASE2 = np.array([2.0, 0.4, 1000.0, -0.01, 0.1])
+# central-difference steps: small against each variable's scale, large against round-off
+STEPS = np.array([1e-3, 1e-4, 1e-1, 1e-6, 1e-6])
+COL = {name: i for i, name in enumerate(ob.FIGURE_NAMES)}
+
+
+@pytest.fixture(scope="module")
+def evaluator():
+    params = cj.draw_samples(STUDY, 4, jax.random.key(3))
+    return cj.Evaluator(STUDY, params, NAMES, ob.temperatures_for(()))
+
+
+def _central_difference(ev, x, i, h):
+    xp, xm = x.copy(), x.copy()
+    xp[i] += h
+    xm[i] -= h
+    # the Jacobian program (values and tangents) serves the differences too: one compile
+    fp = ev.figures_and_jacobian(xp)
+    fm = ev.figures_and_jacobian(xm)
+    return (fp[1] - fm[1]) / (2 * h), fp[2], fm[2]
+
+
+def test_gradient_matches_central_differences_smooth(evaluator):
+    exact, smooth, counts, jac = evaluator.figures_and_jacobian(SMOOTH)
+    # the smooth setting: no configuration change, no sample lost
+    assert counts.sum() == 0
+    # a smoothed maximum lies between the maximum and the maximum plus T log(terms)
+    for f, signal in (("max_position_error_m", 0), ("max_tension_deviation_pct", 3)):
+        t = ob.temperatures_for(())[signal]
+        terms = SETTINGS.n_inner * (ROBOT.n_cables if signal >= 2 else 1)
+        assert np.all(smooth[:, COL[f]] >= exact[:, COL[f]])
+        assert np.all(smooth[:, COL[f]] <= exact[:, COL[f]] + t * math.log(terms))
+    for i, name in enumerate(NAMES):
+        fd, cp, cm = _central_difference(evaluator, SMOOTH, i, STEPS[i])
+        assert cp.sum() == 0 and cm.sum() == 0, name
+        ad = jac[:, :, i]
+        # the figures that depend on the variable (a derivative not at round-off)
+        scale = np.abs(ad).max(axis=0)
+        used = scale > 1e-9 * np.abs(smooth).max(axis=0) / max(abs(SMOOTH[i]), 1e-3)
+        assert used.any(), name
+        err = np.abs(fd - ad)[:, used] / scale[used]
+        assert err.max() <= 1e-4, (name, err.max(axis=0))
+
+
+def test_gradient_across_configuration_changes(evaluator):
+    """With the paper's error range, cables go slack and taut again: the tension of a cable
+    is K max(rho - l0, 0), so the figures are continuous in the settings but their
+    derivative jumps wherever a configuration change crosses the end of a period (and the
+    deviation |tau - tau*| has a kink at tau = tau*). A central difference over [x - h,
+    x + h] averages the derivative over the jumps inside it, and the forward-mode derivative
+    is the one at x; they agree to within the derivative's change over the interval, which
+    is O(h) times the density of such switches. The bound: 5 % of the derivative of the mean
+    over the samples, the quantity the optimiser uses, at steps 10x those of the smooth
+    test (the smaller steps of that test land between kinks as often as across them)."""
+    exact, smooth, counts, jac = evaluator.figures_and_jacobian(CASE2)
+    assert counts[:, 0].sum() > 0  # configuration changes happen
+    assert counts[:, 1].sum() == 0
+    for i, name in enumerate(("velocity_gain", "error_high")):
+        j = NAMES.index(name)
+        fd, _, _ = _central_difference(evaluator, CASE2, j, 10 * STEPS[j])
+        for f in ("mean_tension_deviation_N", "mean_position_error_m"):
+            ad = jac[:, COL[f], j].mean()
+            rel = abs(fd[:, COL[f]].mean() - ad) / abs(ad)
+            print(name, f, ad, fd[:, COL[f]].mean(), rel)
+            assert rel <= 0.05, (name, f, rel)
+
+
+def test_risk_measures(rng):
+    x = rng.normal(size=40)
+    assert float(cj.risk(x, "mean")) == pytest.approx(x.mean(), rel=1e-14)
+    for q in (0.5, 0.9, 0.95):
+        assert float(cj.risk(x, "quantile", q)) == pytest.approx(np.quantile(x, q), rel=1e-14)
+    # CVaR at 0.9 of 40 values: the mean of the 4 largest; at 0.95 of the 2 largest
+    top = np.sort(x)[::-1]
+    assert float(cj.risk(x, "cvar", 0.9)) == pytest.approx(top[:4].mean(), rel=1e-14)
+    assert float(cj.risk(x, "cvar", 0.95)) == pytest.approx(top[:2].mean(), rel=1e-14)
+    # between order statistics: a tail of 0.0875 x 40 = 3.5 samples, the fourth at weight 1/2
+    assert float(cj.risk(x, "cvar", 0.9125)) == pytest.approx(
+        (top[0] + top[1] + top[2] + 0.5 * top[3]) / 3.5, rel=1e-14
+    )
+    g = np.asarray(jax.grad(lambda v: cj.risk(v, "cvar", 0.9))(jnp.asarray(x)))
+    expected = np.where(x >= top[3], 0.25, 0.0)
+    np.testing.assert_allclose(g, expected, atol=1e-15)
+    assert math.isnan(float(cj.risk(np.array([1.0, np.nan, 2.0]), "cvar", 0.5)))
+
+
+def test_draws_are_the_engines(key):
+    """The tuner's samples are those of `run_montecarlo` for the same key."""
+    from cdpr_jax import _montecarlo
+
+    study = dataclasses.replace(
+        STUDY, initial_pose_error=cj.InitialPoseErrorModel("uniform", 1e-3, 1e-3)
+    )
+    mine = cj.draw_samples(study, 6, key)
+    engine = _montecarlo._params_for(study, _montecarlo.sample_keys(key, 6), study.settings)
+    np.testing.assert_array_equal(mine.stiffness, engine.stiffness)
+    np.testing.assert_array_equal(mine.initial_offset, engine.initial_offset)
+    np.testing.assert_array_equal(
+        jax.random.key_data(mine.error_key), jax.random.key_data(engine.error_key)
+    )
+    np.testing.assert_array_equal(mine.velocity_gain, engine.velocity_gain)
+
+
+def test_variables_are_checked():
+    with pytest.raises(ValueError, match="lower < upper"):
+        cj.Variable("tau_min", 0.3, 0.1)
+    with pytest.raises(ValueError, match="unknown decision variable"):
+        cj.Variable("gain", 1.0, 2.0)
+    with pytest.raises(ValueError, match="log scale needs lower > 0"):
+        cj.Variable("tau_min", 0.0, 0.3, scale="log")
+    with pytest.raises(ValueError, match="inner law is 'velocity'"):
+        _tune.check_variables(STUDY, [cj.Variable("proportional_gain", 10.0, 200.0)])
+    with pytest.raises(ValueError, match="stiffness kind 'fixed'"):
+        _tune.check_variables(STUDY, [cj.Variable("stiffness_assumed", 900.0, 1100.0)])
+    with pytest.raises(ValueError, match="tau_min: upper bound 0.5 N is infeasible"):
+        _tune.check_variables(STUDY, [cj.Variable("tau_min", 0.0, 0.5)])
+    with pytest.raises(ValueError, match="velocity_limit: the study has no value"):
+        _tune.check_variables(STUDY, [cj.Variable("velocity_limit", 0.1, 1.0)])
+    v = cj.Variable("velocity_gain", 0.5, 8.0, scale="log")
+    assert v.from_unit(v.to_unit(3.0)) == pytest.approx(3.0, rel=1e-14)
+    assert v.dx_du(0.3) == pytest.approx(
+        (v.from_unit(0.3 + 1e-7) - v.from_unit(0.3)) / 1e-7, rel=1e-6
+    )
+
+
+def _quadratic(a, b):
+    """Figures of 5 samples: figure 0 (max_position_error_m) is (x0 - a_s)^2 + (x1 - b)^2
+    and figure 1 (mean_position_error_m) is x0 + x1, per sample; derivatives exact."""
+    a = np.asarray(a, float)
+
+    def evaluate(x):
+        s = a.shape[0]
+        f = np.zeros((s, 8))
+        f[:, 0] = (x[0] - a) ** 2 + (x[1] - b) ** 2
+        f[:, 1] = x[0] + x[1]
+        jac = np.zeros((s, 8, 2))
+        jac[:, 0, 0] = 2 * (x[0] - a)
+        jac[:, 0, 1] = 2 * (x[1] - b)
+        jac[:, 1, :] = 1.0
+        return f, f, np.zeros((s, 2)), jac
+
+    return evaluate
+
+
+def test_optimiser_finds_the_minimum_and_respects_bounds():
+    a = [0.8, 1.0, 1.2, 0.9, 1.1]  # the mean objective's minimum: x0 = mean(a) = 1, x1 = b
+    variables = [cj.Variable("velocity_gain", 0.1, 3.0), cj.Variable("tau_min", 0.0, 0.3)]
+    objective = cj.Objective("max_position_error_m", "mean")
+    res = _tune.optimise(
+        _quadratic(a, b=0.5),
+        variables,
+        {"velocity_gain": 2.5, "tau_min": 0.0},
+        objective,
+        learning_rate=0.02,
+        steps=400,
+        patience=400,
+        tolerance=0.0,
+    )
+    # x1's minimum b = 0.5 lies above its upper bound 0.3: the projection holds it there
+    assert res.best["velocity_gain"] == pytest.approx(1.0, abs=1e-3)
+    assert res.best["tau_min"] == pytest.approx(0.3, abs=1e-12)
+    h = res.history
+    assert h["tau_min"].between(0.0, 0.3).all() and h["velocity_gain"].between(0.1, 3.0).all()
+    assert h["objective_exact"].iloc[res.best_step] == h["objective_exact"].min()
+    # d objective / d x0 at the start: 2 (x0 - mean(a))
+    assert h["grad_velocity_gain"].iloc[0] == pytest.approx(2 * (2.5 - 1.0), rel=1e-12)
+
+
+def test_constraint_penalty_moves_the_optimum():
+    """Penalty w (max(0, c / limit - 1))^2 on c = x0 + x1 (figure 1), limit 1, x1 fixed
+    at its bound 0.3: the optimum of (x0 - 1)^2 + w (x0 + 0.3 - 1)^2 is x0 = (1 + 0.7 w) /
+    (1 + w) for x0 > 0.7."""
+    w = 4.0
+    variables = [cj.Variable("velocity_gain", 0.1, 3.0), cj.Variable("tau_min", 0.3, 0.31)]
+    res = _tune.optimise(
+        _quadratic([1.0] * 5, b=0.3),
+        variables,
+        {"velocity_gain": 2.0, "tau_min": 0.3},
+        cj.Objective("max_position_error_m", "mean"),
+        [cj.Constraint("mean_position_error_m", limit=1.0, measure="mean", weight=w)],
+        learning_rate=0.01,
+        steps=600,
+        patience=600,
+        tolerance=0.0,
+    )
+    assert res.best["velocity_gain"] == pytest.approx((1 + 0.7 * w) / (1 + w), abs=2e-3)
+    assert "constraint_1_exact" in res.history
+
+
+def test_early_stopping():
+    variables = [cj.Variable("velocity_gain", 0.1, 3.0), cj.Variable("tau_min", 0.0, 0.3)]
+
+    def flat(x):
+        f = np.ones((3, 8))
+        return f, f, np.zeros((3, 2)), np.zeros((3, 8, 2))
+
+    res = _tune.optimise(
+        flat,
+        variables,
+        {"velocity_gain": 1.0, "tau_min": 0.1},
+        cj.Objective("max_position_error_m"),
+        steps=50,
+        patience=5,
+    )
+    assert len(res.history) == 6 and res.best_step == 0
+    assert "no improvement" in res.stop_reason
+
+
+def _ishigami(u, a=7.0, b=0.1):
+    x = 2 * np.pi * u - np.pi
+    return (np.sin(x[:, 0]) + a * np.sin(x[:, 1]) ** 2 + b * x[:, 2] ** 4 * np.sin(x[:, 0]))[
+        :, None
+    ]
+
+
+def test_sobol_estimators_on_the_ishigami_function():
+    """Known indices (Sobol', Ishigami-Homma): V = a^2/8 + b pi^4/5 + b^2 pi^8/18 + 1/2,
+    V1 = (1 + b pi^4/5)^2 / 2, V2 = a^2/8, V13 = b^2 pi^8 (1/18 - 1/50)."""
+    a, b = 7.0, 0.1
+    var = a**2 / 8 + b * np.pi**4 / 5 + b**2 * np.pi**8 / 18 + 0.5
+    v1, v2 = 0.5 * (1 + b * np.pi**4 / 5) ** 2, a**2 / 8
+    v13 = b**2 * np.pi**8 * (1 / 18 - 1 / 50)
+    s1 = np.array([v1, v2, 0.0]) / var
+    st = np.array([v1 + v13, v2, v13]) / var
+    res = sens.sobol_analyze(["x1", "x2", "x3"], 4096, _ishigami, seed=2)[0]
+    np.testing.assert_allclose(res[0], s1, atol=0.03)
+    np.testing.assert_allclose(res[2], st, atol=0.03)
+    assert np.all(res[1] > 0) and np.all(res[3] > 0)  # bootstrap half-widths
+
+
+def test_stiffness_inverse_cdf():
+    from scipy import stats
+
+    u = np.linspace(0.01, 0.99, 7)[:, None]
+    k0 = 1000.0
+    got = sens._stiffness_from_unit(cj.StiffnessModel("uniform_pct", fraction=0.1), k0, u)
+    np.testing.assert_allclose(got, stats.uniform(900.0, 200.0).ppf(u), rtol=1e-14)
+    f = 0.6  # a spread at which the truncation at K = 0 matters
+    got = sens._stiffness_from_unit(cj.StiffnessModel("normal", fraction=f), k0, u)
+    ref = stats.truncnorm(-1 / f, np.inf, loc=k0, scale=f * k0).ppf(u)
+    np.testing.assert_allclose(got, ref, rtol=1e-10)
+    got = sens._stiffness_from_unit(cj.StiffnessModel("lognormal", sigma_log=0.2), k0, u)
+    np.testing.assert_allclose(got, stats.lognorm(0.2, scale=k0).ppf(u), rtol=1e-12)
+    assert sens.sobol_inputs(STUDY) == [f"stiffness_{i + 1}" for i in range(8)] + [
+        "measurement_error"
+    ]

@@ -1,0 +1,183 @@
+"""`cdpr-mc tune`: the `tune` block's checks (file, line, field), the ready-to-run best
+config, the held-out statistics, and (slow) the whole command and its report."""
+
+from __future__ import annotations
+
+import textwrap
+
+import numpy as np
+import pytest
+import yaml
+
+from experiments import ConfigError, load_config
+from experiments._config import validate_data
+from experiments._tune import best_config, risk_ci
+from tests.helpers import ROOT
+
+STUDY = """\
+name: tiny_tune
+robot: cogiro_paper
+trajectory:
+  kind: line
+  start: [0.0, 0.0, 2.0]
+  end: [0.05, 0.02, 2.01]
+  duration: 0.2
+  time_law: constant
+controller:
+  law: velocity
+  measure_every: inner
+  velocity_gain: 2.0
+  duration: 0.05
+  locate_events: false
+uncertainty:
+  stiffness: {kind: uniform_pct, fraction: 0.05}
+  stiffness_assumed: 1000.0
+  measurement_error: {distribution: uniform, low: -0.01, high: 0.1, unit: cm, mode: fresh, location: encoder}
+tune:
+  samples: 4
+  variables:
+    velocity_gain: {lower: 0.5, upper: 8.0, scale: log}
+    tau_min: {lower: 0.0, upper: 0.38}
+  objective: {figure: max_tension_deviation_pct, risk: mean, temperature: 1.0}
+  constraints:
+    - {figure: max_position_error_m, risk: quantile, level: 0.9, limit: 1.0e-3}
+  optimiser: {name: adam, learning_rate: 0.1, steps: 2, patience: 2}
+  heldout: {samples: 8, seed: 5}
+  sensitivity: {samples: 4, sobol_base: 4}
+"""
+
+
+def write(tmp_path, text, name="study.yaml"):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def line_of(text, fragment):
+    """1-based line of the first line of `text` that contains `fragment`."""
+    return next(i + 1 for i, line in enumerate(text.splitlines()) if fragment in line)
+
+
+def issues(path, workspace=False):
+    with pytest.raises(ConfigError) as info:
+        load_config(path, workspace=workspace)
+    return {(i.path, i.line): i.message for i in info.value.issues}
+
+
+def test_tune_block_is_valid(tmp_path):
+    c = load_config(write(tmp_path, STUDY), workspace=False)
+    assert set(c.tune.variables) == {"velocity_gain", "tau_min"}
+    assert c.tune.optimiser.name == "adam" and c.tune.constraints[0].weight == 100.0
+
+
+def test_tune_errors_name_field_and_line(tmp_path):
+    text = (
+        STUDY.replace("  law: velocity\n", "  law: proportional\n")
+        .replace("velocity_gain: 2.0", "proportional_gain: 100.0")
+        .replace("tau_min: {lower: 0.0, upper: 0.38}", "tau_min: {lower: 0.2, upper: 0.1}")
+        .replace("sobol_base: 4", "sobol_base: 6")
+        .replace("name: adam", "name: newton")
+        .replace(
+            "    velocity_gain: {lower: 0.5",
+            "    stiffness_assumed: {lower: 900.0, upper: 1100.0}\n    velocity_gain: {lower: 0.5",
+        )
+    )
+    found = issues(write(tmp_path, text))
+    paths = {p for p, _ in found}
+    assert {
+        "tune.variables.tau_min",
+        "tune.sensitivity.sobol_base",
+        "tune.optimiser.name",
+    } <= paths, found
+    lines = {p: line for p, line in found}
+    assert lines["tune.sensitivity.sobol_base"] == line_of(text, "sobol_base: 6")
+    tau = ("tune.variables.tau_min", line_of(text, "tau_min: {lower: 0.2"))
+    assert "must exceed lower" in found[tau]
+
+
+def test_tune_cross_field_errors(tmp_path):
+    text = STUDY.replace("  law: velocity\n", "  law: proportional\n").replace(
+        "    velocity_gain: {lower: 0.5",
+        "    stiffness_assumed: {lower: 900.0, upper: 1100.0}\n    velocity_gain: {lower: 0.5",
+    )
+    found = issues(write(tmp_path, text))
+    gain = ("tune.variables.velocity_gain", line_of(text, "velocity_gain: {lower"))
+    assert "velocity_gain needs 'velocity'" in found[gain]
+    stiff = ("tune.variables.stiffness_assumed", line_of(text, "stiffness_assumed: {lower"))
+    assert "needs uncertainty.stiffness.kind 'fixed'" in found[stiff]
+
+
+def test_tau_min_upper_bound_leaves_the_workspace(tmp_path):
+    text = STUDY.replace("tau_min: {lower: 0.0, upper: 0.38}", "tau_min: {lower: 0.0, upper: 0.6}")
+    found = issues(write(tmp_path, text), workspace=True)
+    ((path, line), message) = next(iter(found.items()))
+    assert (path, line) == ("tune.variables.tau_min.upper", line_of(text, "upper: 0.6"))
+    assert "tau_min = 0.6 N" in message and "leaves the static workspace" in message
+
+
+def test_best_config_is_a_ready_to_run_study(tmp_path):
+    path = write(tmp_path, STUDY)
+    config = load_config(path, workspace=False)
+    raw = yaml.safe_load(path.read_text())
+    data = best_config(config, raw, {"velocity_gain": 3.25, "tau_min": 0.37})
+    assert "tune" not in data
+    assert data["controller"]["velocity_gain"] == 3.25 and data["controller"]["tau_min"] == 0.37
+    assert data["montecarlo"] == {"samples": 8, "seed": 5}
+    assert data["robot"].endswith("cogiro_paper.yaml")
+    # the text written to best_config.yaml, read back from another folder
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    text = yaml.safe_dump(data, sort_keys=False)
+    again = validate_data(yaml.safe_load(text), str(other / "best_config.yaml"), workspace=False)
+    assert again.controller.velocity_gain == 3.25 and again.montecarlo.samples == 8
+
+
+def test_heldout_intervals(rng):
+    x = rng.exponential(size=400)
+    m, lo, hi = risk_ci(x, "mean", 0.5)
+    assert lo < m < hi and m == pytest.approx(x.mean())
+    # bootstrap interval of the 0.9 quantile: around it, and about as wide as the exact
+    # order-statistic interval (ranks 360 +- 1.96 sqrt(400 0.9 0.1) = 360 +- 12)
+    q, qlo, qhi = risk_ci(x, "quantile", 0.9)
+    order = np.sort(x)
+    assert qlo < q < qhi
+    assert order[340] < qlo and qhi < order[380]
+    assert all(np.isnan(risk_ci(np.array([1.0, np.nan]), "cvar", 0.5)))
+
+
+@pytest.mark.slow
+def test_tune_command_and_report(tmp_path):
+    import subprocess
+    import sys
+
+    from experiments import load
+
+    config = write(tmp_path, STUDY)
+    out = tmp_path / "tuned"
+    run = [sys.executable, "-c", "from experiments.cli import main; main()"]
+    done = subprocess.run(
+        [*run, "tune", str(config), "--out", str(out), "--no-progress"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    res = load(out)
+    assert res.kind == "tune"
+    h = res["history"]
+    assert len(h) >= 2 and h["velocity_gain"].between(0.5, 8.0).all()
+    s = res["heldout_summary"]
+    obj = s[s.role == "objective"].iloc[0]
+    assert obj.before_ci_low <= obj.before <= obj.before_ci_high
+    held = res["heldout"]
+    assert set(held.setting) == {"before", "after"} and len(held) == 16
+    assert set(res["sobol"].input) >= {"stiffness_1", "measurement_error"}
+    assert {"stiffness_1", "error_low", "error_high"} <= set(res["sensitivity_gradients"].input)
+    # the best config runs as it is
+    best = load_config(out / "best_config.yaml", workspace=False)
+    assert best.controller.velocity_gain == pytest.approx(res.manifest["best"]["velocity_gain"])
+    done = subprocess.run([*run, "report", str(out)], cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    text = (out / "report.md").read_text()
+    for heading in ("Tuning", "Held-out comparison", "gradients of the mean", "Sobol indices"):
+        assert heading in text
