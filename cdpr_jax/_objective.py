@@ -429,7 +429,7 @@ def _figures_and_jacobian(x, *args, **static):
 
 
 @functools.lru_cache(maxsize=32)
-def _program(jacobian: bool, devices: tuple, **static):
+def _program(jacobian: bool, devices: tuple, compiler_options: tuple, **static):
     """The jitted evaluation over `devices`: the samples are split over them by `shard_map`
     (each device runs the step on its own samples; the step's batch-level `lax.cond`s and
     `while_loop`s are decided per device), compiled once for all of them."""
@@ -444,7 +444,7 @@ def _program(jacobian: bool, devices: tuple, **static):
         out_specs=(spec("samples"),) * n_out,
         check_vma=False,
     )
-    return jax.jit(mapped)
+    return jax.jit(mapped, compiler_options=dict(compiler_options) or None)
 
 
 # ------------------------------------------------------------------ the evaluator
@@ -462,9 +462,22 @@ class Evaluator:
         names: the variables.
         temperatures: per signal (position m, orientation rad, deviation N, deviation %),
             the log-sum-exp temperatures of the smoothed maxima (`temperatures_for`).
+        compiler_options: XLA options of the compiled programs, e.g.
+            {"xla_backend_optimization_level": 0}: the forward-mode program of the step
+            compiles in minutes on a CPU, and this option makes it about 2.5x faster to
+            compile and 1.5-2.5x slower to run (worth it for tiny problems: tests).
     """
 
-    def __init__(self, study, params: SampleParams, names, temperatures=None, devices=None):
+    def __init__(
+        self,
+        study,
+        params: SampleParams,
+        names,
+        temperatures=None,
+        devices=None,
+        compiler_options=None,
+    ):
+        self.compiler_options = tuple(sorted((compiler_options or {}).items()))
         robot, s = study.robot, study.settings
         self.study, self.names = study, tuple(names)
         for name in self.names:
@@ -502,7 +515,7 @@ class Evaluator:
         self._params = jax.tree_util.tree_map(lambda x: x[idx], params)
 
     def _run(self, x, jacobian: bool):
-        fn = _program(jacobian, self.devices, **self._static)
+        fn = _program(jacobian, self.devices, self.compiler_options, **self._static)
         x = jnp.asarray(np.asarray(x, np.float64).reshape(len(self.names)))
         outs = fn(x, self.study.robot, self.base, self.targets, self._params)
         return tuple(np.asarray(v)[: self.n_samples] for v in outs)

@@ -255,6 +255,7 @@ def tune(
     tolerance: float = 1e-4,
     devices=None,
     progress: bool = True,
+    compiler_options=None,
 ) -> TuneResult:
     """Minimise a risk measure of a figure over the study's samples by a gradient method.
 
@@ -271,6 +272,7 @@ def tune(
             not improved by more than `tolerance` (relative) for `patience` steps.
         devices: devices the samples are split over (default: all local devices).
         progress: a progress bar on a terminal (stderr).
+        compiler_options: XLA options of the evaluation program (see `Evaluator`).
 
     Returns:
         A `TuneResult`.
@@ -296,7 +298,7 @@ def tune(
     names = tuple(v.name for v in variables)
     temperatures = temperatures_for((objective, *(c.risk for c in constraints)))
     params = draw_samples(study, n_samples, key)
-    evaluator = Evaluator(study, params, names, temperatures, devices)
+    evaluator = Evaluator(study, params, names, temperatures, devices, compiler_options)
     start = study_values(study)
     x0 = {
         v.name: float(np.clip(start[v.name] if v.initial is None else v.initial, v.lower, v.upper))

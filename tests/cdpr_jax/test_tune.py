@@ -49,15 +49,35 @@ NAMES = ("velocity_gain", "tau_min", "stiffness_assumed", "error_low", "error_hi
 SMOOTH = np.array([2.0, 0.4, 1000.0, -1e-4, 1e-3])
 # the paper's error range (cm): cables go slack and taut again
 CASE2 = np.array([2.0, 0.4, 1000.0, -0.01, 0.1])
-# central-difference steps: small against each variable's scale, large against round-off
+# central-difference steps: small against each variable's scale, large against round-off.
+# The optimal tensions have a kink in tau_min wherever one of them meets it at one of the
+# instants of the schedule: at tau_min = 0.4 N cable 1 is at the bound at every instant and
+# no other cable's tension meets it within +-2e-4 N (0.391 .. 0.401 N: the same active set
+# at every instant), so the step 1e-4 N straddles no kink
 STEPS = np.array([1e-3, 1e-4, 1e-1, 1e-6, 1e-6])
 COL = {name: i for i, name in enumerate(ob.FIGURE_NAMES)}
+
+
+# The forward-mode program of the step takes minutes to compile on 2 cores (the plain one
+# about a minute): the default run compiles one, of the study without measurement error (no
+# jump solve), at XLA's lowest backend optimisation (compiles about 2.5x faster).
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+SMOOTH_STUDY = dataclasses.replace(STUDY, error_model=cj.MeasurementErrorModel())
+SMOOTH_NAMES = NAMES[:3]
+
+
+@pytest.fixture(scope="module")
+def smooth_evaluator():
+    params = cj.draw_samples(SMOOTH_STUDY, 4, jax.random.key(3))
+    temps = ob.temperatures_for(())
+    return cj.Evaluator(SMOOTH_STUDY, params, SMOOTH_NAMES, temps, compiler_options=FAST_COMPILE)
 
 
 @pytest.fixture(scope="module")
 def evaluator():
     params = cj.draw_samples(STUDY, 4, jax.random.key(3))
-    return cj.Evaluator(STUDY, params, NAMES, ob.temperatures_for(()))
+    temps = ob.temperatures_for(())
+    return cj.Evaluator(STUDY, params, NAMES, temps, compiler_options=FAST_COMPILE)
 
 
 def _central_difference(ev, x, i, h):
@@ -70,8 +90,22 @@ def _central_difference(ev, x, i, h):
     return (fp[1] - fm[1]) / (2 * h), fp[2], fm[2]
 
 
-def test_gradient_matches_central_differences_smooth(evaluator):
-    exact, smooth, counts, jac = evaluator.figures_and_jacobian(SMOOTH)
+def test_gradient_matches_central_differences_smooth(smooth_evaluator):
+    """No measurement error, tau_min active, every cable taut: the figures are smooth in
+    the settings, and forward mode gives their derivative to the accuracy of the central
+    differences (relative 1e-4 of the largest derivative of each figure over the samples)."""
+    _check_smooth(smooth_evaluator, SMOOTH[:3], SMOOTH_NAMES)
+
+
+@pytest.mark.slow
+def test_gradient_matches_central_differences_smooth_with_jumps(evaluator):
+    """As above, with the case-2 error model at bounds of a few micrometres: the real rest
+    lengths jump at every measurement (the jump solve), and the error bounds are variables."""
+    _check_smooth(evaluator, SMOOTH, NAMES)
+
+
+def _check_smooth(evaluator, x, names):
+    exact, smooth, counts, jac = evaluator.figures_and_jacobian(x)
     # the smooth setting: no configuration change, no sample lost
     assert counts.sum() == 0
     # a smoothed maximum lies between the maximum and the maximum plus T log(terms)
@@ -80,18 +114,19 @@ def test_gradient_matches_central_differences_smooth(evaluator):
         terms = SETTINGS.n_inner * (ROBOT.n_cables if signal >= 2 else 1)
         assert np.all(smooth[:, COL[f]] >= exact[:, COL[f]])
         assert np.all(smooth[:, COL[f]] <= exact[:, COL[f]] + t * math.log(terms))
-    for i, name in enumerate(NAMES):
-        fd, cp, cm = _central_difference(evaluator, SMOOTH, i, STEPS[i])
+    for i, name in enumerate(names):
+        fd, cp, cm = _central_difference(evaluator, x, i, STEPS[i])
         assert cp.sum() == 0 and cm.sum() == 0, name
         ad = jac[:, :, i]
         # the figures that depend on the variable (a derivative not at round-off)
         scale = np.abs(ad).max(axis=0)
-        used = scale > 1e-9 * np.abs(smooth).max(axis=0) / max(abs(SMOOTH[i]), 1e-3)
+        used = scale > 1e-9 * np.abs(smooth).max(axis=0) / max(abs(x[i]), 1e-3)
         assert used.any(), name
         err = np.abs(fd - ad)[:, used] / scale[used]
         assert err.max() <= 1e-4, (name, err.max(axis=0))
 
 
+@pytest.mark.slow
 def test_gradient_across_configuration_changes(evaluator):
     """With the paper's error range, cables go slack and taut again: the tension of a cable
     is K max(rho - l0, 0), so the figures are continuous in the settings but their
@@ -105,7 +140,7 @@ def test_gradient_across_configuration_changes(evaluator):
     exact, smooth, counts, jac = evaluator.figures_and_jacobian(CASE2)
     assert counts[:, 0].sum() > 0  # configuration changes happen
     assert counts[:, 1].sum() == 0
-    for i, name in enumerate(("velocity_gain", "error_high")):
+    for name in ("velocity_gain", "error_high"):
         j = NAMES.index(name)
         fd, _, _ = _central_difference(evaluator, CASE2, j, 10 * STEPS[j])
         for f in ("mean_tension_deviation_N", "mean_position_error_m"):
@@ -294,3 +329,82 @@ def test_stiffness_inverse_cdf():
     assert sens.sobol_inputs(STUDY) == [f"stiffness_{i + 1}" for i in range(8)] + [
         "measurement_error"
     ]
+
+
+@pytest.mark.slow
+def test_exact_figures_are_the_engines():
+    """At the study's own settings, the evaluator's exact figures are `run_montecarlo`'s
+    per-sample metrics of the same samples (the same step, the same draws)."""
+    n, key = 6, jax.random.key(11)
+    ev = cj.Evaluator(STUDY, cj.draw_samples(STUDY, n, key), (), ob.temperatures_for(()))
+    exact, _, counts = ev.figures(np.zeros(0))
+    mc = cj.run_montecarlo(STUDY, n, key, chunk_steps=50, block_size=n, progress=False)
+    for f in ob.FIGURE_NAMES:
+        np.testing.assert_allclose(exact[:, COL[f]], mc.per_sample[f], rtol=1e-9, err_msg=f)
+    np.testing.assert_array_equal(counts[:, 0], mc.per_sample["configuration_changes"])
+
+
+@pytest.mark.slow
+def test_tune_lowers_the_objective_and_the_heldout_check_runs():
+    variables = [
+        cj.Variable("velocity_gain", 0.5, 8.0, scale="log"),
+        cj.Variable("tau_min", 0.0, 0.4),
+    ]
+    objective = cj.Objective("mean_tension_deviation_pct", "mean")
+    res = cj.tune(
+        STUDY,
+        variables,
+        objective,
+        n_samples=4,
+        key=jax.random.key(1),
+        learning_rate=0.1,
+        steps=4,
+        patience=4,
+        progress=False,
+    )
+    h = res.history
+    assert h["objective_exact"].iloc[res.best_step] < h["objective_exact"].iloc[0]
+    tuned = cj.tuned_study(STUDY, res.best)
+    assert tuned.gains[1] == res.best["velocity_gain"]
+    assert tuned.settings.tau_min == res.best["tau_min"]
+
+
+@pytest.mark.slow
+def test_gradient_sensitivity_matches_differences():
+    """d mean figure / d K_i against central differences of the engine's runs with cable i's
+    real stiffness moved by +-h in every sample."""
+    n, key, h, cable = 4, jax.random.key(4), 0.5, 3
+    grads = cj.gradient_sensitivity(STUDY, n, key, ["mean_position_error_m"])
+    row = grads[grads.input == f"stiffness_{cable}"].iloc[0]
+    params = cj.draw_samples(STUDY, n, key)
+    means = []
+    for sign in (1.0, -1.0):
+        moved = params._replace(stiffness=params.stiffness.at[:, cable - 1].add(sign * h))
+        ev = cj.Evaluator(STUDY, moved, (), ob.temperatures_for(()))
+        means.append(ev.figures(np.zeros(0))[0][:, COL["mean_position_error_m"]].mean())
+    fd = (means[0] - means[1]) / (2 * h)
+    assert row.derivative == pytest.approx(fd, rel=1e-3)
+    assert set(grads.input) == {f"stiffness_{i + 1}" for i in range(8)} | {
+        "error_low",
+        "error_high",
+    }
+    sob = cj.sobol_indices(STUDY, 8, key, ["mean_tension_deviation_N"])
+    assert set(sob.input) == set(sens.sobol_inputs(STUDY))
+    assert np.all(np.isfinite(sob.ST))
+
+
+@pytest.mark.slow
+def test_velocity_limit_gradient():
+    """The velocity limit as a variable: where the limit clips the orders (the line needs
+    cable speeds up to about 0.2 m/s), a tighter limit tracks worse. The clipping switches
+    on and off at instants that move with the limit (kinks, as for configuration changes):
+    central differences agree to 5 %."""
+    params = cj.draw_samples(SMOOTH_STUDY, 2, jax.random.key(3))
+    ev = cj.Evaluator(SMOOTH_STUDY, params, ("velocity_limit",), ob.temperatures_for(()))
+    x = np.array([0.15])
+    _, smooth, _, jac = ev.figures_and_jacobian(x)
+    f = COL["mean_position_error_m"]
+    ad = jac[:, f, 0].mean()
+    assert ad < 0
+    fd = (ev.figures(x + 1e-4)[1][:, f].mean() - ev.figures(x - 1e-4)[1][:, f].mean()) / 2e-4
+    assert abs(fd - ad) <= 0.05 * abs(ad)

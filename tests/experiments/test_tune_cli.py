@@ -32,7 +32,8 @@ controller:
 uncertainty:
   stiffness: {kind: uniform_pct, fraction: 0.05}
   stiffness_assumed: 1000.0
-  measurement_error: {distribution: uniform, low: -0.01, high: 0.1, unit: cm, mode: fresh, location: encoder}
+  measurement_error:
+    {distribution: uniform, low: -0.01, high: 0.1, unit: cm, mode: fresh, location: encoder}
 tune:
   samples: 4
   variables:
