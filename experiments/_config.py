@@ -232,6 +232,10 @@ def validate_data(
     clean = robot_ok and not any(i.path.split(".")[0] in blocking for i in issues.items)
     if clean and workspace:
         _workspace_check(config, issues, robot)
+    if not issues.items and config.tune is not None:
+        from ._tune import check_tune
+
+        check_tune(config, issues, workspace=workspace)
     if not issues.items and config.sweep is not None:
         from ._sweep import check_sweep
 

@@ -515,6 +515,10 @@ def _write_report(folder: Path, name: str) -> None:
         _report_mc(doc, res, fig_dir)
     elif res.kind == "sweep":
         _report_sweep(doc, res, fig_dir)
+    elif res.kind == "tune":
+        from ._tune import report_tune
+
+        report_tune(doc, res, fig_dir)
     _config_summary(doc, res.manifest)
     text_md, text_html = doc.markdown(), doc.html(title)
     _atomic_write(folder / "report.md", lambda tmp: Path(tmp).write_text(text_md))
