@@ -22,7 +22,10 @@ from typing import NamedTuple
 import numpy as np
 
 from ._montecarlo import band_quantiles
-from ._step import CC_CHANGE, ILL_CONDITIONED, NEAR_SLACK, NOT_CONVERGED, RESCUE_ITERATIONS
+from ._step import CC_CHANGE, ILL_CONDITIONED, NEAR_SLACK, NOT_CONVERGED
+
+# more plain iterations for the samples that still missed (the baseline's simple rescue)
+RESCUE_ITERATIONS = 4
 
 
 def robot_arrays(robot):
