@@ -4,15 +4,17 @@ Two versions, both batched over a leading sample axis (S may be 1 for the per-sa
 
 - `inner_step`, the core: the proportional law with l0m held per high-level period, the
   closed-form actuator, and the FK by a fixed number of Newton iterations with the analytic
-  stiffness matrix (the algorithm of the JAX kernel), and nothing else.
-- `full_step` with `run_full`: the step the JAX engine times, written in NumPy: the same core
-  plus the measurement errors, the secant predictor of the warm start, the convergence test
-  and the extra iterations of the samples that missed it,
-  the condition estimate, the branch guard, the event estimate and slack time, the flags, the
-  errors against the desired trajectory, the metric accumulators, and per chunk the quantile
-  bands, the traces and the flagged-step buffer of the engine. Only the rare rescue path is
-  simpler than the engine's (more Newton iterations for the samples that missed, no damped
-  solver).
+  stiffness matrix, and nothing else.
+- `full_step` with `run_full`: the step the JAX engine (`_step.step`) times, written in
+  NumPy, for the readings the benchmark runs: the proportional or velocity law, the
+  measurement taken every inner or every high-level period, the error in the feedback path or
+  between encoder and cable (a fresh error there makes the real rest lengths jump at every
+  measurement: the jump solve with its tangent predictor comes first, then the solve of the
+  period), the closed-form actuator, the engine's FK solve path (`cdpr_jax._numpy_fk`:
+  predictor, Newton iterations, acceptance, safeguarded extra iterations; a simpler rescue,
+  counted), the condition estimate, the event estimate and slack time, the flags, the errors
+  against the desired trajectory, the metric accumulators, and per chunk the quantile bands,
+  the traces and the flagged-step buffer of the engine.
 """
 
 from __future__ import annotations
@@ -21,81 +23,39 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._montecarlo import band_quantiles
-from ._step import CC_CHANGE, ILL_CONDITIONED, NEAR_SLACK, NOT_CONVERGED, RESCUE_ITERATIONS
+from . import _numpy_fk as fk
+from ._montecarlo import band_means, band_quantiles
+from ._numpy_fk import RobotArrays, robot_arrays
+from ._step import CC_CHANGE, ILL_CONDITIONED, NEAR_SLACK, NOT_CONVERGED, real_length_jumps
 
-
-def robot_arrays(robot):
-    """(exit points (m, 3), platform points (m, 3), weight m g): the robot as the NumPy steps
-    take it (centre of mass at the platform's reference point)."""
-    return (
-        np.asarray(robot.exit_points),
-        np.asarray(robot.platform_points),
-        float(robot.mass * robot.gravity),
-    )
-
-
-def _skew(v):
-    z = np.zeros_like(v[..., 0])
-    return np.stack(
-        [
-            np.stack([z, -v[..., 2], v[..., 1]], -1),
-            np.stack([v[..., 2], z, -v[..., 0]], -1),
-            np.stack([-v[..., 1], v[..., 0], z], -1),
-        ],
-        -2,
-    )
-
-
-def _expm(w):
-    th = np.linalg.norm(w, axis=-1)[..., None, None]
-    k = _skew(w)
-    th_safe = np.where(th < 1e-12, 1.0, th)
-    a = np.where(th < 1e-12, 1.0, np.sin(th_safe) / th_safe)
-    b = np.where(th < 1e-12, 0.5, (1 - np.cos(th_safe)) / th_safe**2)
-    return np.eye(3) + a * k + b * (k @ k)
-
-
-def _wrench(a_pts, b_pts, mass_g, l0, k, p, rot):
-    """Cable vectors, lengths, tensions and the residual wrench (S, 6) of a batch."""
-    lever = np.einsum("sij,mj->smi", rot, b_pts)
-    d = a_pts[None] - p[:, None, :] - lever
-    rho = np.linalg.norm(d, axis=-1)
-    taut = rho > l0
-    tau = np.where(taut, k * (rho - l0), 0.0)
-    beta = tau / rho
-    f = beta[..., None] * d
-    w = np.array([0.0, 0.0, -mass_g])
-    res = np.concatenate([f.sum(1) + w, np.cross(lever, f).sum(1)], axis=1)
-    return lever, d, rho, taut, tau, beta, f, res
+__all__ = [
+    "RobotArrays",
+    "robot_arrays",
+    "terms",
+    "inner_step",
+    "FullState",
+    "FullSettings",
+    "full_settings",
+    "full_step",
+    "FullRun",
+    "run_full",
+]
 
 
 def terms(a_pts, b_pts, mass_g, l0, k, p, rot):
-    """Residual (S, 6) and stiffness matrix (S, 6, 6) for a batch (centre of mass at p)."""
-    lever, d, rho, taut, tau, beta, f, res = _wrench(a_pts, b_pts, mass_g, l0, k, p, rot)
-    alpha = np.where(taut, k * l0 / rho**3, 0.0)
-    eye = np.eye(3)
-    ad = alpha[..., None] * d
-    h_pp = beta.sum(1)[:, None, None] * eye + np.einsum("smi,smj->sij", d, ad)
-    rxd = np.cross(lever, d)
-    h_pt = _skew(-np.einsum("sm,smi->si", beta, lever)) + np.einsum("smi,smj->sij", ad, rxd)
-    h_tt = (
-        -np.einsum("smi,smj->sij", lever, beta[..., None] * lever)
-        + (beta * (lever**2).sum(-1)).sum(1)[:, None, None] * eye
-        + np.einsum("smi,smj->sij", rxd, alpha[..., None] * rxd)
-        - np.einsum("smi,smj->sij", lever, f)
-        + (f * lever).sum((1, 2))[:, None, None] * eye
-    )
-    h = np.concatenate(
-        [np.concatenate([h_pp, h_pt], 2), np.concatenate([np.swapaxes(h_pt, 1, 2), h_tt], 2)], 1
-    )
-    return res, 0.5 * (h + np.swapaxes(h, 1, 2)), tau
+    """Residual (S, 6), symmetric stiffness matrix (S, 6, 6) and tensions (S, m) of a batch
+    (centre of mass at p)."""
+    return fk.terms(RobotArrays(a_pts, b_pts, mass_g), l0, k, p, rot)
+
+
+def _expm(w):
+    """exp([w]x) of a batch of rotation vectors (S, 3)."""
+    return fk.rotate(w, np.broadcast_to(np.eye(3), w.shape[:-1] + (3, 3)))
 
 
 def inner_step(robot_np, state, l0c, k, gain, u, dt2, new_cmd, n_newton):
     """One inner period for a batch; state = (p, rot, l0, v, l0m); n_newton fixed Newton
-    iterations (the JAX kernel's `newton_iterations`)."""
-    a_pts, b_pts, mass_g = robot_np
+    iterations (np.linalg.solve on the stacked 6 x 6 systems)."""
     p, rot, l0, v, l0m = state
     l0m = np.where(new_cmd, l0, l0m)
     order = gain * (l0c - l0m)
@@ -104,23 +64,23 @@ def inner_step(robot_np, state, l0c, k, gain, u, dt2, new_cmd, n_newton):
     l0_new = l0 + u * (v * g + order * (x - g))
     v_new = v * np.exp(-x) + order * g
     for _ in range(n_newton):
-        res, h, _ = terms(a_pts, b_pts, mass_g, l0_new, k, p, rot)
+        res, h, _ = terms(*robot_np, l0_new, k, p, rot)
         dx = np.linalg.solve(h, res[..., None])[..., 0]
         p = p + dx[:, :3]
         rot = _expm(dx[:, 3:]) @ rot
-    res, _, tau = terms(a_pts, b_pts, mass_g, l0_new, k, p, rot)
+    res, _, tau = terms(*robot_np, l0_new, k, p, rot)
     return (p, rot, l0_new, v_new, l0m), tau
 
 
 class FullState(NamedTuple):
-    """State of a batch at the start of an inner period (the fields of the JAX `SimState` the
-    case needs: P law, error in the feedback path, measured once per high-level period)."""
+    """State of a batch at the start of an inner period: the fields of the JAX `SimState`."""
 
     position: np.ndarray  # (S, 3) m
     rotation: np.ndarray  # (S, 3, 3)
-    l0: np.ndarray  # (S, m) m real rest length (the actuator state)
+    l0: np.ndarray  # (S, m) m actuator state (real l0, or the encoder reading)
     velocity: np.ndarray  # (S, m) m/s
     l0m_held: np.ndarray  # (S, m) m measurement held over the high-level period
+    vm_held: np.ndarray  # (S, m) m/s
     taut: np.ndarray  # (S, m) bool
     increment: np.ndarray  # (S, 6) last solve's motion: the predictor
     error: np.ndarray  # (S, m) m error of the last measurement
@@ -128,119 +88,211 @@ class FullState(NamedTuple):
 
 
 class FullSettings(NamedTuple):
-    """The static settings of `full_step` (SI units; the JAX `ControllerSettings` and
-    `FlagThresholds` of the same names)."""
+    """The static settings of `full_step` (SI units): the JAX `ControllerSettings`,
+    `MeasurementErrorModel.location`, the gains and `FlagThresholds` of the same names; see
+    `full_settings`."""
 
     ratio: int
+    dt1: float
     dt2: float
     time_constant: float
-    gain: float
+    law: str  # "proportional" or "velocity"
+    measure_every: str  # "outer" or "inner"
+    target: str  # "target_time" or "next_command"
+    proportional_gain: float
+    velocity_gain: float
     velocity_limit: float
+    substeps: int
     newton_iterations: int
     newton_extra_iterations: int
     newton_tol: float
     branch_radius: float
+    jump_pieces: int
+    location: str  # "feedback" or "encoder"
+    jumps: bool  # the real rest lengths jump at every measurement
     near_slack_tension: float
     near_slack_gap: float
     condition: float
 
 
-def _cholesky_condition(h):
-    """Positive definiteness and the condition estimate (max diag L / min diag L)^2 of the
-    Cholesky factor, as the JAX kernel's; per matrix where the batched factorisation fails."""
-    try:
-        diag = np.abs(np.diagonal(np.linalg.cholesky(h), axis1=1, axis2=2))
-        return np.ones(h.shape[0], bool), (diag.max(1) / diag.min(1)) ** 2
-    except np.linalg.LinAlgError:
-        ok = np.zeros(h.shape[0], bool)
-        cond = np.full(h.shape[0], np.inf)
-        for s in range(h.shape[0]):
-            try:
-                diag = np.abs(np.diagonal(np.linalg.cholesky(h[s])))
-            except np.linalg.LinAlgError:
-                continue
-            ok[s], cond[s] = True, (diag.max() / diag.min()) ** 2
-        return ok, cond
-
-
-def _newton(robot_np, l0, k, p, rot, n_iter, tol):
-    """`n_iter` (>= 1) Newton iterations, then the end residual: pose, lengths, taut,
-    tensions, |residual|, converged, condition estimate. Positive definiteness and the
-    condition come from the last iteration's matrix. Unlike the JAX kernel, which skips the
-    step where the matrix is not positive definite, every step is taken; a sample whose last
-    matrix is not positive definite is marked not converged, as there."""
-    ok = cond = None
-    for it in range(n_iter):
-        res, h, _ = terms(*robot_np, l0, k, p, rot)
-        if it == n_iter - 1:
-            ok, cond = _cholesky_condition(h)
-        dx = np.linalg.solve(h, res[..., None])[..., 0]
-        p = p + dx[:, :3]
-        rot = _expm(dx[:, 3:]) @ rot
-    _, _, rho, taut, tau, _, _, res = _wrench(*robot_np, l0, k, p, rot)
-    rnorm = np.linalg.norm(res, axis=-1)
-    conv = (rnorm <= tol) & ok & np.all(np.isfinite(p), axis=-1)
-    return p, rot, rho, taut, tau, rnorm, conv, cond
-
-
-def full_step(robot_np, schedule, cfg: FullSettings, state: FullState, k, l, fresh_error):
-    """One inner period l of a batch: (new state, outputs). `schedule`: NumPy arrays l0c
-    (K, m), desired_position (L + 1, 3), desired_rotation (L + 1, 3, 3), optimal_tension
-    (L + 1, m); `fresh_error` (S, m) m: the measurement error drawn at this period (used only
-    when a measurement is taken, l % ratio == 0)."""
-    dt2, u = cfg.dt2, cfg.time_constant
-    new_cmd = l % cfg.ratio == 0
-    error = fresh_error if new_cmd else state.error
-    l0m = state.l0 + error if new_cmd else state.l0m_held
-    order = np.clip(
-        cfg.gain * (schedule.l0c[l // cfg.ratio] - l0m), -cfg.velocity_limit, cfg.velocity_limit
+def full_settings(settings, model, gains, thresholds) -> FullSettings:
+    """`FullSettings` from a `ControllerSettings`, a `MeasurementErrorModel`, the gains
+    (Kp 1/s, kp) and `FlagThresholds`. ValueError for what the NumPy step does not do
+    (the model-inversion law, event location by the secant)."""
+    if settings.law not in ("proportional", "velocity"):
+        raise ValueError(
+            f"law: the NumPy step runs 'proportional' or 'velocity', not {settings.law!r}"
+        )
+    if settings.locate_events:
+        raise ValueError("locate_events: the NumPy step interpolates the events (set it False)")
+    return FullSettings(
+        settings.ratio,
+        settings.dt1,
+        settings.dt2,
+        settings.time_constant,
+        settings.law,
+        settings.measure_every,
+        settings.target,
+        float(gains[0]),
+        float(gains[1]),
+        settings.velocity_limit,
+        settings.substeps,
+        settings.newton_iterations,
+        settings.newton_extra_iterations,
+        settings.newton_tol,
+        settings.branch_radius,
+        settings.jump_pieces,
+        model.location,
+        real_length_jumps(model),
+        thresholds.near_slack_tension,
+        thresholds.near_slack_gap,
+        thresholds.condition,
     )
-    x = dt2 / u
-    g = -np.expm1(-x)
-    l0_real = state.l0 + u * (state.velocity * g + order * (x - g))
-    v_end = state.velocity * np.exp(-x) + order * g
-    p0, r0 = state.position, state.rotation
-    g_prev = state.lengths - state.l0  # rho carried from the end of the last period
-    # warm start: the secant predictor
-    p = p0 + state.increment[:, :3]
-    rot = _expm(state.increment[:, 3:]) @ r0
-    solved = _newton(robot_np, l0_real, k, p, rot, cfg.newton_iterations, cfg.newton_tol)
-    p, rot, rho, taut, tau, rnorm, conv, cond = solved
-    finite = np.all(np.isfinite(p0), axis=-1)
 
-    def iterate_missed(n_iter):
-        """n_iter more iterations for the samples that missed (results written in place);
-        False if none missed."""
-        (miss,) = np.nonzero(~conv & finite)
-        if miss.size:
-            redo = _newton(
-                robot_np, l0_real[miss], k[miss], p[miss], rot[miss], n_iter, cfg.newton_tol
-            )
-            for full, part in zip(solved, redo, strict=True):
-                full[miss] = part
-        return bool(miss.size)
 
-    for _ in range(cfg.newton_extra_iterations):  # one more iteration for those that missed
-        if not iterate_missed(1):
-            break
-    iterate_missed(RESCUE_ITERATIONS)  # the rare rescue: more iterations for those that missed
-    far = ~(np.linalg.norm(p - p0, axis=-1) <= cfg.branch_radius)  # another branch: lost
-    p[far], rot[far], tau[far] = np.nan, np.nan, np.nan
-    conv = conv & ~far
+def _phi(x):
+    """x - 1 + exp(-x), as `_actuator.x_plus_expm1_neg` (the series under 0.5)."""
+    xs = np.minimum(x, 0.5)
+    nested = np.ones_like(xs)
+    for n in range(17, 2, -1):
+        nested = 1.0 - xs / n * nested
+    return np.where(x < 0.5, 0.5 * xs * xs * nested, x + np.expm1(-x))
+
+
+def _actuator(l0, v, order, u, s):
+    """Rest length and velocity of the closed-form actuator s after the period's start."""
+    x = s / u
+    return l0 + u * (v * (-np.expm1(-x)) + order * _phi(x)), v * np.exp(-x) - order * np.expm1(-x)
+
+
+def _real(cfg, l0_state, error):
+    return l0_state - error if cfg.location == "encoder" else l0_state
+
+
+def measures(cfg: FullSettings, l) -> bool:
+    """Whether a measurement is taken at period l (a new error is drawn)."""
+    return cfg.measure_every == "inner" or l % cfg.ratio == 0
+
+
+def measurement_index(cfg: FullSettings, l) -> int:
+    """The index of the measurement taken at period l (its error's draw)."""
+    return l if cfg.measure_every == "inner" else l // cfg.ratio
+
+
+def _solve(robot_np, cfg, l0, k, p, rot, **kw):
+    return fk.solve(
+        robot_np,
+        l0,
+        k,
+        p,
+        rot,
+        newton_iterations=cfg.newton_iterations,
+        newton_extra_iterations=cfg.newton_extra_iterations,
+        tol=cfg.newton_tol,
+        radius=cfg.branch_radius,
+        jump_pieces=cfg.jump_pieces,
+        **kw,
+    )
+
+
+def _increment(p0, r0, p, rot):
     rel = rot @ np.swapaxes(r0, 1, 2)
     dtheta = 0.5 * np.stack(
         [rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0], rel[:, 1, 0] - rel[:, 0, 1]],
         axis=-1,
     )
-    increment = np.concatenate([p - p0, dtheta], axis=-1)
-    increment[~np.all(np.isfinite(increment), axis=-1)] = 0.0
-    # configuration changes: linear estimate of the event time, slack time in the period
-    g_end = rho - l0_real
-    changed = taut != state.taut
-    s_ev = dt2 * g_prev / np.where(g_prev != g_end, g_prev - g_end, 1.0)
-    s_ev = np.clip(s_ev, 0.0, dt2)
-    event_dir = np.where(changed, np.where(taut, 1, -1), 0)
-    slack_time = np.where(changed, np.where(taut, s_ev, dt2 - s_ev), np.where(taut, 0.0, dt2))
+    inc = np.concatenate([p - p0, dtheta], axis=-1)
+    inc[~np.all(np.isfinite(inc), axis=-1)] = 0.0
+    return inc
+
+
+def full_step(robot_np, schedule, cfg: FullSettings, state: FullState, k, l, fresh_error):
+    """One inner period l of a batch: (new state, outputs). `schedule`: the `CommandSchedule`
+    as NumPy arrays; `fresh_error` (S, m) m: the error of the measurement taken at this period
+    (used only when one is, see `measures`)."""
+    with np.errstate(all="ignore"):  # lost samples carry NaN, as in the engine
+        return _full_step(robot_np, schedule, cfg, state, k, l, fresh_error)
+
+
+def _full_step(robot_np, schedule, cfg, state, k, l, fresh_error):
+    dt2, u = cfg.dt2, cfg.time_constant
+    kk = l // cfg.ratio
+    new_cmd = l % cfg.ratio == 0
+    t = l * dt2
+    error = fresh_error if measures(cfg, l) else state.error
+    l0m_now = state.l0 + error if cfg.location == "feedback" else state.l0
+    if cfg.measure_every == "outer":
+        l0m = l0m_now if new_cmd else state.l0m_held
+        vm = state.velocity if new_cmd else state.vm_held
+        t_meas = kk * cfg.dt1
+    else:
+        l0m, vm, t_meas = l0m_now, state.velocity, t
+    l0c = schedule.l0c[kk]
+    if cfg.law == "proportional":
+        order = cfg.proportional_gain * (l0c - l0m)
+    else:
+        end = schedule.target_time[kk] if cfg.target == "target_time" else (kk + 1) * cfg.dt1
+        vc = (l0c - l0m) / (end - t_meas)
+        order = vc + cfg.velocity_gain * (vc - vm)
+    order = np.clip(order, -cfg.velocity_limit, cfg.velocity_limit)
+    n, m = state.l0.shape
+    p, rot = state.position, state.rotation
+    l0_start = _real(cfg, state.l0, error)  # the actuator moves nothing at s = 0
+    event_time = np.full((n, m), np.nan)
+    event_dir = np.zeros((n, m), np.int64)
+    slack_time = np.zeros((n, m))
+    converged = np.ones(n, bool)
+    loss_reason = np.zeros(n, np.int64)
+    loss_distance = np.full(n, np.nan)
+    rescued = np.zeros(n, bool)
+    taut_prev = state.taut
+    if cfg.jumps:
+        # the real rest lengths jump at t: the equilibrium after the jump first
+        l0_before = _real(cfg, state.l0, state.error)
+        sol, reason, found, resc = _solve(
+            robot_np, cfg, l0_start, k, p, rot, jump_from=(l0_before, state.taut)
+        )
+        p, rot = sol.position, sol.rotation
+        loss_reason = np.maximum(loss_reason, reason)
+        loss_distance = np.where(reason > 0, found, loss_distance)
+        rescued |= resc
+        converged &= sol.converged
+        jump = sol.taut != taut_prev
+        event_time[jump] = t
+        event_dir = np.where(jump, np.where(sol.taut, 1, -1), event_dir)
+        taut_prev = sol.taut
+        lengths = sol.lengths
+    else:
+        lengths = state.lengths
+    start = state._replace(position=p, rotation=rot, taut=taut_prev, lengths=lengths)
+    g_prev = lengths - l0_start
+    increment = state.increment
+    h = dt2 / cfg.substeps
+    for sub in range(cfg.substeps):
+        s_a, s_b = sub * h, (sub + 1) * h
+        l0_real = _real(cfg, _actuator(state.l0, state.velocity, order, u, s_b)[0], error)
+        p_a, r_a = p, rot
+        sol, reason, found, resc = _solve(
+            robot_np, cfg, l0_real, k, p, rot, increment=None if cfg.jumps else increment
+        )
+        p, rot = sol.position, sol.rotation
+        loss_reason = np.maximum(loss_reason, reason)
+        loss_distance = np.where(reason > 0, found, loss_distance)
+        rescued |= resc
+        increment = _increment(p_a, r_a, p, rot)
+        converged &= sol.converged
+        g = sol.lengths - l0_real
+        changed = sol.taut != taut_prev
+        s_ev = s_a + (s_b - s_a) * g_prev / np.where(g_prev != g, g_prev - g, 1.0)
+        s_ev = np.clip(s_ev, s_a, s_b)
+        first = changed & np.isnan(event_time)
+        event_time = np.where(first, t + s_ev, event_time)
+        event_dir = np.where(first, np.where(sol.taut, 1, -1), event_dir)
+        slack_time += np.where(
+            changed, np.where(sol.taut, s_ev - s_a, s_b - s_ev), np.where(sol.taut, 0.0, h)
+        )
+        taut_prev, g_prev = sol.taut, g
+    tau = sol.tensions
     # against the desired trajectory
     pd, rd = schedule.desired_position[l + 1], schedule.desired_rotation[l + 1]
     tau_opt = schedule.optimal_tension[l + 1]
@@ -251,25 +303,42 @@ def full_step(robot_np, schedule, cfg: FullSettings, state: FullState, k, l, fre
     dev = np.abs(tau - tau_opt)
     pct = np.where(tau_opt > 0, 100.0 * dev / np.where(tau_opt > 0, tau_opt, 1.0), np.nan)
     near = np.any(
-        np.where(taut, tau < cfg.near_slack_tension, l0_real - rho < cfg.near_slack_gap), axis=-1
+        np.where(
+            sol.taut, tau < cfg.near_slack_tension, l0_real - sol.lengths < cfg.near_slack_gap
+        ),
+        axis=-1,
     )
     flags = (
-        np.where(changed.any(-1), CC_CHANGE, 0)
+        np.where(np.any(~np.isnan(event_time), axis=-1), CC_CHANGE, 0)
         | np.where(near, NEAR_SLACK, 0)
-        | np.where(conv, 0, NOT_CONVERGED)
-        | np.where(cond > cfg.condition, ILL_CONDITIONED, 0)
+        | np.where(converged, 0, NOT_CONVERGED)
+        | np.where(sol.condition > cfg.condition, ILL_CONDITIONED, 0)
     )
-    lengths = np.where(np.all(np.isfinite(p), axis=-1)[:, None], rho, np.nan)  # NaN when lost
-    new_state = FullState(p, rot, l0_real, v_end, l0m, taut, increment, error, lengths)
+    l0_end, v_end = _actuator(state.l0, state.velocity, order, u, dt2)
+    finite = np.all(np.isfinite(p), axis=-1)
+    new_state = FullState(
+        p,
+        rot,
+        l0_end,
+        v_end,
+        l0m,
+        vm,
+        sol.taut,
+        increment,
+        error,
+        np.where(finite[:, None], sol.lengths, np.nan),  # NaN when lost
+    )
     out = {
         "position": p,
         "rotation": rot,
         "tensions": tau,
-        "taut": taut,
-        "l0_start": state.l0,
+        "taut": sol.taut,
+        "l0_start": l0_start,
         "order": order,
-        "start": state,
-        "converged": conv,
+        "start": start,
+        "converged": converged,
+        "condition": sol.condition,
+        "event_time": event_time,
         "event_direction": event_dir,
         "slack_time": slack_time,
         "position_error": pos_err,
@@ -277,6 +346,9 @@ def full_step(robot_np, schedule, cfg: FullSettings, state: FullState, k, l, fre
         "tension_deviation": dev,
         "tension_deviation_pct": pct,
         "flags": flags,
+        "loss_reason": loss_reason,
+        "loss_distance": loss_distance,
+        "rescued": rescued,
     }
     return new_state, out
 
@@ -296,9 +368,12 @@ def _init_accumulators(n, m):
             "sum_pct",
         )
     }
-    acc.update({key: zi.copy() for key in ("count_pct", "not_converged", "flagged", "lost")})
+    acc.update(
+        {key: zi.copy() for key in ("count_pct", "not_converged", "flagged", "lost", "loss_reason")}
+    )
     acc.update(max_dev_cable=np.zeros((n, m)), slack_time=np.zeros((n, m)))
     acc["changes"] = np.zeros((n, m), np.int64)
+    acc["loss_distance"] = np.full(n, np.nan)
     return acc
 
 
@@ -322,6 +397,24 @@ def _update_accumulators(acc, out):
     acc["not_converged"] += ~out["converged"]
     acc["flagged"] += out["flags"] != 0
     acc["lost"] += ~np.isfinite(out["position_error"])
+    first = acc["loss_reason"] == 0
+    acc["loss_distance"] = np.where(first, out["loss_distance"], acc["loss_distance"])
+    acc["loss_reason"] = np.where(first, out["loss_reason"], acc["loss_reason"])
+
+
+class FullRun(NamedTuple):
+    """What `run_full` returns: the end state, the metric accumulators (dict of arrays with a
+    leading sample axis), the bands ((quantiles, means) per chunk), the traces (per chunk),
+    the flagged-step records, the count of flagged sample-periods and of the sample-solves
+    sent to the (baseline's simpler) rescue."""
+
+    state: FullState
+    accumulators: dict
+    bands: list
+    traces: list
+    records: list
+    flagged: int
+    rescued: int
 
 
 def run_full(
@@ -336,15 +429,15 @@ def run_full(
     band_stride=10,
     trace_samples=(0,),
     record_capacity=1000,
-):
+) -> FullRun:
     """`n_steps` periods of `full_step` with the engine's per-chunk reductions: metric
     accumulators, quantile bands (5/50/95/99 % and mean of the position error and each
-    tension, every `band_stride`-th period), the traces of `trace_samples` and up to
-    `record_capacity` flagged-step records. `draw_error(j)`: (S, m) m error of measurement j.
-    Returns (state, accumulators, bands, traces, records, flagged count)."""
+    tension over the alive samples, every `band_stride`-th period), the traces of
+    `trace_samples` and up to `record_capacity` flagged-step records. `draw_error(j)`:
+    (S, m) m error of measurement j (see `measures`, `measurement_index`)."""
     n, m = state.l0.shape
     acc = _init_accumulators(n, m)
-    bands, traces, records, n_flagged = [], [], [], 0
+    bands, traces, records, n_flagged, n_rescued = [], [], [], 0, 0
     traced = np.asarray(trace_samples)
     for c0 in range(0, n_steps, chunk_steps):
         steps = min(chunk_steps, n_steps - c0)
@@ -352,9 +445,10 @@ def run_full(
         trace = np.empty((steps, traced.size, 1 + m))
         for i in range(steps):
             l = c0 + i
-            fresh = draw_error(l // cfg.ratio) if l % cfg.ratio == 0 else None
+            fresh = draw_error(measurement_index(cfg, l)) if measures(cfg, l) else None
             state, out = full_step(robot_np, schedule, cfg, state, k, l, fresh)
             _update_accumulators(acc, out)
+            n_rescued += int(out["rescued"].sum())
             sig = np.concatenate([out["position_error"][:, None], out["tensions"]], axis=1)
             if (i + 1) % band_stride == 0:
                 signals[i // band_stride] = sig
@@ -377,6 +471,7 @@ def run_full(
                     }
                 )
         if len(signals):
-            bands.append((band_quantiles(signals)[0], signals.mean(axis=1)))
+            q, alive = band_quantiles(signals)
+            bands.append((q, band_means(signals, alive)))
         traces.append(trace)
-    return state, acc, bands, traces, records, n_flagged
+    return FullRun(state, acc, bands, traces, records, n_flagged, n_rescued)

@@ -1,16 +1,32 @@
-"""The NumPy baseline of the benchmark computes the same step as the JAX kernel."""
+"""The NumPy baseline of the benchmark computes the same step as the JAX engine."""
+
+import dataclasses
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
+import yaml
 
 import cdpr_jax as cj
-from cdpr_jax import bench
-from cdpr_jax._numpy_step import FullState, full_step, inner_step, robot_arrays, run_full, terms
-from cdpr_jax._simulate import sample_params
-from cdpr_jax._step import _newton_fixed, init_state
+from cdpr_jax import _numpy_fk, bench
+from cdpr_jax._metrics import finalize_metrics
+from cdpr_jax._numpy_step import (
+    FullState,
+    full_settings,
+    full_step,
+    inner_step,
+    robot_arrays,
+    run_full,
+    terms,
+)
+from cdpr_jax._simulate import _run, sample_params
+from cdpr_jax._step import SampleParams, _newton_fixed, init_state
 from cdpr_jax._uncertainty import measurement_error
+from experiments._config import build, load_config
 from tests.cdpr_jax.test_montecarlo import CIRCLE, ROBOT, SETTINGS
+from tests.helpers import ROBOTS, ROOT
 
 
 def _batch(scale=0.01):
@@ -50,7 +66,7 @@ def test_the_benchmark_step_equals_the_jax_kernel():
         l0_ref = cj.actuator_rest_length(l0, v, 100.0 * (l0c - l0m), 0.1, 0.001)
         np.testing.assert_allclose(state[2], l0_ref, rtol=0, atol=1e-15)
         for s in range(3):
-            pose, terms, rnorm, conv, _ = _newton_fixed(
+            pose, terms_, rnorm, conv, _ = _newton_fixed(
                 ROBOT,
                 jnp.asarray(state[2][s]),
                 jnp.asarray(k[s]),
@@ -61,18 +77,28 @@ def test_the_benchmark_step_equals_the_jax_kernel():
             assert bool(conv)
             np.testing.assert_allclose(state[0][s], pose.position, atol=1e-12)
             np.testing.assert_allclose(state[1][s], pose.rotation, atol=1e-12)
-            np.testing.assert_allclose(tau[s], terms.tensions, atol=1e-9)
+            np.testing.assert_allclose(tau[s], terms_.tensions, atol=1e-9)
+
+
+def _numpy_state(jax_state) -> FullState:
+    return FullState(*(np.asarray(getattr(jax_state, f)) for f in FullState._fields))
+
+
+def _schedule_np(schedule):
+    return jax.tree_util.tree_map(np.asarray, schedule)
 
 
 def test_the_full_numpy_step_equals_the_engine_step():
-    """The benchmark's full NumPy step (errors, predictor, Newton, flags, metrics) run from the
-    JAX initial states with the JAX measurement errors gives `simulate`'s poses, tensions,
-    flags and run metrics to round-off: the NumPy baseline does the same work."""
+    """The earlier headline's reading (mm error in the feedback path, P law): the full NumPy
+    step (errors, predictor, Newton, flags, metrics) run from the JAX initial states with the
+    JAX measurement errors gives `simulate`'s poses, tensions, flags and run metrics to
+    round-off."""
     _, _, errors = bench._case2()
+    study = cj.Study(ROBOT, CIRCLE, SETTINGS, error_model=errors)
     sched = cj.command_schedule(ROBOT, CIRCLE, SETTINGS)
-    robot_np, schedule, cfg, _, _ = bench.numpy_full_start(
-        ROBOT, CIRCLE, 1, SETTINGS, schedule=sched
-    )
+    robot_np = robot_arrays(ROBOT)
+    cfg = full_settings(SETTINGS, errors, cj.default_gains(SETTINGS), study.thresholds)
+    schedule = _schedule_np(sched)
     k = np.asarray(ROBOT.stiffness) * np.array([[1.03] * 4 + [0.98] * 4, [0.96] * 8])
     keys = [jax.random.key(7), jax.random.key(8)]
     refs = [
@@ -84,20 +110,7 @@ def test_the_full_numpy_step_equals_the_engine_step():
     start = jax.jit(lambda p: init_state(ROBOT, sched, p, errors, SETTINGS)[0])
     starts = [start(sample_params(ROBOT, SETTINGS, k[s], keys[s])) for s in range(2)]
     state0 = FullState(
-        *(
-            np.stack([np.asarray(getattr(st, f)) for st in starts])
-            for f in (
-                "position",
-                "rotation",
-                "l0",
-                "velocity",
-                "l0m_held",
-                "taut",
-                "increment",
-                "error",
-                "lengths",
-            )
-        )
+        *(np.stack([np.asarray(getattr(st, f)) for st in starts]) for f in FullState._fields)
     )
 
     draws = jax.jit(
@@ -118,10 +131,8 @@ def test_the_full_numpy_step_equals_the_engine_step():
             np.testing.assert_allclose(out["tensions"][s], ref.outputs.tensions[l], atol=1e-8)
             assert out["flags"][s] == ref.outputs.flags[l]
             assert out["converged"][s] == ref.outputs.converged[l]
-    _, acc, bands, traces, _, _ = run_full(
-        robot_np, schedule, cfg, state0, k, SETTINGS.n_inner, draw, chunk_steps=50
-    )
-    n = SETTINGS.n_inner
+    run = run_full(robot_np, schedule, cfg, state0, k, SETTINGS.n_inner, draw, chunk_steps=50)
+    acc, n = run.accumulators, SETTINGS.n_inner
     for s, ref in enumerate(refs):
         mt = ref.metrics
         np.testing.assert_allclose(acc["max_pos"][s], mt["max_position_error_m"], rtol=1e-9)
@@ -135,9 +146,234 @@ def test_the_full_numpy_step_equals_the_engine_step():
         assert acc["flagged"][s] == mt["flagged_steps"]
         assert acc["changes"][s].sum() == mt["configuration_changes"]
     # the traced sample 0: position error and tensions at every period
-    trace = np.concatenate(traces)
+    trace = np.concatenate(run.traces)
     np.testing.assert_allclose(trace[:, 0, 1:], refs[0].outputs.tensions, atol=1e-8)
-    assert len(bands) == 2 and bands[0][0].shape == (4, 5, 9)
+    assert len(run.bands) == 2 and run.bands[0][0].shape == (4, 5, 9)
+    assert run.rescued == 0
+
+
+# The main job's reading, 8 samples x 60 periods. Tolerances: the two sides run the same
+# iterations in float64 with different operation orders (einsum against sums on rows), so
+# poses agree to a few 1e-15 m / rad (measured 4.4e-15 m, 3.2e-15); a tension is
+# K (rho - l0) with K = 1000 N/m and 10 m cables, so 1e-15 m of rounding in rho is
+# 1e-12 N (measured 5.4e-12 N).
+JUMP_SAMPLES, JUMP_DURATION = 8, 0.06
+POSE_TOL, TENSION_TOL = 1e-12, 1e-10
+
+
+@pytest.fixture(scope="module")
+def jump_reading():
+    """The engine (`simulate`'s batched program) and the NumPy full step on the main job's
+    reading from the same start states, stiffnesses and measurement errors."""
+    study = bench.main_job_study(JUMP_DURATION)
+    settings, model = study.settings, study.error_model
+    n, m = JUMP_SAMPLES, study.robot.n_cables
+    k = np.asarray(study.robot.stiffness) * (
+        1 + np.random.default_rng(0).uniform(-0.1, 0.1, (n, m))
+    )
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(3), i))(jnp.arange(n))
+    params = SampleParams(
+        jnp.asarray(k),
+        keys,
+        jnp.full(n, study.gains[0]),
+        jnp.full(n, study.gains[1]),
+        jnp.zeros((n, 6)),
+    )
+    sched = bench._schedule(study)
+    state0, _, acc, outs = _run(
+        study.robot, sched, params, settings, model, study.thresholds, False
+    )
+    outs = jax.tree_util.tree_map(np.asarray, outs)
+    draws = np.asarray(
+        jax.vmap(
+            jax.vmap(lambda key, j: measurement_error(model, key, j, m), (0, None)), (None, 0)
+        )(keys, jnp.arange(settings.n_inner))
+    )
+    cfg = full_settings(settings, model, study.gains, study.thresholds)
+    robot_np, schedule = robot_arrays(study.robot), _schedule_np(sched)
+    state = _numpy_state(state0)
+    steps, missed = [], []
+    original = _numpy_fk._more_iterations
+
+    def counted(robot_np, l0, k, sol, ok, *args):
+        missed.append(int(np.sum(~ok)))  # samples not accepted after the natural iterations
+        return original(robot_np, l0, k, sol, ok, *args)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(_numpy_fk, "_more_iterations", counted)
+        for l in range(settings.n_inner):
+            state, out = full_step(robot_np, schedule, cfg, state, k, l, draws[l])
+            steps.append(out)
+    run = run_full(
+        robot_np,
+        schedule,
+        cfg,
+        _numpy_state(state0),
+        k,
+        settings.n_inner,
+        lambda j: draws[j],
+        chunk_steps=25,
+        band_stride=10,
+        trace_samples=tuple(range(n)),
+    )
+    metrics = finalize_metrics(acc, settings.duration)
+    return SimpleNamespace(
+        study=study, cfg=cfg, k=k, outs=outs, steps=steps, run=run, metrics=metrics,
+        missed=sum(missed),
+    )  # fmt: skip
+
+
+def test_the_reading_jumps_and_exercises_the_solve_path(jump_reading):
+    """The test problem is the reading the headline measures: the real rest lengths jump at
+    every measurement (every period), cables change configuration, and some sample-solves
+    are not accepted after the natural Newton iterations (the safeguarded extra iterations,
+    which the comparisons then cover, run); none reaches the rescue, on either side."""
+    j = jump_reading
+    cfg, outs, steps, missed = j.cfg, j.outs, j.steps, j.missed
+    assert missed > 0  # sample-solves that took the safeguarded extra iterations
+    assert cfg.jumps and cfg.law == "velocity" and cfg.measure_every == "inner"
+    l0_jump = np.abs(outs.l0_start[1:] - outs.l0_before[1:])
+    assert np.all(l0_jump.max(axis=-1) > 1e-5)  # every period, every sample: > 10 um
+    assert np.any(outs.event_direction != 0)
+    assert np.all(outs.converged)
+    assert not outs.rescued.any() and not any(s["rescued"].any() for s in steps)
+
+
+def test_the_numpy_jump_reading_equals_the_engine(jump_reading):
+    """Period by period, every sample: the NumPy full step of the main job's reading gives
+    the engine's poses, tensions, configurations, events, slack times, flags and convergence
+    (the jump solve with its tangent predictor, the extra iterations and the period's solve:
+    the same solve path)."""
+    outs, steps = jump_reading.outs, jump_reading.steps
+    for l, out in enumerate(steps):
+        at = f"period {l}"
+        np.testing.assert_allclose(
+            out["position"], outs.position[l], rtol=0, atol=POSE_TOL, err_msg=at
+        )
+        np.testing.assert_allclose(
+            out["rotation"], outs.rotation[l], rtol=0, atol=POSE_TOL, err_msg=at
+        )
+        np.testing.assert_allclose(
+            out["tensions"], outs.tensions[l], rtol=0, atol=TENSION_TOL, err_msg=at
+        )
+        np.testing.assert_array_equal(out["taut"], outs.taut[l], err_msg=at)
+        np.testing.assert_array_equal(out["event_direction"], outs.event_direction[l], err_msg=at)
+        np.testing.assert_allclose(
+            out["event_time"], outs.event_time[l], rtol=0, atol=1e-12, err_msg=at
+        )
+        np.testing.assert_allclose(
+            out["slack_time"], outs.slack_time[l], rtol=0, atol=1e-12, err_msg=at
+        )
+        np.testing.assert_array_equal(out["flags"], outs.flags[l], err_msg=at)
+        np.testing.assert_array_equal(out["converged"], outs.converged[l], err_msg=at)
+        np.testing.assert_allclose(
+            out["l0_start"], outs.l0_start[l], rtol=0, atol=1e-15, err_msg=at
+        )
+        np.testing.assert_allclose(out["order"], outs.order[l], rtol=1e-12, atol=1e-15, err_msg=at)
+        np.testing.assert_array_equal(out["loss_reason"], outs.loss_reason[l], err_msg=at)
+    assert np.any(outs.flags != 0)  # some periods are flagged (configuration changes)
+
+
+def test_the_numpy_jump_reading_metrics_equal_the_engine(jump_reading):
+    """The run metrics, bands and traces of `run_full` equal the engine's accumulators."""
+    j = jump_reading
+    study, outs, run, mt = j.study, j.outs, j.run, j.metrics
+    acc, n = run.accumulators, study.settings.n_inner
+    m = study.robot.n_cables
+    close = dict(rtol=0, atol=POSE_TOL)
+    np.testing.assert_allclose(acc["max_pos"], mt["max_position_error_m"], **close)
+    np.testing.assert_allclose(acc["sum_pos"] / n, mt["mean_position_error_m"], **close)
+    np.testing.assert_allclose(acc["max_ori"], mt["max_orientation_error_rad"], **close)
+    np.testing.assert_allclose(acc["sum_ori"] / n, mt["mean_orientation_error_rad"], **close)
+    tclose = dict(rtol=0, atol=TENSION_TOL)
+    np.testing.assert_allclose(acc["max_dev"], mt["max_tension_deviation_N"], **tclose)
+    np.testing.assert_allclose(acc["sum_dev"] / (m * n), mt["mean_tension_deviation_N"], **tclose)
+    np.testing.assert_allclose(
+        acc["max_dev_cable"], mt["max_tension_deviation_per_cable_N"], **tclose
+    )
+    np.testing.assert_allclose(
+        acc["slack_time"] / study.settings.duration, mt["slack_fraction"], rtol=0, atol=1e-12
+    )
+    np.testing.assert_array_equal(acc["changes"], mt["configuration_changes_per_cable"])
+    np.testing.assert_array_equal(acc["flagged"], mt["flagged_steps"])
+    np.testing.assert_array_equal(acc["not_converged"], mt["not_converged_steps"])
+    np.testing.assert_array_equal(acc["lost"], mt["lost_steps"])
+    assert run.flagged == int(np.sum(outs.flags != 0)) and run.rescued == 0
+    # every sample traced: the position error and tensions of every period
+    trace = np.concatenate(run.traces)
+    np.testing.assert_allclose(trace[:, :, 0], outs.position_error, rtol=0, atol=POSE_TOL)
+    np.testing.assert_allclose(trace[:, :, 1:], outs.tensions, rtol=0, atol=TENSION_TOL)
+
+
+def test_the_numpy_rescue_reaches_the_engines_equilibria_after_the_jumps(jump_reading):
+    """The baseline's simpler rescue (the continuation along the rest lengths by safeguarded
+    iterations) reaches, after every jump of the test problem, the equilibrium the engine's
+    fast path found there. With no extra iterations, every sample-jump the natural Newton
+    iterations do not settle goes to it."""
+    j = jump_reading
+    outs, cfg = j.outs, j.cfg
+    n_l, n = outs.position.shape[:2]
+    # the jumps at the start of periods 1 .. L-1, all samples in one batch
+    flat = lambda x: x[1:].reshape((n_l - 1) * n, *x.shape[2:])  # noqa: E731
+    prev = lambda x: x[:-1].reshape((n_l - 1) * n, *x.shape[2:])  # noqa: E731
+    k = np.tile(j.k, (n_l - 1, 1))
+    common = dict(
+        newton_iterations=cfg.newton_iterations,
+        tol=cfg.newton_tol,
+        radius=cfg.branch_radius,
+        jump_pieces=cfg.jump_pieces,
+        jump_from=(flat(outs.l0_before), prev(outs.taut)),
+    )
+    args = (robot_arrays(j.study.robot), flat(outs.l0_start), k, prev(outs.position))
+    with np.errstate(all="ignore"):
+        sol, _, _, rescued = _numpy_fk.solve(
+            *args, prev(outs.rotation), newton_extra_iterations=0, **common
+        )
+    assert rescued.sum() >= 10  # sample-jumps that went to the rescue
+    assert sol.converged.all()
+    engine = flat(outs.start.position), flat(outs.start.rotation)
+    # both are equilibria to newton_tol: they differ by at most about the residuals over the
+    # smallest stiffness eigenvalue there (x 2 for the second-order terms)
+    res, hess, _ = _numpy_fk.terms(args[0], args[1], k, *engine)
+    lam = np.linalg.eigvalsh(hess)[:, 0]
+    bound = 2.0 * (sol.residual + np.linalg.norm(res, axis=1)) / lam
+    assert np.all(lam > 0)
+    dist = np.linalg.norm(sol.position - engine[0], axis=1)
+    assert np.all(dist[rescued] <= bound[rescued]), (dist[rescued].max(), bound[rescued].min())
+    # the samples the natural iteration settled took the engine's path exactly
+    np.testing.assert_allclose(sol.position[~rescued], engine[0][~rescued], rtol=0, atol=POSE_TOL)
+
+
+def test_main_job_values_equal_the_shipped_config():
+    """The bench builds the main job's study from values copied into it (it must run from an
+    installed package): they are those of configs/study_case2_quick.yaml and its robot."""
+    config = load_config(ROOT / "configs" / "study_case2_quick.yaml", workspace=False)
+    b = build(config)
+    study = bench.main_job_study()
+    robot_file = yaml.safe_load((ROBOTS / "cogiro_paper.yaml").read_text())
+    assert bench.COGIRO_PAPER == robot_file
+    fields = ("exit_points", "platform_points", "mass", "centre_of_mass", "gravity")
+    for field in fields + ("tension_min", "tension_max"):
+        np.testing.assert_array_equal(getattr(study.robot, field), getattr(b.robot, field))
+    np.testing.assert_array_equal(study.robot.stiffness, b.robot.stiffness)
+    assert study.settings == b.settings
+    assert study.stiffness_model == b.stiffness_model
+    assert study.error_model == b.error_model
+    assert study.thresholds == b.thresholds
+    assert study.gains == b.gains
+    np.testing.assert_array_equal(study.stiffness_assumed, b.stiffness_assumed)
+    assert not b.pose_error_model.active and not study.initial_pose_error.active
+    t = np.linspace(0.0, 60.0, 241)
+    np.testing.assert_array_equal(study.trajectory.position(t), b.trajectory.position(t))
+    np.testing.assert_array_equal(study.trajectory.rotation(t), b.trajectory.rotation(t))
+    mc = config.montecarlo
+    assert bench.MAIN_JOB_RUN == {
+        "chunk_steps": mc.chunk_steps,
+        "trace_samples": tuple(mc.trace_samples),
+        "record_capacity": mc.record_capacity,
+        "band_stride": mc.band_stride,
+    }
+    assert dataclasses.replace(study.settings, duration=0.5) == bench.main_job_study(0.5).settings
 
 
 def test_bench_figures_have_the_documented_keys():
@@ -146,26 +382,48 @@ def test_bench_figures_have_the_documented_keys():
         duration=0.02,
         chunk_steps=10,
         numpy_counts=(4,),
-        jump_samples=4,
+        jump_samples=0,  # that row's program (a jump solve) compiles for a minute: left out
         numpy_sample_steps=80,
+        headline_counts=(4,),
+        headline_duration=0.02,
+        headline_numpy_steps=20,
     )
     for key in (
         "device",
         "jax_version",
         "compile_s",
+        "headline_compile_s",
         "peak_rss_mb",
         "numpy_loop_sample_steps_per_s",
         "numpy_batched_sample_steps_per_s",
         "numpy_core_batched_sample_steps_per_s",
+        "headline_numpy_loop_sample_steps_per_s",
+        "headline_ratio_vs_numpy_loop",
     ):
         assert key in fig
+    # the headline: the main job's reading, JAX and batched NumPy at the same counts
+    assert "study_case2_quick" in fig["headline_reading"] and "cm" in fig["headline_reading"]
+    assert fig["headline_steps_per_sample"] == 20
+    assert set(fig["headline_sample_steps_per_s"]) == {"4"}
+    assert set(fig["headline_numpy_batched_by_samples"]) == {"4"}
+    assert fig["headline_sample_steps_per_s"]["4"] == max(fig["headline_timings"]["4"])
+    assert len(fig["headline_timings"]["4"]) == len(fig["headline_numpy_batched_timings"]["4"])
+    assert fig["headline_ratio_vs_numpy_batched"] == (
+        fig["headline_sample_steps_per_s"]["4"] / fig["headline_numpy_batched_by_samples"]["4"]
+    )
+    assert fig["headline_ratio_by_samples"]["4"] == fig["headline_ratio_vs_numpy_batched"]
+    assert set(fig["headline_jax_rescued_sample_periods"]) == {"4"}
+    assert set(fig["headline_numpy_rescued_sample_solves"]) == {"4"}
+    # the further rows: the earlier reading
+    assert "mm" in fig["case"] and "cm" in fig["jump_reading"]
+    assert fig["jump_reading_sample_steps_per_s"] is None  # not run here
     assert set(fig["sample_steps_per_s"]) == {"1", "4"}
     assert all(v > 0 for v in fig["sample_steps_per_s"].values())
     assert fig["numpy_newton_iterations"] == cj.ControllerSettings().newton_iterations
     assert fig["ratio_vs_numpy_batched"] == fig["sample_steps_per_s"]["4"] / max(
         fig["numpy_batched_by_samples"].values()
     )
-    # the headline figures: the best of the timings taken in turn, all of them listed
+    # the figures of the ratios: the best of the timings taken in turn, all of them listed
     assert len(fig["top_timings"]) == fig["rounds"] == 2
     assert fig["sample_steps_per_s"]["4"] == max(fig["top_timings"])
     assert fig["numpy_batched_by_samples"]["4"] == max(fig["numpy_batched_timings"]["4"])
