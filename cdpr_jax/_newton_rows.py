@@ -256,6 +256,13 @@ def newton_rows(
         rot = _rotate(dx[3:], rot, pred)
         p, rot = _fence((p, rot), pred)
         far = jnp.maximum(far, distance(p))  # NaN (a lost pose) propagates
+    return _solution(robot, l0_rows, k_rows, p, rot, pred, ok, diag, tol, far)
+
+
+def _solution(robot, l0_rows, k_rows, p, rot, pred, ok, diag, tol, reach) -> FKSolution:
+    """The `FKSolution` at the poses p (3, S), rot (3, 3, S) reached by an iteration whose
+    stiffness matrix was positive definite where `ok`, with its Cholesky diagonal `diag`:
+    the end residual (no matrix), the convergence test and the condition estimate."""
     res, _, rho, tension, taut = _terms(robot, l0_rows, k_rows, p, rot, pred, with_matrix=False)
     diag = [jnp.abs(x) for x in diag]
     big, small = diag[0], diag[0]
@@ -270,7 +277,7 @@ def newton_rows(
     converged = (rnorm <= tol) & ok & finite
     terms = StaticTerms(jnp.stack(res, axis=1), None, rho.T, tension.T, taut.T)
     return FKSolution(
-        Pose(position, jnp.transpose(rot, (2, 0, 1))), terms, rnorm, converged, cond, far
+        Pose(position, jnp.transpose(rot, (2, 0, 1))), terms, rnorm, converged, cond, reach
     )
 
 
@@ -354,23 +361,7 @@ def safeguarded_rows(
         chosen_r = jnp.where(take[None, None], rt, chosen_r)
         found = found | take
     p, rot = _fence((chosen_p, chosen_r), pred)
-    res, _, rho, tension, taut = _terms(robot, l0_rows, k_rows, p, rot, pred, with_matrix=False)
-    diag = [jnp.abs(x) for x in diag]
-    big, small = diag[0], diag[0]
-    for x in diag[1:]:
-        big, small = jnp.maximum(big, x), jnp.minimum(small, x)
-    cond = jnp.where(ok, (big / small) ** 2, jnp.inf)
-    rnorm = jnp.sqrt(sum(x * x for x in res))
-    position = p.T
-    finite = jnp.all(jnp.isfinite(position), axis=-1)
-    converged = (rnorm <= tol) & ok & finite
     dist = jnp.sqrt(sum((p[i] - o[i]) * (p[i] - o[i]) for i in range(3)))
-    terms = StaticTerms(jnp.stack(res, axis=1), None, rho.T, tension.T, taut.T)
-    return FKSolution(
-        Pose(position, jnp.transpose(rot, (2, 0, 1))),
-        terms,
-        rnorm,
-        converged,
-        cond,
-        jnp.maximum(sol.reach, dist),
+    return _solution(
+        robot, l0_rows, k_rows, p, rot, pred, ok, diag, tol, jnp.maximum(sol.reach, dist)
     )

@@ -104,3 +104,41 @@ def test_rows_from_a_predicted_start(batch):
     # a zero increment is no increment
     plain = jax.jit(lambda a, b, p: newton_rows(ROBOT, a, b, p, 2, TOL))(l0, k, pose)
     np.testing.assert_allclose(p1.position[0], plain[0].position[0], rtol=0, atol=1e-15)
+
+
+def test_safeguarded_iteration(batch):
+    """The safeguarded iteration of the samples that missed (`safeguarded_rows`): where the
+    full Newton step decreases the energy (the four warm starts near their equilibria) it is
+    the plain iteration, bit for bit; where every cable is slack (zero curvature, sample 4)
+    it does not stall like the plain one (no step without a positive definite matrix) but
+    moves the platform down, within the trust region, to lower energy; the lost sample stays
+    lost; the reach is the distance from the origin."""
+    from cdpr_jax._newton_rows import FKSolution, _energy, safeguarded_rows
+
+    l0, k, pose = batch
+    max_step, max_rot = 0.0125, 0.5
+
+    @jax.jit
+    def both(a, b, p):
+        zero = jnp.zeros(a.shape[0])
+        start = newton_rows(ROBOT, a, b, p, 1, TOL)._replace(pose=p, reach=zero)
+        safe = safeguarded_rows(ROBOT, a, b, start, TOL, max_step, max_rot, p.position)
+        plain = newton_rows(ROBOT, a, b, p, 1, TOL)
+        energy = lambda q: _energy(  # noqa: E731
+            ROBOT, a.T, b.T, q.position.T, jnp.transpose(q.rotation, (1, 2, 0))
+        )
+        return safe, plain, energy(p), energy(safe.pose)
+
+    safe, plain, e0, e1 = both(l0, k, pose)
+    assert isinstance(safe, FKSolution)
+    for i in range(4):
+        np.testing.assert_array_equal(safe.pose.position[i], plain.pose.position[i])
+        np.testing.assert_array_equal(safe.pose.rotation[i], plain.pose.rotation[i])
+        assert bool(safe.converged[i]) == bool(plain.converged[i])
+    drop = float(pose.position[4, 2] - safe.pose.position[4, 2])
+    assert 0.0 < drop <= max_step * (1 + 1e-12)
+    assert float(e1[4]) < float(e0[4])
+    np.testing.assert_array_equal(plain.pose.position[4], pose.position[4])  # plain: no step
+    moved = np.linalg.norm(np.asarray(safe.pose.position - pose.position), axis=-1)
+    np.testing.assert_allclose(np.asarray(safe.reach)[:5], moved[:5], rtol=1e-12, atol=0)
+    assert np.isnan(np.asarray(safe.pose.position[5])).all() and not bool(safe.converged[5])
