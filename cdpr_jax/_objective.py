@@ -35,11 +35,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._kinematics import Pose
-from ._schedule import CommandSchedule, ControllerSettings, command_schedule
+from ._kinematics import Pose, gravity_wrench, wrench_matrix
+from ._linalg import spd_solve
+from ._schedule import CommandSchedule, ControllerSettings, _tensions, command_schedule
 from ._simulate import default_gains
 from ._step import SampleParams, init_batch, step
-from ._tension import optimal_tensions, rest_length_command
+from ._tension import rest_length_command
 from ._uncertainty import MeasurementErrorModel, initial_pose_offset, sample_stiffness
 
 __all__ = [
@@ -249,11 +250,40 @@ class _Targets(NamedTuple):
     rotation: jnp.ndarray  # (K, 3, 3)
 
 
-def _schedule_with(robot, base: CommandSchedule, targets: _Targets, settings, values):
+def _active_tensions(robot, pose: Pose, at_lo, at_hi, lo, hi):
+    """The minimum-norm tensions at `pose` for a known active set (cables at lo / at hi):
+    the free ones are the minimum-norm solution of W_F tau_F = b - W tau_A, by the normal
+    equations W_F W_F^T y = r, tau_F = W_F^T y (Cholesky, no LAPACK call). The same tensions
+    as `optimal_tensions` (whose polish is this solution by SVD) when the active set is its
+    own, and differentiable in lo and hi."""
+    w = wrench_matrix(robot, pose)
+    b = -gravity_wrench(robot, pose)
+    fixed = jnp.where(at_lo, lo, jnp.where(at_hi, hi, 0.0))
+    w_free = w * (~(at_lo | at_hi))[None, :]
+    y = spd_solve(w_free @ w_free.T, b - w @ fixed)[0]
+    return fixed + w_free.T @ y
+
+
+def active_sets(robot, base: CommandSchedule, targets: _Targets, tau_min, tau_max):
+    """Which cables are at tau_min / tau_max in the optimal tensions at the schedule's inner
+    instants and at the command targets, for the given (concrete) tension level: computed
+    outside the differentiated program, by `optimal_tensions` (its LAPACK SVD, called inside
+    a forward-mode program of the step, deadlocked the CPU thread pool: two batched SVD
+    kernels waited for each other's workers)."""
+    out = []
+    for pos, rot in ((base.desired_position, base.desired_rotation), targets):
+        sol = _tensions(robot, pos, rot, tau_min, tau_max)
+        tau = np.asarray(sol.tensions)
+        out.append((tau <= float(tau_min), tau >= float(tau_max)))
+    return tuple(jnp.asarray(v) for pair in out for v in pair)
+
+
+def _schedule_with(robot, base: CommandSchedule, targets: _Targets, active, settings, values):
     """`base` (the study's `command_schedule`) with the tension level tau_min and/or the
     controller's assumed stiffness (a scalar, every cable) of `values` traced: the same
     formulas as `command_schedule` (optimal tensions at the inner instants and at the command
-    targets, rest-length commands rho - tau / K_assumed)."""
+    targets, for the active sets `active` of `active_sets`; rest-length commands
+    rho - tau / K_assumed)."""
     if "tau_min" not in values and "stiffness_assumed" not in values:
         return base
     m = robot.n_cables
@@ -262,12 +292,13 @@ def _schedule_with(robot, base: CommandSchedule, targets: _Targets, settings, va
         k_assumed = jnp.broadcast_to(values["stiffness_assumed"], (m,))
     if "tau_min" in values:
         lo, hi = values["tau_min"], jnp.asarray(float(settings.tau_max))
+        lo_i, hi_i, lo_t, hi_t = active
 
-        def tensions(p, r):
-            return optimal_tensions(robot, Pose(p, r), lo, hi).tensions
+        def tensions(p, r, a_lo, a_hi):
+            return _active_tensions(robot, Pose(p, r), a_lo, a_hi, lo, hi)
 
-        tau_i = jax.vmap(tensions)(base.desired_position, base.desired_rotation)
-        tau_t = jax.vmap(tensions)(targets.position, targets.rotation)
+        tau_i = jax.vmap(tensions)(base.desired_position, base.desired_rotation, lo_i, hi_i)
+        tau_t = jax.vmap(tensions)(targets.position, targets.rotation, lo_t, hi_t)
     else:
         tau_i = base.optimal_tension
         rho_t = jax.vmap(lambda p, r: rest_length_command(robot, Pose(p, r), 0.0, 1.0))(
@@ -395,12 +426,24 @@ def _finish(acc: _Acc, temperatures, m: int):
 
 
 def _figures(
-    x, robot, base, targets, params, *, names, settings, model, thresholds, perturbed, temperatures
+    x,
+    robot,
+    base,
+    targets,
+    active,
+    params,
+    *,
+    names,
+    settings,
+    model,
+    thresholds,
+    perturbed,
+    temperatures,
 ):
     """(exact, smoothed, counts) of the batch `params` for the variables `names` at the
     values x (len(names),); see `_finish`."""
     values = {n: x[i] for i, n in enumerate(names)}
-    schedule = _schedule_with(robot, base, targets, settings, values)
+    schedule = _schedule_with(robot, base, targets, active, settings, values)
     params = _params_with(params, values)
     model = _model_with(model, values)
     settings_t = _settings_with(settings, values)
@@ -429,22 +472,10 @@ def _figures_and_jacobian(x, *args, **static):
 
 
 @functools.lru_cache(maxsize=32)
-def _program(jacobian: bool, devices: tuple, compiler_options: tuple, **static):
-    """The jitted evaluation over `devices`: the samples are split over them by `shard_map`
-    (each device runs the step on its own samples; the step's batch-level `lax.cond`s and
-    `while_loop`s are decided per device), compiled once for all of them."""
+def _program(jacobian: bool, compiler_options: tuple, **static):
+    """The jitted evaluation of one device's samples (compiled once per device it runs on)."""
     fn = functools.partial(_figures_and_jacobian if jacobian else _figures, **static)
-    mesh = jax.sharding.Mesh(np.array(devices), ("samples",))
-    spec = jax.sharding.PartitionSpec
-    n_out = 4 if jacobian else 3
-    mapped = jax.shard_map(
-        fn,
-        mesh=mesh,
-        in_specs=(spec(), spec(), spec(), spec(), spec("samples")),
-        out_specs=(spec("samples"),) * n_out,
-        check_vma=False,
-    )
-    return jax.jit(mapped, compiler_options=dict(compiler_options) or None)
+    return jax.jit(fn, compiler_options=dict(compiler_options) or None)
 
 
 # ------------------------------------------------------------------ the evaluator
@@ -457,8 +488,12 @@ class Evaluator:
     Args:
         study: the `Study` (robot, trajectory, settings, error model, thresholds, start-pose
             model; the controller's assumed stiffness unless a variable sets it).
-        params: the samples (`draw_samples`), split over `devices` (default: all local
-            devices; padded with copies of sample 0, dropped from the results).
+        params: the samples (`draw_samples`), split over `devices` (default: the first local
+            device). With several devices each runs its own copy of the program on its part
+            of the samples, queued asynchronously as in the Monte-Carlo engine, and compiles
+            it: the forward-mode program takes minutes to compile on a CPU, so one device is
+            the default. (One `shard_map` program over the host devices, compiled once, stalled
+            on the CPU client in a tuning run: both device threads waited, never to return.)
         names: the variables.
         temperatures: per signal (position m, orientation rad, deviation N, deviation %),
             the log-sum-exp temperatures of the smoothed maxima (`temperatures_for`).
@@ -490,7 +525,7 @@ class Evaluator:
             jnp.asarray(study.trajectory.position(t_target)),
             jnp.asarray(study.trajectory.rotation(t_target)),
         )
-        self.devices = tuple(jax.local_devices() if devices is None else devices)
+        self.devices = tuple(jax.local_devices()[:1] if devices is None else devices)
         self.n_samples = int(params.stiffness.shape[0])
         self.set_samples(params)
         temps = temperatures_for(()) if temperatures is None else temperatures
@@ -510,15 +545,35 @@ class Evaluator:
             raise ValueError(f"params: {n} samples, the evaluator was made for {self.n_samples}")
         self.params = params
         n_dev = len(self.devices)
-        padded = math.ceil(n / n_dev) * n_dev
-        idx = np.concatenate([np.arange(n), np.zeros(padded - n, int)])
-        self._params = jax.tree_util.tree_map(lambda x: x[idx], params)
+        per = math.ceil(n / n_dev)
+        # equal parts (one program shape), the last padded with copies of sample 0
+        idx = np.concatenate([np.arange(n), np.zeros(per * n_dev - n, int)])
+        fixed = (self.study.robot, self.base, self.targets)
+        self._parts = []
+        for d, dev in enumerate(self.devices):
+            part = jax.tree_util.tree_map(lambda x: x[idx[d * per : (d + 1) * per]], params)
+            self._parts.append((dev, jax.device_put(fixed, dev), jax.device_put(part, dev)))
+
+    def _active(self, x):
+        if "tau_min" not in self.names:
+            return ()
+        s = self.study.settings
+        tau_min = float(x[self.names.index("tau_min")])
+        return active_sets(self.study.robot, self.base, self.targets, tau_min, s.tau_max)
 
     def _run(self, x, jacobian: bool):
-        fn = _program(jacobian, self.devices, self.compiler_options, **self._static)
-        x = jnp.asarray(np.asarray(x, np.float64).reshape(len(self.names)))
-        outs = fn(x, self.study.robot, self.base, self.targets, self._params)
-        return tuple(np.asarray(v)[: self.n_samples] for v in outs)
+        fn = _program(jacobian, self.compiler_options, **self._static)
+        x = np.asarray(x, np.float64).reshape(len(self.names))
+        # every device's part is queued before any result is read
+        active = self._active(x)
+        outs = [
+            fn(jax.device_put(x, dev), *fixed, jax.device_put(active, dev), part)
+            for dev, fixed, part in self._parts
+        ]
+        return tuple(
+            np.concatenate([np.asarray(o[i]) for o in outs])[: self.n_samples]
+            for i in range(len(outs[0]))
+        )
 
     def figures(self, x):
         """(exact, smoothed, counts) at the values x: figures (S, 8) in the order of

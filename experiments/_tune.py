@@ -392,7 +392,7 @@ def figure_gradients(grads, path: Path) -> Path:
     fig, axes = plt.subplots(1, len(figures), figsize=(5 * len(figures), 3.4), squeeze=False)
     for ax, f in zip(axes[0], figures, strict=True):
         g = grads[grads["figure"] == f]
-        scale = (g["per_pct"] / g["derivative"]).to_numpy(float)
+        scale = g["input_value"].to_numpy(float) / 100.0  # per_pct = derivative x value / 100
         y = g["per_pct"].to_numpy(float)
         err = np.abs(np.vstack([g["derivative"] - g["ci_low"], g["ci_high"] - g["derivative"]]))
         ax.bar(np.arange(len(g)), y, color="C4", alpha=0.8)
@@ -431,12 +431,16 @@ def report_tune(doc, res, fig_dir: Path) -> None:
 
     m = res.manifest
     doc.h(2, "Tuning")
+    smoothing = (
+        "a mean figure, not smoothed"
+        if m.get("temperature") is None
+        else f"its maxima smoothed for the gradient by log-sum-exp at temperature "
+        f"{m['temperature']:g} in the figure's unit; the exact figures are reported"
+    )
     doc.p(
         f"Objective: {m['objective']} over {m['training']['samples']} training samples (seed "
-        f"{m['training']['seed']}, kept for every iteration); maxima smoothed for the gradient "
-        f"by log-sum-exp (temperature {m['temperature']} in the figure's unit; the exact "
-        f"figures are reported). {m['steps']} iterations, best at {m['best_step']}; stopped: "
-        f"{m['stop_reason']}."
+        f"{m['training']['seed']}, the same at every iteration; {smoothing}). {m['steps']} "
+        f"iterations, best at {m['best_step']}; stopped: {m['stop_reason']}."
     )
     bounds = (m.get("config", {}).get("tune") or {}).get("variables", {})
     doc.table(
