@@ -52,7 +52,8 @@ def gradient_sensitivity(
     """Derivatives of the mean figures over `n_samples` samples of the study.
 
     Rows (a pandas DataFrame): input ("stiffness_i" per cable, "error_low" ...), figure,
-    mean (of the figure), derivative (d mean / d input: per N/m of cable i's real stiffness,
+    mean (of the figure; lost samples, whose figures are NaN, are left out of it and of the
+    derivative), derivative (d mean / d input: per N/m of cable i's real stiffness,
     per unit of the error model for its bounds), ci_low, ci_high (normal `level` interval of
     the derivative over the samples), elasticity (relative change of the mean per relative
     change of the input: derivative x input value / mean, the input value being the mean
@@ -82,7 +83,8 @@ def gradient_sensitivity(
         for f in figures:
             c = FIGURE_NAMES.index(f)
             d, lo, hi = mean_ci(jac[:, c, j], level)
-            mean = float(np.mean(smooth[:, c]))
+            finite = np.isfinite(smooth[:, c])
+            mean = float(np.mean(smooth[finite, c])) if finite.any() else math.nan
             elasticity = d * value / mean if mean else math.nan
             rows.append(
                 {
@@ -176,30 +178,36 @@ def _params_from_unit(study, u, key) -> SampleParams:
 def sobol_analyze(names, sample, evaluate, *, seed=0, num_resamples=200, level=0.95):
     """Saltelli design and SALib's Sobol estimators for a function of independent uniform
     inputs on [0, 1]: `evaluate(u (rows, D)) -> (rows, F)` outputs. Returns
-    {output column: (S1, S1_conf, ST, ST_conf) arrays of length D}; `sample` is the base
-    sample size N (a power of 2; N (D + 2) rows are evaluated)."""
+    {output column: (S1, S1_conf, ST, ST_conf arrays of length D, dropped)}; `sample` is the
+    base sample size N (a power of 2; N (D + 2) rows are evaluated); `dropped`: base rows
+    left out because one of their runs gave a non-finite output (a lost sample)."""
     from SALib.analyze import sobol as sobol_analysis
     from SALib.sample import sobol as sobol_sample
 
-    problem = {"num_vars": len(names), "names": list(names), "bounds": [[0.0, 1.0]] * len(names)}
+    d = len(names)
+    problem = {"num_vars": d, "names": list(names), "bounds": [[0.0, 1.0]] * d}
     u = sobol_sample.sample(problem, int(sample), calc_second_order=False, seed=seed)
     y = np.asarray(evaluate(u))
     out = {}
     for j in range(y.shape[1]):
-        yj = y[:, j]
-        if not np.all(np.isfinite(yj)):
-            nan = np.full(len(names), np.nan)
-            out[j] = (nan, nan, nan, nan)
+        # the design is N blocks of D + 2 rows (A, the D mixed rows, B) of one base row: a
+        # block with a non-finite output (a lost run) is left out whole, and counted
+        blocks = y[:, j].reshape(-1, d + 2)
+        keep = np.all(np.isfinite(blocks), axis=1)
+        dropped = int(np.sum(~keep))
+        if keep.sum() < 2:
+            nan = np.full(d, np.nan)
+            out[j] = (nan, nan, nan, nan, dropped)
             continue
         res = sobol_analysis.analyze(
             problem,
-            yj,
+            blocks[keep].reshape(-1),
             calc_second_order=False,
             num_resamples=num_resamples,
             conf_level=level,
             seed=seed,
         )
-        out[j] = (res["S1"], res["S1_conf"], res["ST"], res["ST_conf"])
+        out[j] = (res["S1"], res["S1_conf"], res["ST"], res["ST_conf"], dropped)
     return out
 
 
@@ -210,7 +218,8 @@ def sobol_indices(
     for each figure, from n_base (D + 2) runs of the engine's step (n_base a power of 2).
 
     Rows (a pandas DataFrame): input, figure, S1, S1_conf, ST, ST_conf (half-widths of the
-    bootstrap `level` intervals, SALib's), variance (of the figure over the design's runs).
+    bootstrap `level` intervals, SALib's), variance (of the figure over the design's runs),
+    dropped_base_rows (base rows left out for a lost run: see `sobol_analyze`).
     Raises ValueError when the study has no uncertain input.
     """
     import pandas as pd
@@ -236,8 +245,9 @@ def sobol_indices(
     )
     rows = []
     for j, f in enumerate(figures):
-        s1, s1c, st, stc = res[j]
-        var = float(np.var(cache["y"][:, j]))
+        s1, s1c, st, stc, dropped = res[j]
+        y = cache["y"][:, j]
+        var = float(np.var(y[np.isfinite(y)]))
         for i, name in enumerate(names):
             rows.append(
                 {
@@ -248,6 +258,7 @@ def sobol_indices(
                     "ST": float(st[i]),
                     "ST_conf": float(stc[i]),
                     "variance": var,
+                    "dropped_base_rows": dropped,
                 }
             )
     return pd.DataFrame(rows)

@@ -213,7 +213,9 @@ class TuneResult:
     `grad_NAME` (d objective / d variable, physical units), mean configuration changes per
     sample, lost samples, seconds. initial, best: variable values; best_step: the row of the
     lowest objective_exact; stop_reason: why it stopped. timings: compile_s (the first
-    iteration, compilation included), step_s (mean of the others).
+    iteration, compilation included), step_s (mean of the others). dropped_samples: training
+    samples lost at the start (NaN figures: the FK found no equilibrium on the run's branch),
+    left out of the objective; a sample lost at a later iterate stops the loop.
     """
 
     history: Any
@@ -222,6 +224,7 @@ class TuneResult:
     best_step: int
     stop_reason: str
     timings: dict
+    dropped_samples: int = 0
 
 
 def _penalised(figures, objective: Objective, constraints):
@@ -365,6 +368,14 @@ def optimise(
         t0 = time.perf_counter()
         xs = [v.from_unit(float(u[i])) for i, v in enumerate(variables)]
         exact, smooth, counts, jac = evaluate(np.asarray(xs))
+        if k == 0:
+            # samples lost at the start (no equilibrium found along the run: NaN figures)
+            # are left out of the training set, and counted; one lost later stops the loop
+            keep = np.all(np.isfinite(exact), axis=1) & (counts[:, 1] == 0)
+            if not keep.any():
+                keep[:] = True  # all lost: the loop stops on the non-finite objective
+            dropped = int(np.sum(~keep))
+        exact, smooth, counts, jac = exact[keep], smooth[keep], counts[keep], jac[keep]
         (total, (main, cons)), g_fig = value_and_grad(jnp.asarray(smooth))
         total_e, (main_e, cons_e) = exact_value(jnp.asarray(exact))
         g_x = np.einsum("sf,sfn->n", np.asarray(g_fig), np.asarray(jac))
@@ -416,6 +427,7 @@ def optimise(
         best=best_x,
         best_step=best_step,
         stop_reason=stop,
+        dropped_samples=dropped,
         timings={
             "compile_s": seconds[0],
             "step_s": float(np.mean(seconds[1:])) if len(seconds) > 1 else math.nan,

@@ -90,11 +90,13 @@ def check_tune(config: StudyConfig, issues, *, workspace: bool = True) -> None:
 def risk_ci(values, measure: str, level: float, confidence: float = 0.95, seed: int = 0):
     """A risk measure of per-sample values and its confidence interval: (value, lo, hi).
     The mean with its normal interval; a quantile or a CVaR with a bootstrap percentile
-    interval (BOOTSTRAP resamples, seeded). Non-finite values (lost samples) make it NaN."""
+    interval (BOOTSTRAP resamples, seeded). Of the finite values: lost samples (NaN) are
+    left out (and counted in the held-out table)."""
     import cdpr_jax
 
     x = np.asarray(values, float)
-    if not np.all(np.isfinite(x)):
+    x = x[np.isfinite(x)]  # lost samples are counted by the caller, not averaged in
+    if x.size < 2:
         return math.nan, math.nan, math.nan
     if measure == "mean":
         return cdpr_jax.mean_ci(x, confidence)
@@ -111,7 +113,9 @@ def _paired_change(before, after, measure, level, confidence=0.95, seed=0):
     import cdpr_jax
 
     b, a = np.asarray(before, float), np.asarray(after, float)
-    if not (np.all(np.isfinite(b)) and np.all(np.isfinite(a))):
+    both = np.isfinite(b) & np.isfinite(a)  # the samples lost in neither run
+    b, a = b[both], a[both]
+    if b.size < 2:
         return math.nan, math.nan, math.nan
     if measure == "mean":
         return cdpr_jax.mean_ci(a - b, confidence)
@@ -280,6 +284,8 @@ def run_tune(
                 "change_ci_low": ld,
                 "change_ci_high": hd,
                 "change_pct": 100.0 * d / vb if vb else math.nan,
+                "lost_before": int(np.sum(~np.isfinite(before))),
+                "lost_after": int(np.sum(~np.isfinite(after))),
             }
         )
     summary_table = pd.DataFrame(rows)
@@ -310,6 +316,7 @@ def run_tune(
         initial=result.initial,
         best=result.best,
         best_step=result.best_step,
+        training_samples_lost=result.dropped_samples,
         steps=len(result.history),
         stop_reason=result.stop_reason,
         objective=objective.label(),
@@ -439,7 +446,9 @@ def report_tune(doc, res, fig_dir: Path) -> None:
     )
     doc.p(
         f"Objective: {m['objective']} over {m['training']['samples']} training samples (seed "
-        f"{m['training']['seed']}, the same at every iteration; {smoothing}). {m['steps']} "
+        f"{m['training']['seed']}, the same at every iteration, "
+        f"{m.get('training_samples_lost', 0)} of them lost at the start and left out; "
+        f"{smoothing}). {m['steps']} "
         f"iterations, best at {m['best_step']}; stopped: {m['stop_reason']}."
     )
     bounds = (m.get("config", {}).get("tune") or {}).get("variables", {})
@@ -467,13 +476,15 @@ def report_tune(doc, res, fig_dir: Path) -> None:
         doc.p(
             "The study's settings (before) and the tuned ones (after) on the same fresh samples, "
             "exact figures; 95 % intervals: normal for means, bootstrap for quantiles and CVaR; "
-            "the change is paired (same samples)."
+            "the change is paired (same samples). Lost samples (no equilibrium on the run's "
+            "branch: NaN figures) are counted and left out."
         )
 
         def ci(lo, hi):
             return [f"[{x:.4g}, {y:.4g}]" for x, y in zip(s[lo], s[hi], strict=True)]
 
         cols = ["role", "figure", "risk", "before", "after", "change", "change_pct"]
+        cols += ["lost_before", "lost_after"]
         doc.table(
             s[cols].assign(
                 before_ci=ci("before_ci_low", "before_ci_high"),

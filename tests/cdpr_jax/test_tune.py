@@ -311,6 +311,17 @@ def test_sobol_estimators_on_the_ishigami_function():
     np.testing.assert_allclose(res[0], s1, atol=0.03)
     np.testing.assert_allclose(res[2], st, atol=0.03)
     assert np.all(res[1] > 0) and np.all(res[3] > 0)  # bootstrap half-widths
+    assert res[4] == 0
+
+    def with_lost_runs(u):  # a lost run (NaN) in 1 of 4 base rows: those rows are left out
+        y = _ishigami(u)
+        y[::20] = np.nan  # rows 0, 20, 40, ...: blocks of 5 rows, one in four
+        return y
+
+    lossy = sens.sobol_analyze(["x1", "x2", "x3"], 4096, with_lost_runs, seed=2)[0]
+    assert lossy[4] == 1024
+    np.testing.assert_allclose(lossy[0], s1, atol=0.04)
+    np.testing.assert_allclose(lossy[2], st, atol=0.04)
 
 
 def test_stiffness_inverse_cdf():
@@ -408,3 +419,29 @@ def test_velocity_limit_gradient():
     assert ad < 0
     fd = (ev.figures(x + 1e-4)[1][:, f].mean() - ev.figures(x - 1e-4)[1][:, f].mean()) / 2e-4
     assert abs(fd - ad) <= 0.05 * abs(ad)
+
+
+def test_samples_lost_at_the_start_are_left_out():
+    """A training sample whose figures are NaN at the start (lost) is dropped and counted;
+    the optimum is that of the others (mean(a) over the finite samples)."""
+    quad = _quadratic([0.8, 1.0, 1.2, 5.0], b=0.2)
+
+    def evaluate(x):
+        exact, smooth, counts, jac = quad(x)
+        exact[3], smooth[3], counts[3, 1] = np.nan, np.nan, 7
+        return exact, smooth, counts, jac
+
+    variables = [cj.Variable("velocity_gain", 0.1, 3.0), cj.Variable("tau_min", 0.0, 0.3)]
+    res = _tune.optimise(
+        evaluate,
+        variables,
+        {"velocity_gain": 2.0, "tau_min": 0.1},
+        cj.Objective("max_position_error_m"),
+        learning_rate=0.02,
+        steps=300,
+        patience=300,
+        tolerance=0.0,
+    )
+    assert res.dropped_samples == 1
+    assert res.best["velocity_gain"] == pytest.approx(1.0, abs=2e-3)
+    assert res.best["tau_min"] == pytest.approx(0.2, abs=2e-3)
