@@ -31,6 +31,13 @@ SCALARS = [
 ]
 
 
+def _numbers(per_sample):
+    """The per-sample table as floats, the loss reason (a string) as its code."""
+    codes = {"": 0.0, "no_equilibrium": 1.0, "fold": 2.0}
+    reason = per_sample["loss_reason"].map(codes).to_numpy(float)
+    return np.column_stack([per_sample.drop(columns="loss_reason").to_numpy(float), reason])
+
+
 def _run_base():
     return cj.run_montecarlo(
         STUDY,
@@ -85,7 +92,7 @@ def test_chunk_and_block_invariance(base):
         trace_samples=(0, 5),
         progress=False,
     )
-    np.testing.assert_array_equal(other.per_sample.to_numpy(float), base.per_sample.to_numpy(float))
+    np.testing.assert_array_equal(_numbers(other.per_sample), _numbers(base.per_sample))
 
     def bands(r):
         return r.bands.sort_values(["signal", "t_s"]).filter(like="q").to_numpy()
@@ -98,14 +105,14 @@ def test_chunk_and_block_invariance(base):
         STUDY, 40, jax.random.key(3), chunk_steps=50, block_size=8, progress=False
     )
     np.testing.assert_allclose(
-        blocks.per_sample.to_numpy(float), base.per_sample.to_numpy(float), rtol=2e-11, atol=1e-15
+        _numbers(blocks.per_sample), _numbers(base.per_sample), rtol=2e-11, atol=1e-15
     )
     # a subset of samples is the same whatever the number of samples
     few = cj.run_montecarlo(
         STUDY, 7, jax.random.key(3), chunk_steps=50, block_size=16, progress=False
     )
     np.testing.assert_allclose(
-        few.per_sample.to_numpy(float), base.per_sample.to_numpy(float)[:7], rtol=2e-11, atol=1e-15
+        _numbers(few.per_sample), _numbers(base.per_sample)[:7], rtol=2e-11, atol=1e-15
     )
 
 
@@ -115,7 +122,7 @@ from tests.cdpr_jax.test_montecarlo import STUDY
 assert jax.local_device_count() == 2
 r = cj.run_montecarlo(STUDY, 40, jax.random.key(3), chunk_steps=50, block_size=16,
                       progress=False)
-print(json.dumps(r.per_sample.to_numpy(float).tolist()))
+print(json.dumps(r.per_sample.drop(columns="loss_reason").to_numpy(float).tolist()))
 """
 
 
@@ -137,7 +144,7 @@ def test_two_host_devices_give_the_same_numbers(base, tmp_path):
     )
     two = np.array(json.loads(out.stdout.strip().splitlines()[-1]))
     # the same 16 samples per device and block: the same program per device, identical bits
-    np.testing.assert_array_equal(two, base.per_sample.to_numpy(float))
+    np.testing.assert_array_equal(two, base.per_sample.drop(columns="loss_reason").to_numpy(float))
     # The sharded programs call no LAPACK kernel: batched LAPACK calls on CPU wait for XLA's
     # intra-op thread pool while every pool thread runs a device's program, a deadlock seen
     # with 256 samples per device (see cdpr_jax._linalg.sym_eig). A hang cannot be tested
@@ -267,4 +274,4 @@ def test_a_repeated_run_reuses_the_compiled_program(base):
     assert again.timings["compile_s"] == 0.0
     assert again.timings["chunk_memory_bytes"] == base.timings["chunk_memory_bytes"]
     assert base.timings["chunk_memory_bytes"]["temporaries"] > 0
-    np.testing.assert_array_equal(again.per_sample.to_numpy(float), base.per_sample.to_numpy(float))
+    np.testing.assert_array_equal(_numbers(again.per_sample), _numbers(base.per_sample))
