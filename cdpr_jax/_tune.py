@@ -405,10 +405,13 @@ def optimise(
                 f"non-finite objective or gradient at step {k} ({row['lost_samples']} lost samples)"
             )
             break
-        if k == 0 or float(total_e) < best - tolerance * abs(best):
-            best, best_step, best_u, since = float(total_e), k, u, 0
+        value = float(total_e)
+        if k == 0 or value < best - tolerance * abs(best):
+            since = 0
         else:
-            since += 1
+            since += 1  # patience counts the steps without an improvement above tolerance
+        if k == 0 or value < best:
+            best, best_step, best_u = value, k, u
         if since >= patience:
             stop = f"no improvement by more than {tolerance:g} (relative) in {patience} steps"
             break
