@@ -359,13 +359,14 @@ def measure(
     rounds=2,
     headline_counts=(1024, 8192),
     headline_duration=0.5,
-    headline_numpy_steps=50,
+    headline_numpy_steps=None,
 ) -> dict:
     """Run the benchmark and return its figures (see the module docstring).
 
     The headline: the main job's reading (`main_job_study`) over `headline_duration` s, run
     with the main job's arguments (`MAIN_JOB_RUN`), JAX at each of `headline_counts` and
-    batched NumPy at the same counts over `headline_numpy_steps` periods, taken in turn
+    batched NumPy at the same counts over the same periods (or the first
+    `headline_numpy_steps`), taken in turn
     `rounds` times (JAX at every count, then NumPy at every count), each figure the best of
     its timings; the per-sample NumPy loop (4 samples, 20 periods) once. Each JAX count runs
     once before its timings (the compile, and the caches of the setup).
@@ -386,8 +387,8 @@ def measure(
         _, first = _run(main, n, 0, MAIN_JOB_RUN)  # compiles; the caches of the setup
         if head_compile_s is None:
             head_compile_s = first.timings["compile_s"]
-    np_steps = headline_numpy_steps
     ms = main.settings
+    np_steps = ms.n_inner if headline_numpy_steps is None else headline_numpy_steps
     np_duration = math.ceil(np_steps / ms.ratio) * ms.dt1  # a multiple of dt1
     main_np = dataclasses.replace(main, settings=dataclasses.replace(ms, duration=np_duration))
     main_schedule = _schedule(main_np)

@@ -218,9 +218,15 @@ def jump_reading():
     )
     metrics = finalize_metrics(acc, settings.duration)
     return SimpleNamespace(
-        study=study, cfg=cfg, k=k, outs=outs, steps=steps, run=run, metrics=metrics,
+        study=study,
+        cfg=cfg,
+        k=k,
+        outs=outs,
+        steps=steps,
+        run=run,
+        metrics=metrics,
         missed=sum(missed),
-    )  # fmt: skip
+    )
 
 
 def test_the_reading_jumps_and_exercises_the_solve_path(jump_reading):
@@ -378,7 +384,7 @@ def test_main_job_values_equal_the_shipped_config():
 
 def test_bench_figures_have_the_documented_keys():
     fig = bench.measure(
-        sample_counts=(1, 4),
+        sample_counts=(4,),
         duration=0.02,
         chunk_steps=10,
         numpy_counts=(4,),
@@ -386,7 +392,6 @@ def test_bench_figures_have_the_documented_keys():
         numpy_sample_steps=80,
         headline_counts=(4,),
         headline_duration=0.02,
-        headline_numpy_steps=20,
     )
     for key in (
         "device",
@@ -403,7 +408,7 @@ def test_bench_figures_have_the_documented_keys():
         assert key in fig
     # the headline: the main job's reading, JAX and batched NumPy at the same counts
     assert "study_case2_quick" in fig["headline_reading"] and "cm" in fig["headline_reading"]
-    assert fig["headline_steps_per_sample"] == 20
+    assert fig["headline_steps_per_sample"] == fig["headline_numpy_steps_per_sample"] == 20
     assert set(fig["headline_sample_steps_per_s"]) == {"4"}
     assert set(fig["headline_numpy_batched_by_samples"]) == {"4"}
     assert fig["headline_sample_steps_per_s"]["4"] == max(fig["headline_timings"]["4"])
@@ -417,7 +422,7 @@ def test_bench_figures_have_the_documented_keys():
     # the further rows: the earlier reading
     assert "mm" in fig["case"] and "cm" in fig["jump_reading"]
     assert fig["jump_reading_sample_steps_per_s"] is None  # not run here
-    assert set(fig["sample_steps_per_s"]) == {"1", "4"}
+    assert set(fig["sample_steps_per_s"]) == {"4"}
     assert all(v > 0 for v in fig["sample_steps_per_s"].values())
     assert fig["numpy_newton_iterations"] == cj.ControllerSettings().newton_iterations
     assert fig["ratio_vs_numpy_batched"] == fig["sample_steps_per_s"]["4"] / max(
