@@ -17,11 +17,14 @@ __all__ = ["use_compilation_cache"]
 
 def use_compilation_cache(path: str | Path) -> Path:
     """Keep JAX's compiled programs in the folder `path` (made if missing), for this process
-    and the later ones that use the same folder. Programs that compile in under a second are
-    not kept (JAX's default threshold). Returns the folder."""
+    and the later ones that use the same folder. Every program is kept, however quickly it
+    compiled (JAX's default keeps only those over a second: the engine's few dozen small
+    programs, the schedule's and the reductions', would then be compiled again in every
+    process, several seconds on a small CPU). Returns the folder."""
     import jax
 
     folder = Path(path).expanduser()
     folder.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return folder

@@ -7,6 +7,8 @@ The simulator's compiled programs call no LAPACK kernel at all (see `sym_eig` fo
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -95,8 +97,10 @@ def sym_eig(a, sweeps: int = JACOBI_SWEEPS, ascending: bool = True):
     return lam[order], vec[:, order]
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def _jacobi(a, sweeps: int):
-    """Cyclic Jacobi on a symmetric matrix of even size: (diagonal, rotations), unsorted."""
+    """Cyclic Jacobi on a symmetric matrix of even size: (diagonal, rotations), unsorted.
+    A `jax.jit` function, so that a program that calls it in several places traces it once."""
     n = a.shape[-1]
     eye = jnp.eye(n, dtype=a.dtype)
     rounds = _round_robin(n)

@@ -9,6 +9,9 @@ Same mathematics as `_statics.static_terms`, `_linalg.spd_factor` / `cholesky_so
   (S,) array. The loops XLA emits then run over the sample axis, which it vectorises; with the
   sample axis first (`vmap` of the per-sample kernel) the innermost loops run over 3 or m
   elements and stay scalar.
+- `_terms`, `_cholesky_step` and `_rotate` are `jax.jit` functions: a program that calls
+  one in several places (the Newton iterations, the extra iterations, the end residual)
+  traces it once for each shape of the rows.
 - Written so, the computation is one graph of elementwise operations with many outputs, and
   XLA would duplicate every shared intermediate into each of the fusions that read it (tens of
   times: measured 40x slower). `_fence` stops that: its outputs come out of a `lax.cond`, a
@@ -21,6 +24,7 @@ docs/performance.md has the measurements.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -48,6 +52,7 @@ def _row_sum(x):
     return jnp.sum(x, axis=0)
 
 
+@functools.partial(jax.jit, static_argnames=("with_matrix",))
 def _terms(robot: Robot, l0, stiffness, p, rot, pred, with_matrix=True, frozen=None):
     """Residual (6 rows), the symmetric stiffness matrix (6 x 6 rows, or None), and the cable
     lengths, tensions and configuration ((m, S) each) at the poses p (3, S), rot (3, 3, S).
@@ -107,6 +112,7 @@ def _terms(robot: Robot, l0, stiffness, p, rot, pred, with_matrix=True, frozen=N
     return res, h, rho, tension, taut
 
 
+@jax.jit
 def _cholesky_step(h, r):
     """Newton step x = H^-1 r by the Cholesky factor of H (rows of samples), whether H is
     positive definite, and the factor's diagonal (as `spd_factor` and `cholesky_solve`)."""
@@ -141,6 +147,7 @@ def _cholesky_step(h, r):
     return x, ok, [factor[j][j] for j in range(n)]
 
 
+@jax.jit
 def _rotate(dtheta, rot, pred):
     """exp([dtheta]x) rot (as `rotation_from_vector` and `apply_increment`), rows of samples."""
     wx, wy, wz = dtheta

@@ -46,8 +46,10 @@ class StaticTerms(NamedTuple):
     taut: jnp.ndarray  # (m,) bool
 
 
+@jax.jit
 def static_terms(robot: Robot, l0, stiffness, pose: Pose) -> StaticTerms:
-    """Residual and analytic stiffness matrix of the equilibrium at `pose`.
+    """Residual and analytic stiffness matrix of the equilibrium at `pose` (a `jax.jit`
+    function, so that a program that calls it in several places traces it once).
 
     Args:
         l0: (m,) m rest lengths. stiffness: (m,) N/m.

@@ -10,6 +10,7 @@ sample of the batch needs it (a `lax.cond` on the whole batch), not on every per
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -197,13 +198,28 @@ def _damped(robot, l0, k, pose0: Pose, settings: ControllerSettings):
     return solved, eq.stable
 
 
+# The rescue's damped FK and the extra iterations are traced once per program, not once per
+# FK solve of a period (the jump's and the period's, and each piece of the continuation):
+# each is a `jax.jit` function on a whole group, whose trace (and batching, and lowering) JAX
+# keeps for the arguments' shapes and the static settings, so that the later calls in the
+# same program reuse it. Traced at every call, they were most of the tracing of the chunk
+# program (docs/performance.md, "Compilation").
+@functools.partial(jax.jit, static_argnames=("settings",))
+def _damped_group(robot, l0, k, pose0: Pose, settings: ControllerSettings):
+    """`_damped` for a group of samples (leading axis), without the stiffness matrix at the
+    end pose (`_without_matrix`): (FKSolution-shaped tuple, stable)."""
+    solved, stable = jax.vmap(lambda a, b, p: _damped(robot, a, b, p, settings))(l0, k, pose0)
+    return _without_matrix(solved), stable
+
+
 def _continuation(robot, l0_before, l0, k, pose0: Pose, settings: ControllerSettings):
-    """The equilibrium after a jump of the rest lengths, followed as the model defines it
-    (one sample): the rest lengths move along the straight path l0(lam) = l0_before +
-    lam (l0 - l0_before), lam = 1/n .. 1 in n = `settings.jump_pieces` pieces, each solved by
-    the damped FK from the equilibrium of the piece before (from `pose0`, the equilibrium
-    before the jump, for the first). The path is lost where a piece finds no equilibrium or
-    one farther than `branch_radius` from the pose it started from (a fold).
+    """The equilibrium after a jump of the rest lengths, followed as the model defines it (a
+    group of samples, leading axis): the rest lengths move along the straight path
+    l0(lam) = l0_before + lam (l0 - l0_before), lam = 1/n .. 1 in n = `settings.jump_pieces`
+    pieces, each solved by the damped FK from the equilibrium of the piece before (from
+    `pose0`, the equilibrium before the jump, for the first). The path is lost where a piece
+    finds no equilibrium or one farther than `branch_radius` from the pose it started from (a
+    fold).
 
     Returns (FKSolution-shaped tuple at lam = 1, ok, found): ok, every piece converged to a
     stable equilibrium within `branch_radius` of its start; found, the distance from `pose0`
@@ -214,20 +230,21 @@ def _continuation(robot, l0_before, l0, k, pose0: Pose, settings: ControllerSett
     def piece(carry, lam):
         pose, ok, found = carry
         l0_lam = l0_before + lam * (l0 - l0_before)
-        solved, stable = _damped(robot, l0_lam, k, pose, settings)
-        solved = _without_matrix(solved)
+        solved, stable = _damped_group(robot, l0_lam, k, pose, settings=settings)
         end, conv = solved[0], solved[3]
-        step = jnp.linalg.norm(end.position - pose.position)
+        step = jnp.linalg.norm(end.position - pose.position, axis=-1)
         good = conv & stable & (step <= radius)
         # the first piece that fails: how far the equilibrium it found is (nan: none found)
-        dist = jnp.linalg.norm(end.position - pose0.position)
+        dist = jnp.linalg.norm(end.position - pose0.position, axis=-1)
         found = jnp.where(ok & ~good & conv, dist, found)
         # after a failed piece the path stays where it failed (the rest are not meaningful)
-        pose = jax.tree_util.tree_map(lambda a, b: jnp.where(ok & good, a, b), end, pose)
+        pose = Pose(*(_select(ok & good, a, b) for a, b in zip(end, pose, strict=True)))
         return (pose, ok & good, found), solved
 
+    g = l0.shape[0]
     lams = jnp.arange(1, n + 1, dtype=jnp.float64) / n
-    (_, ok, found), pieces = jax.lax.scan(piece, (pose0, jnp.asarray(True), jnp.nan), lams)
+    start = (pose0, jnp.ones(g, bool), jnp.full(g, jnp.nan))
+    (_, ok, found), pieces = jax.lax.scan(piece, start, lams)
     last = jax.tree_util.tree_map(lambda x: x[-1], pieces)
     return last, ok, found
 
@@ -288,7 +305,7 @@ def _solve_batch(
         solved, accepted = jax.lax.cond(
             jnp.all(accepted | ~finite),
             lambda c: c,
-            lambda c: _more_iterations(robot, l0, k, *c, previous, settings),
+            lambda c: _more_iterations(robot, l0, k, *c, previous, settings=settings),
             (solved, accepted),
         )
     n = l0.shape[0]
@@ -301,16 +318,12 @@ def _solve_batch(
             a, b = l0[take], k[take]
             p_prev = jax.tree_util.tree_map(lambda x: x[take], previous)
             if jump_from is None:
-                d, stable = jax.vmap(lambda a_, b_, p_: _damped(robot, a_, b_, p_, settings))(
-                    a, b, p_prev
-                )
+                d, stable = _damped_group(robot, a, b, p_prev, settings=settings)
                 dist = jnp.linalg.norm(d[0].position - p_prev.position, axis=-1)
                 d_ok = d[3] & stable & (dist <= radius)
                 d_found = jnp.where(d[3], dist, jnp.nan)
             else:
-                d, d_ok, d_found = jax.vmap(
-                    lambda lb, a_, b_, p_: _continuation(robot, lb, a_, b_, p_, settings)
-                )(jump_from[0][take], a, b, p_prev)
+                d, d_ok, d_found = _continuation(robot, jump_from[0][take], a, b, p_prev, settings)
                 dist = jnp.linalg.norm(d[0].position - p_prev.position, axis=-1)
             d = FKSolution(*_without_matrix(d), dist)
 
@@ -348,6 +361,7 @@ def _slots(todo, group: int):
     return idx, jnp.minimum(idx, n - 1)
 
 
+@functools.partial(jax.jit, static_argnames=("settings",))
 def _more_iterations(robot, l0, k, solved, accepted, previous: Pose, settings):
     """Stage 2 of `_solve_batch`: the samples not accepted, gathered in groups of
     EXTRA_GROUP, get up to `settings.newton_extra_iterations` more Newton iterations on rows,

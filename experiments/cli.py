@@ -323,6 +323,8 @@ def _compilation_cache() -> None:
         base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
         folder = os.path.join(base, "cdpr-jax", "jax")
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.expanduser(folder))
+    # every program, not only those that took over a second to compile (cdpr_jax._cache)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 
 def main() -> None:
