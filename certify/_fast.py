@@ -32,6 +32,7 @@ import dataclasses
 
 import numpy as np
 
+from ._alloc import tune_allocator
 from ._fastevents import narrow, search, slope
 from ._fastiv import Iv, dn, up
 from ._fastpaths import JumpPathV, TimePathV
@@ -65,7 +66,8 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
     shortened) is shortened, down to path.end * 2**-max_halvings.
 
     Returns (ok (n,), Pieces of the rows that passed (rec = row), first-piece row of each row
-    in those Pieces (-1 if not ok), start box (n, .) at a, end box (n, .), z at the end)."""
+    in those Pieces (-1 if not ok), start box (n, .) at a, end box (n, .) (a chaining box, not
+    yet tight: `_tight_end`), z at the end, last-piece row of each row (-1 if not ok))."""
     n_rec, n = z_guess.shape
     b = np.asarray(path.end, dtype=float)
     min_len = b * 2.0 ** -opts["max_halvings"]
@@ -81,6 +83,8 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
     prev_c = np.full(n_rec, np.inf)  # ||C|| bound of the last piece refused as loose
     count = np.zeros(n_rec, dtype=int)
     kept: list[Pieces] = []
+    n_kept = 0
+    last_piece = np.full(n_rec, -1)  # row of each row's last piece in the joined Pieces
     for _ in range(4 * opts["max_halvings"] + 64):
         act = np.flatnonzero(~ok & ~failed)
         if act.size == 0:
@@ -107,7 +111,7 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
         with np.errstate(all="ignore"):
             aim = np.where(np.isfinite(cnorm) & (cnorm > 0), 0.7 * cap / cnorm, 0.5)
         pc = safe_pieces(pc, good)
-        edge = point_box(c_t, p_t.at(hi), tt, np.where(good[:, None], pc.zb, 0.0), pc)
+        edge = _edges(c_t, p_t, tt, pc, hi, good, opts["chain_rounds"])
         good &= np.all(edge.lo <= edge.hi, axis=1) & np.all(np.isfinite(edge.lo), axis=1)
         first_now = good & ~have_first[act]
         if np.any(first_now):
@@ -127,6 +131,8 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
             piece = pc.take(win)
             piece.rec = rows.copy()
             kept.append(piece)
+            last_piece[rows] = n_kept + np.arange(win.size)
+            n_kept += win.size
             nd_lo[rows], nd_hi[rows] = edge.lo[win], edge.hi[win]
             z_cur[rows] = pc.zb[win]
             length = hi[win] - lo[win]
@@ -151,7 +157,29 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
         head = np.ones(order.size, dtype=bool)
         head[1:] = rec_sorted[1:] != rec_sorted[:-1]
         first[rec_sorted[head]] = order[head]
-    return ok, pieces, first, start, end, z_end
+    return ok, pieces, first, start, end, z_end, last_piece
+
+
+def _edges(cons, path, taut, pc: Pieces, hi, good, rounds) -> Iv:
+    """Enclosures of the zero at the end `hi` of the pieces that passed (NaN elsewhere), with
+    the piece's own C for `rounds` rounds: a box that chains the piece to the next one (it
+    must lie inside the next piece's Y). The box at the end of the path is made tight only
+    where the path ends there (`_tight_end`, after the event search)."""
+    out = _nan_iv(pc.zb.shape)
+    idx = np.flatnonzero(good)
+    if idx.size:
+        sub = pc.take(idx)
+        e = point_box(cons.take(idx), path.take(idx).at(hi[idx]), taut[idx], sub.zb, sub, 0, rounds)
+        out.lo[idx], out.hi[idx] = e.lo, e.hi
+    return out
+
+
+def _tight_end(cons, path, taut, pc: Pieces, last_piece) -> Iv:
+    """The tight enclosure (`point_box`: C formed again on the contracted box where the
+    piece's C contracts slowly) of the branch's zero at the end of the path, for rows whose
+    last piece is pc row last_piece (all >= 0); it is compared with the float pose."""
+    sub = pc.take(last_piece)
+    return point_box(cons, path.at(path.end), taut, sub.zb, sub)
 
 
 def _window(cons, path, taut, pc: Pieces, first, cable, rising, t_hi):
@@ -207,7 +235,10 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
             break
         c_a, p_a, t_a = cons.take(active), path.take(active), taut[active]
         nd = Iv(need_lo[active], need_hi[active])
-        ok, pc, first, start, end, z_end = _cover(c_a, p_a, t_a, guess[active], a[active], nd, opts)
+        ok, pc, first, start, end, z_end, last_piece = _cover(
+            c_a, p_a, t_a, guess[active], a[active], nd, opts
+        )
+        pc_all = pc
         finite = np.all(np.isfinite(guess[active]), axis=1)
         why[active[~ok & finite]] = "Krawczyk failed (near-singular, or too much motion)"
         why[active[~finite]] = "no finite start point"
@@ -273,7 +304,13 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
         done = ok & ~has
         sel = active[done]
         out.ok[sel] = True
-        out.end.lo[sel], out.end.hi[sel] = end.lo[done], end.hi[done]
+        if sel.size:
+            di = np.flatnonzero(done)
+            tight = _tight_end(c_a.take(di), p_a.take(di), t_a[di], pc_all, last_piece[di])
+            fine = np.all(tight.lo <= tight.hi, axis=1) & np.all(np.isfinite(tight.lo), axis=1)
+            out.end.lo[sel], out.end.hi[sel] = tight.lo, tight.hi
+            why[sel[~fine]] = "empty end box"
+            out.ok[sel[~fine]] = False
         out.z_end[sel] = z_end[done]
         out.taut_end[sel] = t_a[done]
         nxt = []
@@ -384,6 +421,7 @@ DEFAULT_FAST = {
     "max_events": 4,
     "max_contraction": 0.1,
     "retry_contraction": 0.02,
+    "chain_rounds": 3,
 }
 
 
@@ -407,7 +445,11 @@ def fast_pass(batch, pose_tolerance: float = 1e-9, **opts) -> FastResult:
     (most pieces per path, 64), max_events
     (configuration changes per path, 4), max_contraction (a piece with a larger bound of
     ||I - R J(Y)|| is shortened while it may be, 0.1), retry_contraction (the records left
-    are run again with this bound, 0.02; None: no second run)."""
+    are run again with this bound, 0.02; None: no second run); tune_allocator (raise
+    glibc's malloc thresholds once per process, `_alloc`, True: results are the same, the
+    pass about twice as fast)."""
+    if opts.pop("tune_allocator", True):
+        tune_allocator()
     opts = {**DEFAULT_FAST, **opts}
     with np.errstate(all="ignore"):  # inf / NaN are data here: they fail every test
         out = _fast_pass(batch, float(pose_tolerance), opts)
