@@ -400,6 +400,8 @@ def run_montecarlo(
     band_stride: int = 10,
     progress: bool = True,
     devices=None,
+    record_sink=None,
+    sink_capacity: int = SINK_RECORDS,
 ) -> MonteCarloResult:
     """Run `n_samples` uncertainty samples of the two-loop controller on the study's trajectory.
 
@@ -417,6 +419,13 @@ def run_montecarlo(
         band_stride: quantile bands every `band_stride` inner periods.
         progress: a progress bar per chunk on a terminal (stderr).
         devices: devices to shard the sample axis over (default: all local devices).
+        record_sink: a callable given every flagged step as it is computed, once per block
+            and time chunk that has some: a `certify.RecordBatch` of those steps (compact
+            arrays, the robot's arrays shared; no per-step Python object), in the order of
+            `records`. The compiled chunk then holds up to `sink_capacity` flagged steps
+            per block and chunk (the steps beyond are counted in flag_counts
+            "sink_dropped"). None: no sink (records are kept up to `record_capacity`).
+        sink_capacity: flagged steps per block and time chunk delivered to the sink.
 
     Returns:
         A `MonteCarloResult`.
@@ -430,6 +439,8 @@ def run_montecarlo(
     settings = study.settings
     if chunk_steps < 1:
         raise ValueError(f"chunk_steps: must be >= 1, got {chunk_steps}")
+    if record_sink is not None and (not callable(record_sink) or sink_capacity < 1):
+        raise ValueError("record_sink: must be callable, with sink_capacity >= 1")
     if band_stride < 1:
         raise ValueError(f"band_stride: must be >= 1, got {band_stride}")
     if chunk_steps % band_stride:
@@ -528,6 +539,7 @@ def run_montecarlo(
     band_rows, trace_rows, records = [], [], []
     counts = np.zeros(5, np.int64)
     n_flagged = 0
+    n_sunk = 0  # flagged steps handed to record_sink
     stiff = params_host.stiffness
     bar = _progress(len(chunks), progress)
     compile_s, chunk_bytes = 0.0, {}
@@ -545,7 +557,10 @@ def run_montecarlo(
             model=study.error_model,
             thresholds=study.thresholds,
             n_steps=n_steps,
-            capacity=min(CHUNK_RECORDS, n_steps * per_device),
+            capacity=min(
+                CHUNK_RECORDS if record_sink is None else max(sink_capacity, CHUNK_RECORDS),
+                n_steps * per_device,
+            ),
         )
         l_start_d = [jax.device_put(np.int64(l_start), dev) for dev in devices]
         pending = []
@@ -600,9 +615,17 @@ def run_montecarlo(
             for j, i_local in mine:
                 trace = outs[i_local // per_device][3][0]  # (n_steps, traced, 1 + m)
                 trace_all[traced[j]] = np.asarray(trace)[:, j]
-            if len(records) < record_capacity and block_counts[0] > 0:
+            want = len(records) < record_capacity or record_sink is not None
+            if want and block_counts[0] > 0:
                 # device-major: the order of a run on one device with the same per-device block
                 rec = fetch([{k: v for k, v in o[3][1].items() if k != "counts"} for o in outs])
+                if record_sink is not None:  # ---- the record sink (streaming) ----
+                    sunk = _record_batch(rec, robot, settings, stiff, n_samples, study)
+                    if sunk is not None:
+                        n_sunk += len(sunk)
+                        record_sink(sunk)
+                if len(records) >= record_capacity:
+                    continue
                 _take_records(
                     rec,
                     records,
@@ -698,6 +721,9 @@ def run_montecarlo(
         "records_kept": len(records),
         "records_dropped": int(n_flagged - len(records)),
     }
+    if record_sink is not None:
+        flag_counts["sink_records"] = int(n_sunk)
+        flag_counts["sink_dropped"] = int(n_flagged - n_sunk)
     return MonteCarloResult(
         per_sample=per_sample,
         bands=pd.concat(band_rows, ignore_index=True) if band_rows else pd.DataFrame(),
@@ -769,6 +795,66 @@ def _take_records(
                 ),
             )
         )
+
+
+# ---- the record sink (streaming certification): one RecordBatch per block and chunk ----
+SINK_RECORDS = 32768  # flagged steps per block and time chunk for a record sink
+
+
+def _record_batch(buf, robot, settings, stiff, n_samples, study):
+    """The valid rows of one block's record buffer as a `certify.RecordBatch` (vectorised,
+    the same rows and order as `_take_records`); None if there is none."""
+    from certify import RecordBatch
+
+    valid = np.asarray(buf["valid"])
+    sample = np.asarray(buf["sample"])
+    step_ = np.asarray(buf["step"])
+    keep = valid & (sample < n_samples)
+    if not keep.any():
+        return None
+    idx = np.flatnonzero(keep)
+    # a (sample, step) pair once (the first row), as in _take_records
+    _, first = np.unique(np.stack([sample[idx], step_[idx]], axis=1), axis=0, return_index=True)
+    idx = idx[np.sort(first)]
+    rec = [np.asarray(x)[idx] for x in buf["rec"]]
+    n, m = idx.size, robot.n_cables
+    sid, steps = sample[idx].astype(np.int64), step_[idx].astype(np.int64)
+    jumps = real_length_jumps(study.error_model)
+    kw = dict(
+        exit_points=np.asarray(robot.exit_points, dtype=float),
+        platform_points=np.asarray(robot.platform_points, dtype=float),
+        mass=float(robot.mass),
+        centre_of_mass=np.asarray(robot.centre_of_mass, dtype=float),
+        gravity=float(robot.gravity),
+        sample_id=sid,
+        step_index=steps,
+        t0=steps * settings.dt2,
+        dt=np.full(n, settings.dt2),
+        stiffness=np.asarray(stiff, dtype=float)[sid],
+        position_start=rec[0],
+        rotation_start=rec[1],
+        taut_start=rec[2].astype(bool),
+        l0_start=rec[3],
+        velocity_start=rec[4],
+        order=rec[5],
+        time_constant=np.full((n, m), settings.time_constant),
+        position_end=rec[6],
+        rotation_end=rec[7],
+        taut_end=rec[8].astype(bool),
+        flags=np.asarray(buf["flags"])[idx].astype(np.int64),
+    )
+    if jumps:
+        kw.update(
+            has_jump=np.ones(n, dtype=bool),
+            position_before=rec[9],
+            rotation_before=rec[10],
+            taut_before=rec[11].astype(bool),
+            l0_before=rec[12],
+        )
+    return RecordBatch(**kw)
+
+
+# ---- end of the record sink --------------------------------------------------------------
 
 
 class _NoBar:

@@ -42,6 +42,12 @@ from ._record import (
 from ._record import (
     StepRecord as StepRecord,
 )
+from ._stream import (
+    StreamCertifier as StreamCertifier,
+)
+from ._stream import (
+    StreamResult as StreamResult,
+)
 from ._verify import (
     CERTIFIED as CERTIFIED,
 )

@@ -308,19 +308,11 @@ class BatchResult:
     def counts_by_flag(self) -> dict[str, dict[str, int]]:
         """Per flag kind (FLAG_NAMES; a record counts under every bit it carries, "none" for
         records without a flag): counts per status."""
-        out = {}
-        for bit, name in FLAG_NAMES.items():
-            out[name] = _count(self.status[(self.flags & bit) != 0])
-        out["none"] = _count(self.status[self.flags == 0])
-        return out
+        return count_by_flag(self.status, self.flags)
 
     def counts_by_sample(self) -> dict[str, np.ndarray]:
         """Columns sample_id (unique, sorted), certified, refuted, undecided (counts)."""
-        ids, inv = np.unique(self.sample_id, return_inverse=True)
-        out = {"sample_id": ids}
-        for code, name in enumerate(STATUS_NAMES):
-            out[name] = np.bincount(inv[self.status == code], minlength=ids.size)
-        return out
+        return count_by_sample(self.status, self.sample_id)
 
     def columns(self) -> dict[str, np.ndarray | list]:
         """Flat columns (Parquet / pandas friendly): status and method as names, boxes as
@@ -354,6 +346,26 @@ class BatchResult:
         for f in dataclasses.fields(BatchResult):
             kw[f.name] = np.concatenate([getattr(p, f.name) for p in parts])
         return BatchResult(**kw)
+
+
+def count_by_flag(status: np.ndarray, flags: np.ndarray) -> dict[str, dict[str, int]]:
+    """Per flag kind (FLAG_NAMES, a step counted under every bit it carries; "none"): counts
+    per status (status: codes into STATUS_NAMES)."""
+    flags = np.asarray(flags).astype(np.int64)
+    out = {}
+    for bit, name in FLAG_NAMES.items():
+        out[name] = _count(status[(flags & bit) != 0])
+    out["none"] = _count(status[flags == 0])
+    return out
+
+
+def count_by_sample(status: np.ndarray, sample_id: np.ndarray) -> dict[str, np.ndarray]:
+    """Columns sample_id (unique, sorted), certified, refuted, undecided (counts)."""
+    ids, inv = np.unique(np.asarray(sample_id), return_inverse=True)
+    out = {"sample_id": ids}
+    for code, name in enumerate(STATUS_NAMES):
+        out[name] = np.bincount(inv[status == code], minlength=ids.size)
+    return out
 
 
 def _count(status: np.ndarray) -> dict[str, int]:

@@ -1,0 +1,203 @@
+"""Streaming certification: `RecordBatch`es certified as they come, beside their producer.
+
+`StreamCertifier` is a record sink (for example `cdpr_jax.run_montecarlo(...,
+record_sink=sink)`): each call hands it the flagged steps of one block and time chunk as a
+`RecordBatch`; it splits them into chunks of `chunk_size` records and sends each to
+`certify_chunk` (the fast pass, `verify_step` for what it leaves) in joblib loky worker
+processes, while the caller goes on. At most `max_pending` chunks are in flight: a call that
+would exceed it waits for the oldest (memory is bounded by a few chunks, not by the number of
+steps). Results are folded in the order of submission, so everything kept is independent of
+the timing of the workers:
+
+- per step, the columns of `BatchResult.columns` that certificates.parquet holds (no boxes);
+- the records (a `RecordBatch`) of every refuted or undecided step, and a uniform random
+  sample of `keep_certified` certified ones (each certified step gets a key from a generator
+  seeded with `seed`, in order; the `keep_certified` smallest keys are kept);
+- counts by status, by flag kind and by sample (`StreamResult`).
+
+`finish()` waits for everything and returns the `StreamResult`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import deque
+
+import numpy as np
+
+from ._batch import (
+    STATUS_NAMES,
+    BatchResult,
+    RecordBatch,
+    certify_chunk,
+    count_by_flag,
+    count_by_sample,
+    cpu_count,
+)
+
+# columns of BatchResult.columns() kept per step (the boxes are left out: ~50 floats a step)
+KEPT_COLUMNS = (
+    "sample_id",
+    "step_index",
+    "flags",
+    "status",
+    "method",
+    "reason",
+    "fast_reason",
+    "gap",
+    "position_gap",
+    "rotation_gap",
+    "start_gap",
+    "jump_gap",
+    "n_events",
+    "n_jump_events",
+    "time_s",
+)
+
+
+@dataclasses.dataclass
+class StreamResult:
+    """What a `StreamCertifier` kept: columns (dict of (n,) arrays, KEPT_COLUMNS, submission
+    order), records (RecordBatch of the refuted / undecided steps and the sample of certified
+    ones, or None), n_submitted, seconds (wall from the first submission to the end of
+    `finish`), worker_seconds (sum of the per-step times), n_jobs."""
+
+    columns: dict
+    records: RecordBatch | None
+    n_submitted: int
+    seconds: float
+    worker_seconds: float
+    n_jobs: int
+
+    def __len__(self) -> int:
+        return int(len(self.columns["status"]))
+
+    def status_codes(self) -> np.ndarray:
+        names = {n: i for i, n in enumerate(STATUS_NAMES)}
+        return np.array([names[s] for s in self.columns["status"]], dtype=np.int8)
+
+    def counts(self) -> dict[str, int]:
+        c = np.bincount(self.status_codes(), minlength=3)
+        return {name: int(c[i]) for i, name in enumerate(STATUS_NAMES)}
+
+    def counts_by_flag(self) -> dict[str, dict[str, int]]:
+        return count_by_flag(self.status_codes(), np.asarray(self.columns["flags"]))
+
+    def counts_by_sample(self) -> dict[str, np.ndarray]:
+        return count_by_sample(self.status_codes(), np.asarray(self.columns["sample_id"]))
+
+
+def _run_chunk(batch: RecordBatch, options: dict) -> BatchResult:
+    return certify_chunk(batch, **options)
+
+
+class StreamCertifier:
+    """A record sink that certifies `RecordBatch`es in worker processes (module docstring).
+
+    n_jobs: loky worker processes (capped at the CPU count; 0: in the caller's process, at
+    each call); chunk_size: records per task; max_pending: chunks in flight at most (default
+    2 n_jobs); keep_certified: certified records kept as a sample (0: none); seed: of that
+    sample; options: `certify_chunk` options (pose_tolerance, time_budget, fast, arb, ...).
+    """
+
+    def __init__(
+        self,
+        *,
+        n_jobs: int = 1,
+        chunk_size: int = 1024,
+        max_pending: int | None = None,
+        keep_certified: int = 1000,
+        seed: int = 0,
+        **options,
+    ):
+        if n_jobs < 0:
+            raise ValueError(f"n_jobs: must be >= 0, got {n_jobs}")
+        if chunk_size < 1:
+            raise ValueError(f"chunk_size: must be >= 1, got {chunk_size}")
+        if keep_certified < 0:
+            raise ValueError(f"keep_certified: must be >= 0, got {keep_certified}")
+        self.n_jobs = min(n_jobs, cpu_count())
+        self.chunk_size = int(chunk_size)
+        self.max_pending = max(1, 2 * self.n_jobs if max_pending is None else int(max_pending))
+        self.keep_certified = int(keep_certified)
+        self.options = options
+        self._rng = np.random.default_rng(seed)
+        self._pending: deque = deque()
+        self._executor = None
+        self._cols: list[dict] = []
+        self._bad: list[RecordBatch] = []
+        self._sample: RecordBatch | None = None
+        self._sample_keys = np.zeros(0)
+        self._n = 0
+        self._t0: float | None = None
+        self._closed = False
+
+    # -- the sink ------------------------------------------------------------------------
+    def __call__(self, batch: RecordBatch) -> None:
+        if self._closed:
+            raise RuntimeError("StreamCertifier: finish() was called")
+        if self._t0 is None:
+            self._t0 = time.perf_counter()
+        for chunk in batch.chunks(self.chunk_size):
+            self._n += len(chunk)
+            if self.n_jobs == 0:
+                self._fold(chunk, _run_chunk(chunk, self.options))
+                continue
+            while len(self._pending) >= self.max_pending:
+                self._collect_oldest()
+            self._pending.append((chunk, self._pool().submit(_run_chunk, chunk, self.options)))
+
+    def finish(self) -> StreamResult:
+        """Wait for every chunk; the StreamResult (the certifier takes no more batches)."""
+        while self._pending:
+            self._collect_oldest()
+        self._closed = True
+        cols = (
+            {k: np.concatenate([c[k] for c in self._cols]) for k in KEPT_COLUMNS}
+            if (self._cols)
+            else {k: np.zeros(0) for k in KEPT_COLUMNS}
+        )
+        parts = self._bad + ([self._sample] if self._sample is not None else [])
+        records = RecordBatch.concat(parts) if parts else None
+        if records is not None and len(records):
+            order = np.lexsort((records.step_index, records.sample_id))
+            records = records.take(order)
+        seconds = 0.0 if self._t0 is None else time.perf_counter() - self._t0
+        return StreamResult(
+            cols,
+            records,
+            self._n,
+            seconds,
+            float(np.sum(cols["time_s"])) if len(cols["time_s"]) else 0.0,
+            self.n_jobs,
+        )
+
+    # -- internals -----------------------------------------------------------------------
+    def _pool(self):
+        if self._executor is None:
+            from joblib.externals.loky import get_reusable_executor
+
+            self._executor = get_reusable_executor(max_workers=self.n_jobs)
+        return self._executor
+
+    def _collect_oldest(self) -> None:
+        chunk, fut = self._pending.popleft()
+        self._fold(chunk, fut.result())
+
+    def _fold(self, chunk: RecordBatch, res: BatchResult) -> None:
+        cols = res.columns()
+        self._cols.append({k: np.asarray(cols[k]) for k in KEPT_COLUMNS})
+        bad = res.status != STATUS_NAMES.index("certified")
+        if np.any(bad):
+            self._bad.append(chunk.take(np.flatnonzero(bad)))
+        good = np.flatnonzero(~bad)
+        keys = self._rng.random(good.size)  # one key per certified step, in order
+        if self.keep_certified and good.size:
+            new = chunk.take(good)
+            pool = new if self._sample is None else RecordBatch.concat([self._sample, new])
+            all_keys = np.concatenate([self._sample_keys, keys])
+            if len(pool) > self.keep_certified:
+                sel = np.sort(np.argpartition(all_keys, self.keep_certified)[: self.keep_certified])
+                pool, all_keys = pool.take(sel), all_keys[sel]
+            self._sample, self._sample_keys = pool, all_keys
