@@ -401,7 +401,7 @@ def run_montecarlo(
     progress: bool = True,
     devices=None,
     record_sink=None,
-    sink_capacity: int = SINK_RECORDS,
+    sink_capacity: int | None = None,
 ) -> MonteCarloResult:
     """Run `n_samples` uncertainty samples of the two-loop controller on the study's trajectory.
 
@@ -425,7 +425,8 @@ def run_montecarlo(
             `records`. The compiled chunk then holds up to `sink_capacity` flagged steps
             per block and chunk (the steps beyond are counted in flag_counts
             "sink_dropped"). None: no sink (records are kept up to `record_capacity`).
-        sink_capacity: flagged steps per block and time chunk delivered to the sink.
+        sink_capacity: flagged steps per block and time chunk delivered to the sink
+            (default SINK_RECORDS, 32768).
 
     Returns:
         A `MonteCarloResult`.
@@ -439,6 +440,7 @@ def run_montecarlo(
     settings = study.settings
     if chunk_steps < 1:
         raise ValueError(f"chunk_steps: must be >= 1, got {chunk_steps}")
+    sink_capacity = SINK_RECORDS if sink_capacity is None else int(sink_capacity)
     if record_sink is not None and (not callable(record_sink) or sink_capacity < 1):
         raise ValueError("record_sink: must be callable, with sink_capacity >= 1")
     if band_stride < 1:

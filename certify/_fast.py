@@ -445,7 +445,8 @@ def fast_pass(batch, pose_tolerance: float = 1e-9, **opts) -> FastResult:
     (most pieces per path, 64), max_events
     (configuration changes per path, 4), max_contraction (a piece with a larger bound of
     ||I - R J(Y)|| is shortened while it may be, 0.1), retry_contraction (the records left
-    are run again with this bound, 0.02; None: no second run); tune_allocator (raise
+    are run again with this bound, 0.02; None: no second run), chain_rounds (contraction
+    rounds with the piece's C for the box that chains a piece to the next, 3); tune_allocator (raise
     glibc's malloc thresholds once per process, `_alloc`, True: results are the same, the
     pass about twice as fast)."""
     if opts.pop("tune_allocator", True):

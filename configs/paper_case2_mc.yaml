@@ -53,4 +53,5 @@ montecarlo:
   record_capacity: 1000
   band_stride: 10
 flags: {near_slack_tension: 1.0e-3, near_slack_gap: 1.0e-6, condition: 1.0e8}
-certification: {enabled: true, max_steps: 200, n_jobs: 2}
+# stream: false: 10,000 samples x 60 s flag millions of steps; a random 200 of the kept records are verified after the run
+certification: {enabled: true, stream: false, max_steps: 200, n_jobs: 2}

@@ -1,7 +1,7 @@
-# The README's main command: case 2 as a Monte Carlo of 2048 samples over the first 3 s (the span of the paper's figure 2), with certification of 50 flagged steps.
+# The README's main command: case 2 as a Monte Carlo of 2048 samples over the first 3 s (the span of the paper's figure 2), with certification of every flagged step.
 # Run: cdpr-mc run configs/study_case2_quick.yaml --out results/case2-quick && cdpr-mc report results/case2-quick
 name: study_case2_quick
-description: "The README's main command: case 2 as a Monte Carlo of 2048 samples over the first 3 s (the span of the paper's figure 2), with certification of 50 flagged steps."
+description: "The README's main command: case 2 as a Monte Carlo of 2048 samples over the first 3 s (the span of the paper's figure 2), with certification of every flagged step."
 robot: cogiro_paper
 trajectory:
   kind: circle
@@ -53,4 +53,4 @@ montecarlo:
   record_capacity: 1000
   band_stride: 10
 flags: {near_slack_tension: 1.0e-3, near_slack_gap: 1.0e-6, condition: 1.0e8}
-certification: {enabled: true, max_steps: 50, n_jobs: 2}
+certification: {enabled: true, n_jobs: 2}  # every flagged step, beside the simulation

@@ -224,9 +224,15 @@ def _certified_sentence(c: dict[str, Any] | None, fc: dict[str, Any] | None) -> 
         head = f"{flagged} steps were flagged; " if flagged is not None else ""
         return head + "their certification was not run (`cdpr-mc certify DIR`)."
     lo, hi = c["refuted_fraction_ci95"]
+    every = " (every one" + (
+        f" but the {c['records_lost']} of samples lost before the step)"
+        if c.get("records_lost")
+        else ")"
+    )
     return (
         f"Of {c['flagged_steps']} flagged steps, {c['verified']} were verified"
         + (" (a random subset)" if c["subset"] else "")
+        + (every if c.get("all_verified") else "")
         + f": {c['certified']} certified, {c['refuted']} refuted, {c['undecided']} undecided "
         f"(refuted fraction {_fmt(c['refuted_fraction'])}, 95 % CI [{_fmt(lo)}, {_fmt(hi)}])."
     )
@@ -292,6 +298,7 @@ def _report_mc(doc: _Doc, res: Results, fig_dir: Path, prefix: str = "") -> None
     else:
         doc.p("Mean over the samples with its 95 % normal confidence interval (SI units).")
     doc.table(pd.DataFrame(rows))
+    _without_doubtful(doc, ps, cols)
     # ---- the figures
     doc.h(2, "Figures")
     bands = res.tables.get("bands")
@@ -356,6 +363,36 @@ def _report_mc(doc: _Doc, res: Results, fig_dir: Path, prefix: str = "") -> None
     _certification(doc, res)
 
 
+def _without_doubtful(doc: _Doc, ps, cols) -> None:
+    """The headline figures over every sample and over the samples without a refuted or
+    undecided step (`doubtful` in per_sample, written by the certification)."""
+    import pandas as pd
+
+    if "doubtful" not in ps or not len(ps):
+        return
+    bad = ps["doubtful"].to_numpy(dtype=bool)
+    unrel = int(ps["unreliable"].sum()) if "unreliable" in ps else 0
+    clean = ps[~bad]
+    doc.p(
+        f"{int(bad.sum())} of {len(ps)} samples have a flagged step that was not certified "
+        f"({unrel} with a refuted step, the others undecided). The same figures without them "
+        "(a sample whose float result may be wrong at some step is left out):"
+    )
+    rows = []
+    for c in cols:
+        mean, lo, hi = mean_ci(ps[c])
+        row = {"metric": HEADLINE[c], "all samples: mean": mean, "95 % CI": f"[{lo:.4g}, {hi:.4g}]"}
+        if len(clean):
+            m2, lo2, hi2 = mean_ci(clean[c])
+            row["without them: mean"] = m2
+            row["95 % CI "] = f"[{lo2:.4g}, {hi2:.4g}]"
+        row["samples (all / without)"] = (
+            f"{int(ps[c].notna().sum())} / {int(clean[c].notna().sum())}"
+        )
+        rows.append(row)
+    doc.table(pd.DataFrame(rows))
+
+
 def _chunk_records() -> int:
     """The engine's cap on the flagged steps recorded per device and time chunk."""
     try:
@@ -374,6 +411,15 @@ def _certification(doc: _Doc, res: Results) -> None:
         doc.p("Not run (enable `certification` in the config, or run `cdpr-mc certify DIR`).")
         return
     lo, hi = c["refuted_fraction_ci95"]
+    if c.get("mode") == "stream":
+        doc.p(
+            "Every flagged step was handed to the certification as the simulation computed "
+            "it (the fast interval pass, the ball-arithmetic path for what it left; "
+            f"{c.get('n_jobs')} worker process(es), {_fmt(c.get('seconds'))} s beside a "
+            f"simulation of {_fmt(c.get('simulation_seconds'))} s). records.jsonl keeps the "
+            f"refuted and undecided steps and a random sample of "
+            f"{c.get('records_kept_certified_sample', 0)} certified ones."
+        )
     doc.p(
         f"{c['flagged_steps']} steps flagged, {c['records_kept']} records kept "
         f"({c['records_dropped']} dropped"
@@ -389,6 +435,13 @@ def _certification(doc: _Doc, res: Results) -> None:
         f"Largest gap between the float result and the certified enclosure: "
         f"{_fmt(c['max_gap'])}. Samples marked unreliable: {len(c['unreliable_samples'])}."
     )
+    if "by_flag" in c:
+        doc.p(
+            "Per flag kind (a step counts under every flag it carries); samples with a "
+            f"refuted step: {c.get('samples_with_refuted', 0)}, with an undecided step: "
+            f"{c.get('samples_with_undecided', 0)}."
+        )
+        doc.table(pd.DataFrame([{"flag": k, **v} for k, v in c["by_flag"].items()]))
     certs = res.tables.get("certificates")
     if certs is not None and len(certs) and "status" in certs:
         t = certs.groupby("status").size().rename("steps").reset_index()

@@ -280,6 +280,14 @@ def run_mc(
         stiffness_assumed=b.stiffness_assumed,
         initial_pose_error=b.pose_error_model,
     )
+    cc = config.certification
+    sink = None
+    if cc.enabled and cc.stream:
+        sink = _StreamSink(cc, mc.seed, warn=status)
+        status(
+            f"certifying every flagged step beside the simulation ({sink.certifier.n_jobs} "
+            "worker process(es))"
+        )
     t0 = time.perf_counter()
     result = run_montecarlo(
         study,
@@ -287,11 +295,24 @@ def run_mc(
         jax.random.key(mc.seed),
         chunk_steps=mc.chunk_steps,
         trace_samples=tuple(mc.trace_samples),
-        record_capacity=mc.record_capacity,
+        record_capacity=0 if sink is not None else mc.record_capacity,
         band_stride=mc.band_stride,
         progress=progress,
+        **({"record_sink": sink} if sink is not None else {}),
     )
     wall = time.perf_counter() - t0
+    stream = None
+    if sink is not None:
+        status("waiting for the certification of the last flagged steps ...")
+        stream = sink.finish()
+        result.records = (
+            [stream.records.record(i) for i in range(len(stream.records))]
+            if (stream.records is not None)
+            else []
+        )
+        fc = result.flag_counts
+        fc["records_kept"] = len(result.records)
+        fc["records_dropped"] = int(fc.get("sink_dropped", 0))
     lost = lost_samples(result.per_sample)
     if lost["alive"] == 0:
         raise AllSamplesLost(f"{describe_lost(lost)}; nothing was written")
@@ -301,7 +322,11 @@ def run_mc(
     status("the run without uncertainty ...")
     _write_nominal(cdpr_jax, b, folder)
     summary = headline(result.per_sample)
-    if config.certification.enabled:
+    if stream is not None:
+        summary["certification"] = _write_stream_certification(
+            folder, config, stream, sink, wall_s=wall
+        )
+    elif config.certification.enabled:
         status("certifying the flagged steps ...")
         summary["certification"] = _certify_into(folder, config, warn=status)
     return summary
@@ -491,7 +516,6 @@ def _certify_into(
     import certify
 
     from ._schema import CertificationConfig
-    from ._stats import clopper_pearson
 
     folder = Path(folder)
     manifest = read_json(folder / "manifest.json")
@@ -504,7 +528,9 @@ def _certify_into(
         # study's robot file may have moved or changed since the run)
         stored = manifest.get("config", {})
         try:
-            cc = CertificationConfig.model_validate(stored.get("certification") or {})
+            # a folder's records are certified after the run (never streamed here)
+            stored_cc = {**(stored.get("certification") or {}), "stream": False}
+            cc = CertificationConfig.model_validate(stored_cc)
         except ValidationError as exc:
             raise ValueError(f"{folder / 'manifest.json'}: config.certification: {exc}") from None
         mc_seed = (stored.get("montecarlo") or {}).get("seed", stored.get("seed", 0))
@@ -548,41 +574,180 @@ def _certify_into(
             f"machine; {cpus} worker processes are used"
         )
     jobs = max(1, min(requested, cpus, len(chosen)))
-    opts = {} if cc.pose_tolerance is None else {"pose_tolerance": cc.pose_tolerance}
     t0 = time.perf_counter()
-    certs = certify.verify_steps(chosen, n_jobs=jobs, **opts) if chosen else []
+    if chosen:
+        batch = certify.RecordBatch.from_records(chosen)
+        res = certify.certify_batch(batch, n_jobs=jobs, **_certify_options(cc))
+        cols = res.columns()
+        table = pd.DataFrame(cols)
+        status_codes, flags, sids = res.status, res.flags, res.sample_id
+        worker_s = float(np.sum(res.time_s))
+    else:
+        table = pd.DataFrame({"sample_id": [], "step_index": []})
+        status_codes = np.zeros(0, dtype=np.int8)
+        flags = sids = np.zeros(0, dtype=np.int64)
+        worker_s = 0.0
     elapsed = time.perf_counter() - t0
-    rows = [c.to_dict() for c in certs]
-    table = pd.DataFrame(rows) if rows else pd.DataFrame({"sample_id": [], "step_index": []})
-    status = [c.status for c in certs]
-    counts = {s: status.count(s) for s in (certify.CERTIFIED, certify.REFUTED, certify.UNDECIDED)}
-    refuted = sorted({c.sample_id for c in certs if c.status == certify.REFUTED})
-    p, lo, hi = clopper_pearson(counts[certify.REFUTED], len(certs))
-    gaps = np.array([c.gap for c in certs], dtype=float)
     flag_counts = manifest.get("flag_counts", {})
-    summary = {
-        "flagged_steps": int(flag_counts.get("flagged_steps", n_all)),
-        "records_kept": n_all,
-        "records_dropped": int(flag_counts.get("records_dropped", 0)),
-        "records_lost": n_lost,
-        "verified": len(certs),
-        "subset": subset,
-        "certified": counts[certify.CERTIFIED],
-        "refuted": counts[certify.REFUTED],
-        "undecided": counts[certify.UNDECIDED],
+    summary = _summary(
+        status_codes,
+        flags,
+        sids,
+        table["gap"].to_numpy(dtype=float) if "gap" in table else np.zeros(0),
+        flagged=int(flag_counts.get("flagged_steps", n_all)),
+        mode="folder",
+        extra={
+            "records_kept": n_all,
+            "records_dropped": int(flag_counts.get("records_dropped", 0)),
+            "records_lost": n_lost,
+            "subset": subset,
+            "seconds": elapsed,
+            "worker_seconds": worker_s,
+            "n_jobs": jobs,
+        },
+    )
+    _write_certification(folder, config, manifest, per_sample, table, summary)
+    return summary
+
+
+def _certify_options(cc) -> dict[str, Any]:
+    opts: dict[str, Any] = {"time_budget": cc.time_budget, "chunk_size": cc.chunk_size}
+    if cc.pose_tolerance is not None:
+        opts["pose_tolerance"] = cc.pose_tolerance
+    return opts
+
+
+def _summary(status, flags, sample_id, gaps, *, flagged, mode, extra) -> dict[str, Any]:
+    """certification.json: counts by status, by flag kind and by sample, the refuted
+    fraction with its exact interval, and the samples with a refuted / undecided step;
+    all_verified: every flagged step was verified (those of samples lost before the step,
+    records_lost, have nothing to verify)."""
+    import numpy as np
+
+    import certify
+
+    from ._stats import clopper_pearson
+
+    status = np.asarray(status, dtype=np.int8)
+    n = int(status.size)
+    counts = {name: int(np.sum(status == i)) for i, name in enumerate(certify.STATUS_NAMES)}
+    by_sample = certify._batch.count_by_sample(status, sample_id)
+    refuted = [int(i) for i in by_sample["sample_id"][by_sample["refuted"] > 0]]
+    undecided = [int(i) for i in by_sample["sample_id"][by_sample["undecided"] > 0]]
+    p, lo, hi = clopper_pearson(counts["refuted"], n)
+    gaps = np.asarray(gaps, dtype=float)
+    return {
+        "mode": mode,
+        "flagged_steps": int(flagged),
+        "verified": n,
+        # a step of a sample lost before it (NaN start pose) has nothing to verify
+        "all_verified": n + int(extra.get("records_lost", 0)) == int(flagged),
+        **counts,
         "refuted_fraction": p,
         "refuted_fraction_ci95": [lo, hi],
+        "by_flag": certify._batch.count_by_flag(status, flags),
+        "samples_with_refuted": len(refuted),
+        "samples_with_undecided": len(undecided),
         "max_gap": float(np.nanmax(gaps)) if np.isfinite(gaps).any() else math.nan,
         "unreliable_samples": refuted,
-        "seconds": elapsed,
-        "n_jobs": jobs,
+        "undecided_samples": undecided,
+        **extra,
     }
-    per_sample["unreliable"] = per_sample["sample_id"].isin(refuted)
+
+
+def _write_certification(folder, config, manifest, per_sample, table, summary) -> None:
+    """certificates.parquet, the per-sample counts (steps_certified / _refuted / _undecided,
+    unreliable: a refuted step, doubtful: a refuted or undecided step), certification.json
+    and the manifest's copy of the summary (without the sample lists)."""
+    import numpy as np
+    import pandas as pd
+
+    status = table["status"].to_numpy() if "status" in table else np.zeros(0, dtype=object)
+    sids = table["sample_id"].to_numpy() if "sample_id" in table else np.zeros(0)
+    for name in ("certified", "refuted", "undecided"):
+        counts = pd.Series(sids[status == name]).value_counts()
+        per_sample[f"steps_{name}"] = (
+            per_sample["sample_id"].map(counts).fillna(0).astype(np.int64).to_numpy()
+        )
+    per_sample["unreliable"] = per_sample["sample_id"].isin(summary["unreliable_samples"])
+    per_sample["doubtful"] = per_sample["unreliable"] | per_sample["sample_id"].isin(
+        summary["undecided_samples"]
+    )
     write_table(folder / "certificates.parquet", table)
     write_table(folder / "per_sample.parquet", per_sample)
     write_json(folder / "certification.json", summary)
-    manifest["certification"] = {k: v for k, v in summary.items() if k != "unreliable_samples"}
+    manifest["certification"] = {
+        k: v for k, v in summary.items() if k not in ("unreliable_samples", "undecided_samples")
+    }
     if config is not None:
         manifest["config"] = resolved_dict(config)
     write_json(folder / "manifest.json", manifest)
+
+
+class _StreamSink:
+    """The engine's record sink during a run: the records of samples already lost before
+    the step (NaN start pose: nothing to verify) are counted, the rest go to a
+    `certify.StreamCertifier`."""
+
+    def __init__(self, cc, seed: int, warn: Callable[[str], None] = _stderr):
+        import certify
+
+        cpus = cpu_count()
+        if cc.n_jobs > cpus:
+            warn(
+                f"certification: n_jobs = {cc.n_jobs} is more than the {cpus} CPU cores of "
+                f"this machine; {cpus} worker processes are used"
+            )
+        opts = _certify_options(cc)
+        self.certifier = certify.StreamCertifier(
+            n_jobs=min(cc.n_jobs, cpus),
+            chunk_size=opts.pop("chunk_size"),
+            keep_certified=cc.keep_certified,
+            seed=seed,
+            **opts,
+        )
+        self.lost = 0
+
+    def __call__(self, batch) -> None:
+        import numpy as np
+
+        fin = np.all(np.isfinite(batch.position_start), axis=1)
+        self.lost += int(np.sum(~fin))
+        if np.any(fin):
+            self.certifier(batch if fin.all() else batch.take(np.flatnonzero(fin)))
+
+    def finish(self):
+        return self.certifier.finish()
+
+
+def _write_stream_certification(folder: Path, config, stream, sink, *, wall_s: float):
+    """The certification of a streamed run, written into its (new) folder."""
+    import pandas as pd
+
+    manifest = read_json(folder / "manifest.json")
+    per_sample = read_table(folder / "per_sample.parquet")
+    fc = manifest.get("flag_counts", {})
+    table = pd.DataFrame(stream.columns)
+    n_cert = stream.counts()["certified"]
+    kept = len(stream.records) if stream.records is not None else 0
+    summary = _summary(
+        stream.status_codes(),
+        stream.columns["flags"],
+        stream.columns["sample_id"],
+        stream.columns["gap"],
+        flagged=int(fc.get("flagged_steps", len(table))),
+        mode="stream",
+        extra={
+            "records_kept": kept,
+            "records_kept_certified_sample": kept - (len(table) - n_cert),
+            "records_dropped": int(fc.get("sink_dropped", 0)),
+            "records_lost": sink.lost,
+            "subset": False,
+            "seconds": stream.seconds,
+            "simulation_seconds": wall_s,
+            "worker_seconds": stream.worker_seconds,
+            "n_jobs": stream.n_jobs,
+        },
+    )
+    _write_certification(folder, config, manifest, per_sample, table, summary)
     return summary

@@ -282,18 +282,36 @@ class FlagsConfig(_Model):
 
 
 class CertificationConfig(_Model):
-    """Re-verification of flagged steps by ``certify.verify_steps``."""
+    """Re-verification of flagged steps by ``certify`` (the fast interval pass, the
+    ball-arithmetic path for what it leaves).
+
+    stream: certify every flagged step beside the simulation (the engine's record sink, loky
+    workers; records.jsonl then keeps the refuted and undecided steps and a sample of
+    ``keep_certified`` certified ones); false: certify the records kept in records.jsonl
+    after the run (``record_capacity`` of them at most). max_steps / fraction: verify a
+    random subset of the kept records instead (only without stream). chunk_size: records per
+    worker task; time_budget: s per step on the ball-arithmetic path (null: none).
+    """
 
     enabled: bool = False
+    stream: bool = True
     max_steps: Annotated[int, Field(ge=1)] | None = None
     fraction: Annotated[float, Field(gt=0, le=1)] | None = None
     n_jobs: Annotated[int, Field(ge=1)] = 1
     pose_tolerance: PosFloat | None = None
+    keep_certified: Annotated[int, Field(ge=0)] = 1000
+    chunk_size: Annotated[int, Field(ge=1)] = 1024
+    time_budget: PosFloat | None = 5.0
 
     @model_validator(mode="after")
     def _one_subset(self) -> CertificationConfig:
         if self.max_steps is not None and self.fraction is not None:
             raise ValueError("max_steps, fraction: give at most one of them")
+        if self.stream and self.enabled and (self.max_steps or self.fraction):
+            raise ValueError(
+                "max_steps, fraction: a subset applies only with stream: false (streaming "
+                "certifies every flagged step)"
+            )
         return self
 
 

@@ -119,7 +119,7 @@ def test_cli_validate_exit_codes(tmp_path):
 
 MC = TINY + textwrap.dedent("""\
     montecarlo: {samples: 6, seed: 3, chunk_steps: 20, trace_samples: [0], record_capacity: 50}
-    certification: {enabled: true, max_steps: 2}
+    certification: {enabled: true, stream: false, max_steps: 2}
     """)
 
 
@@ -214,7 +214,13 @@ def test_records_of_lost_samples_are_counted_not_verified(tmp_path):
 def test_mc_study_with_events_end_to_end(tmp_path):
     # 10 cm of fresh measurement error: cables go slack and taut again, so steps are flagged.
     cfg = tmp_path / "mc.yaml"
-    cfg.write_text(MC.replace("unit: mm", "unit: m"))
+    # streamed: every flagged step certified beside the simulation (one worker process)
+    stream = "certification: {enabled: true, n_jobs: 1, keep_certified: 2}"
+    cfg.write_text(
+        MC.replace("unit: mm", "unit: m").replace(
+            "certification: {enabled: true, stream: false, max_steps: 2}", stream
+        )
+    )
     out = tmp_path / "mc"
     result = runner.invoke(app, ["run", str(cfg), "--out", str(out), "--no-progress"])
     assert result.exit_code == 0, result.output
@@ -225,6 +231,25 @@ def test_mc_study_with_events_end_to_end(tmp_path):
         assert name in res, name
     assert len(res["per_sample"]) == 6
     assert res.manifest["flag_counts"]["flagged_steps"] > 0
-    assert res.certification["verified"] >= 1
+    cert = res.certification
+    fc = res.manifest["flag_counts"]
+    assert cert["mode"] == "stream" and cert["all_verified"]
+    assert cert["verified"] + cert["records_lost"] == fc["flagged_steps"] == cert["flagged_steps"]
+    assert cert["certified"] + cert["refuted"] + cert["undecided"] == cert["verified"]
+    assert len(res["certificates"]) == cert["verified"]
+    # per flag kind: every step counts under each flag it carries
+    certs = res["certificates"]
+    for bit, kind in ((1, "cc_change"), (2, "near_slack")):
+        of_kind = certs[(certs["flags"] & bit) != 0]
+        assert cert["by_flag"][kind] == {
+            s: int((of_kind["status"] == s).sum()) for s in ("certified", "refuted", "undecided")
+        }
+        assert len(of_kind) <= fc[kind]
+    ps = res["per_sample"]
+    steps = ps[["steps_certified", "steps_refuted", "steps_undecided"]].to_numpy().sum()
+    assert steps == cert["verified"]
+    assert list(ps["doubtful"]) == list((ps["steps_refuted"] + ps["steps_undecided"]) > 0)
+    # records.jsonl: the refuted and undecided steps and at most 2 certified ones
+    assert len(res.records) == cert["refuted"] + cert["undecided"] + min(2, cert["certified"])
     assert runner.invoke(app, ["report", str(out)]).exit_code == 0
     assert "## Certification" in (out / "report.md").read_text()

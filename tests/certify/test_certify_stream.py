@@ -1,0 +1,146 @@
+"""Streaming certification (`certify.StreamCertifier`) and the engine's record sink batches."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import certify
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    """Real flagged steps with and without their jump, and two made wrong (end pose off by
+    1e-6 m: refuted)."""
+    real = certify.RecordBatch.load(DATA / "certify_case2_records.npz").take(slice(0, 20))
+    jumps = certify.RecordBatch.load(DATA / "certify_case2_jumps.npz").take(slice(0, 6))
+    recs = [real.record(i) for i in range(len(real))]
+    for i in (3, 11):
+        recs[i] = dataclasses.replace(recs[i], position_end=recs[i].position_end + 1e-6)
+    return certify.RecordBatch.concat([certify.RecordBatch.from_records(recs), jumps])
+
+
+def _stream(batch, cuts, **kw):
+    sink = certify.StreamCertifier(**kw)
+    for lo, hi in zip([0, *cuts], [*cuts, len(batch)], strict=True):
+        sink(batch.take(slice(lo, hi)))
+    return sink.finish()
+
+
+def test_stream_equals_certify_batch_and_keeps_what_it_says(mixed):
+    ref = certify.certify_batch(mixed)
+    res = _stream(mixed, [5, 17], n_jobs=0, chunk_size=8, keep_certified=3, seed=7)
+    assert len(res) == res.n_submitted == len(mixed)
+    assert list(res.columns["status"]) == list(ref.status_names())
+    assert list(res.columns["sample_id"]) == list(ref.sample_id)
+    assert res.counts() == ref.counts() and res.counts()["refuted"] == 2
+    assert res.counts_by_flag() == ref.counts_by_flag()
+    by_s, ref_s = res.counts_by_sample(), ref.counts_by_sample()
+    assert all(np.array_equal(by_s[k], ref_s[k]) for k in ref_s)
+    # records: both refuted steps and a sample of 3 certified ones, sorted
+    kept = res.records
+    idx = np.flatnonzero(ref.status != 0)
+    bad = {(int(ref.sample_id[i]), int(ref.step_index[i])) for i in idx}
+    pairs = list(zip(kept.sample_id.tolist(), kept.step_index.tolist(), strict=True))
+    assert bad <= set(pairs) and len(pairs) == len(bad) + 3 and pairs == sorted(pairs)
+    # the sample does not depend on how the steps are cut into calls and chunks
+    again = _stream(mixed, [2, 25], n_jobs=0, chunk_size=13, keep_certified=3, seed=7)
+    assert again.records.sample_id.tolist() == kept.sample_id.tolist()
+    assert again.records.step_index.tolist() == kept.step_index.tolist()
+
+
+def test_stream_in_worker_processes_equals_inline(mixed):
+    inline = _stream(mixed, [9], n_jobs=0, chunk_size=13, keep_certified=2)
+    workers = _stream(mixed, [9], n_jobs=2, chunk_size=13, keep_certified=2, max_pending=1)
+    assert 1 <= workers.n_jobs <= 2
+    for k, v in inline.columns.items():
+        w = workers.columns[k]
+        if k == "time_s":
+            continue
+        if v.dtype.kind == "f":
+            assert np.array_equal(v, w, equal_nan=True), k
+        else:
+            assert list(v) == list(w), k
+    assert workers.records.sample_id.tolist() == inline.records.sample_id.tolist()
+
+
+def test_stream_refuses_bad_options_and_late_batches(mixed):
+    with pytest.raises(ValueError, match="chunk_size"):
+        certify.StreamCertifier(chunk_size=0)
+    with pytest.raises(ValueError, match="keep_certified"):
+        certify.StreamCertifier(keep_certified=-1)
+    sink = certify.StreamCertifier(n_jobs=0)
+    empty = sink.finish()
+    assert len(empty) == 0 and empty.records is None and empty.counts()["certified"] == 0
+    with pytest.raises(RuntimeError, match="finish"):
+        sink(mixed)
+
+
+def test_engine_sink_batch_equals_its_records():
+    """The sink's RecordBatch of one block's buffer holds the rows `_take_records` makes
+    StepRecords of (valid rows of real samples, each (sample, step) once, in order)."""
+    from cdpr_jax._montecarlo import _record_batch, _take_records
+
+    src = certify.RecordBatch.load(DATA / "certify_case2_jumps.npz")
+    n, m = len(src), src.n_cables
+    rows = list(range(n)) + [2, 4]  # two duplicated (sample, step) pairs
+    rows += [0, 1]  # and two rows past the valid ones
+    valid = np.array([True] * (n + 2) + [False, False])
+    sample = src.sample_id[rows].copy()
+    sample[5] = 10_000  # a padding sample (id >= n_samples): left out
+    dt2, u = float(src.dt[0]), float(src.time_constant[0, 0])
+    buf = {
+        "valid": valid,
+        "sample": sample,
+        "step": src.step_index[rows],
+        "flags": src.flags[rows],
+        "rec": tuple(
+            getattr(src, k)[rows]
+            for k in (
+                "position_start",
+                "rotation_start",
+                "taut_start",
+                "l0_start",
+                "velocity_start",
+                "order",
+                "position_end",
+                "rotation_end",
+                "taut_end",
+                "position_before",
+                "rotation_before",
+                "taut_before",
+                "l0_before",
+            )
+        ),  # fmt: skip
+    }
+    robot = SimpleNamespace(
+        exit_points=src.exit_points, platform_points=src.platform_points, mass=src.mass,
+        centre_of_mass=src.centre_of_mass, gravity=src.gravity, n_cables=m,
+    )  # fmt: skip
+    settings = SimpleNamespace(dt2=dt2, time_constant=u)
+    stiff = np.zeros((10_000, m))
+    stiff[src.sample_id] = src.stiffness
+    model = SimpleNamespace(distribution="uniform", mode="fresh", location="encoder")
+    study = SimpleNamespace(error_model=model)
+    import cdpr_jax._montecarlo as mc
+
+    jumps = mc.real_length_jumps(study.error_model)
+    assert jumps
+    recs: list = []
+    _take_records(buf, recs, 10**6, robot, settings, stiff, 10_000, certify.StepRecord, jumps)
+    got = _record_batch(buf, robot, settings, stiff, 10_000, study)
+    assert len(got) == len(recs) == n - 1
+    for i, r in enumerate(recs):
+        g = got.record(i)
+        for f in dataclasses.fields(certify.StepRecord):
+            a, b = getattr(g, f.name), getattr(r, f.name)
+            if a is None or b is None:
+                assert a is None and b is None, f.name
+            else:
+                assert np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True), f.name
