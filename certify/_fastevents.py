@@ -101,6 +101,28 @@ def search(cons, path, taut, pc: Pieces, slices: int, max_depth: int, closed=Non
     hi = pc.b.copy()
     open_ = np.ones((n_p, m), dtype=bool) if closed is None else ~closed
     frac = np.arange(slices + 1) / slices
+    # phi_k at (followed row, parameter), computed once: the end of a slice is the start of
+    # the next one and the middle of its parent, and the end of a piece the start of the
+    # next piece of the row. Either piece's enclosure of the branch's zero there is valid
+    # (consecutive pieces are chained: that zero is the unique one in both Y).
+    cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+
+    def psi_cached(c_s, p_s, t_s, sp, local, s_vals):
+        keys = list(zip(pc.rec[pid[local]].tolist(), s_vals.tolist(), strict=True))
+        todo: dict[tuple[int, float], int] = {}
+        for i, key in enumerate(keys):
+            if key not in cache and key not in todo:
+                todo[key] = i
+        if todo:
+            first = np.fromiter(todo.values(), dtype=int, count=len(todo))
+            rows = local[first]
+            val = psi_at(c_s.take(rows), p_s.take(rows), t_s[rows], sp.take(rows), s_vals[first])
+            for j, key in enumerate(todo):
+                cache[key] = (val.lo[j], val.hi[j])
+        lo_ = np.array([cache[k][0] for k in keys]).reshape(len(keys), m)
+        hi_ = np.array([cache[k][1] for k in keys]).reshape(len(keys), m)
+        return Iv(lo_, hi_)
+
     for depth in range(max_depth + 2):
         keep = np.any(open_, axis=1) & ~fail[pid]
         pid, lo, hi, open_ = pid[keep], lo[keep], hi[keep], open_[keep]
@@ -129,10 +151,8 @@ def search(cons, path, taut, pc: Pieces, slices: int, max_depth: int, closed=Non
             im = np.flatnonzero(np.any(mono, axis=1))
             if im.size:
                 rows_m = ib[im]
-                sm = sp.take(rows_m)
-                cm_, pm_, tm_ = c_s.take(rows_m), p_s.take(rows_m), t_s[rows_m]
-                a_ = psi_at(cm_, pm_, tm_, sm, lo[rows_m])
-                b_ = psi_at(cm_, pm_, tm_, sm, hi[rows_m])
+                a_ = psi_cached(c_s, p_s, t_s, sp, rows_m, lo[rows_m])
+                b_ = psi_cached(c_s, p_s, t_s, sp, rows_m, hi[rows_m])
                 pos_a, neg_a = a_.lo > 0, a_.hi < 0
                 pos_b, neg_b = b_.lo > 0, b_.hi < 0
                 mono_m = mono[im]
@@ -149,7 +169,7 @@ def search(cons, path, taut, pc: Pieces, slices: int, max_depth: int, closed=Non
             if iv.size:
                 rows_v = ib[iv]
                 mid = 0.5 * lo[rows_v] + 0.5 * hi[rows_v]
-                pm = psi_at(c_s.take(rows_v), p_s.take(rows_v), t_s[rows_v], sp.take(rows_v), mid)
+                pm = psi_cached(c_s, p_s, t_s, sp, rows_v, mid)
                 ds = Iv(dn(lo[rows_v] - mid), up(hi[rows_v] - mid))[:, None]
                 mv = pm + d[iv] * ds
                 open_[rows_v] &= ~((mv.lo > 0) | (mv.hi < 0))
@@ -209,5 +229,6 @@ def narrow(cons, path_rows, taut, pc: Pieces, cable, lo, hi, iters: int = 8):
         ok = mono & (new_lo <= new_hi)
         lo[rows] = np.where(ok, new_lo, a)
         hi[rows] = np.where(ok, new_hi, b)
-        rows = rows[ok & ((new_hi - new_lo) < 0.5 * (b - a))]
+        # on while it converges (interval Newton: quadratically, then it stalls)
+        rows = rows[ok & ((new_hi - new_lo) < 0.25 * (b - a))]
     return lo, hi
