@@ -1,12 +1,19 @@
 """Certification benchmark on CoGiRo steps like the paper's case 2 (prints figures; no asserts).
 
     python benchmarks/bench_certify.py [--n 20] [--jobs 2] [--fast-n 4096] [--fast-only]
+    python benchmarks/bench_certify.py --main-job 256 [--jobs 2] [--records FILE.npz]
 
 First, the two passes side by side on the same records: the fast float64 interval pass
 (`certify.fast_pass`, whole batches) and the ball-arithmetic path (`certify.verify_step`),
 on real flagged steps of the main job's study (tests/data/certify_case2_records.npz, tiled to
 --fast-n records for the fast pass) and on synthetic ones: time per step in one process and
 with --jobs worker processes, the ratio, and whether the statuses agree.
+
+--main-job S: the main job (configs/study_case2_quick.yaml) scaled down to S samples (3 s),
+run with its streamed certification (every flagged step, beside the simulation, --jobs
+workers) into a temporary folder; prints the simulation's time and the certification's
+(wall, after the simulation, summed per step), and the per-step figures. --records FILE: the
+fast pass alone on the records of a `RecordBatch.save` file (real flagged steps of such a run).
 
 Then (unless --fast-only) the ball-arithmetic path alone: median / p90 time per step without
 and with events, the certified / refuted / undecided fractions on a set that includes
@@ -155,18 +162,90 @@ def _side_by_side(name: str, batch, n_fast: int, n_arb: int, jobs: int, arb_rows
     )
 
 
+def _main_job(samples: int, jobs: int) -> None:
+    """The main job scaled down to `samples`, certification streamed; both times printed."""
+    import json
+    import tempfile
+
+    import yaml
+
+    from experiments import load_config
+    from experiments._run import run_into, run_study
+
+    cfg_path = Path(__file__).resolve().parents[1] / "configs" / "study_case2_quick.yaml"
+    raw = yaml.safe_load(cfg_path.read_text())
+    raw["montecarlo"]["samples"] = samples
+    raw["certification"] = {"enabled": True, "stream": True, "n_jobs": jobs}
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = Path(tmp) / "main_job.yaml"
+        cfg.write_text(yaml.safe_dump({**raw, "robot": str(_robot_file(raw["robot"]))}))
+        config = load_config(cfg, workspace=False)
+        out = Path(tmp) / "out"
+        t = time.perf_counter()
+        run_into(out, lambda f: run_study(config, f, progress=False, status=print))
+        total = time.perf_counter() - t
+        man = json.loads((out / "manifest.json").read_text())
+        cert = json.loads((out / "certification.json").read_text())
+    tm, fc = man["timings"], man["flag_counts"]
+    sim = tm["run_s"] - tm["compile_s"]
+    print(f"\n== main job scaled down: {samples} samples x 3 s, certification streamed ==")
+    print(f"  flagged steps {fc['flagged_steps']}, verified {cert['verified']} "
+          f"(all: {cert['all_verified']}): {cert['certified']} certified, {cert['refuted']} "
+          f"refuted, {cert['undecided']} undecided; by method in certificates.parquet")  # fmt: skip
+    print(f"  simulation (run less compilation) {sim:8.1f} s   (compilation {tm['compile_s']:.1f}"
+          f" s, whole command {total:.1f} s)")  # fmt: skip
+    per = 1e6 * cert["worker_seconds"] / max(1, cert["verified"])
+    print(f"  certification wall {cert['seconds']:8.1f} s, of it after the simulation "
+          f"{cert['seconds_after_simulation']:.1f} s; summed per step "
+          f"{cert['worker_seconds']:.1f} s = {per:.0f} us per step "
+          f"({cert['n_jobs']} workers)")  # fmt: skip
+
+
+def _robot_file(name: str) -> Path:
+    p = Path(name)
+    if p.suffix in (".yaml", ".yml") and p.is_file():
+        return p.resolve()
+    return Path(__file__).resolve().parents[1] / "configs" / "robots" / f"{name}.yaml"
+
+
+def _records_file(path: str, jobs: int) -> None:
+    batch = certify.RecordBatch.load(path)
+    fr = certify.fast_pass(batch.take(slice(0, 16)))
+    t, c = time.perf_counter(), time.process_time()
+    fr = certify.fast_pass(batch)
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    chunk = math.ceil(len(batch) / jobs)
+    t = time.perf_counter()
+    certify.certify_batch(batch, n_jobs=jobs, arb=False, chunk_size=chunk)
+    par = time.perf_counter() - t
+    print(f"\n{path}: {len(batch)} records (jumps: {int(batch.has_jump.sum())}); fast pass "
+          f"decides {int(fr.decided.sum())} "
+          f"({Counter(certify.STATUS_NAMES[s] for s in fr.status[fr.decided])})")  # fmt: skip
+    n = len(batch)
+    print(f"  per step: 1 process {1e6 * wall / n:.0f} us (CPU {1e6 * cpu / n:.0f} us); "
+          f"{jobs} processes {1e6 * par / n:.0f} us (worker start included)")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--fast-n", type=int, default=4096)
     ap.add_argument("--fast-only", action="store_true")
+    ap.add_argument("--main-job", type=int, default=0, metavar="SAMPLES")
+    ap.add_argument("--records", default=None, metavar="FILE.npz")
     args = ap.parse_args()
     print(
         f"certify benchmark: python {platform.python_version()}, python-flint {flint.__version__},"
         f" mpmath {mpmath.__version__}, numpy {np.__version__}, {platform.processor() or 'cpu'},"
         f" {os.cpu_count()} CPUs (load average {os.getloadavg()[0]:.1f})"
     )
+    if args.records:
+        _records_file(args.records, args.jobs)
+        return
+    if args.main_job:
+        _main_job(args.main_job, args.jobs)
+        return
     plain, events, wrong = _records(args.n)
     print("\n== fast pass vs arb path, same records ==")
     if REAL.exists():

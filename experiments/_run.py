@@ -304,7 +304,9 @@ def run_mc(
     stream = None
     if sink is not None:
         status("waiting for the certification of the last flagged steps ...")
+        t_wait = time.perf_counter()
         stream = sink.finish()
+        sink.wait_s = time.perf_counter() - t_wait
         result.records = (
             [stream.records.record(i) for i in range(len(stream.records))]
             if (stream.records is not None)
@@ -745,6 +747,8 @@ def _write_stream_certification(folder: Path, config, stream, sink, *, wall_s: f
             "subset": False,
             "seconds": stream.seconds,
             "simulation_seconds": wall_s,
+            # the certification's time after the simulation ended (0: it kept up)
+            "seconds_after_simulation": getattr(sink, "wait_s", 0.0),
             "worker_seconds": stream.worker_seconds,
             "n_jobs": stream.n_jobs,
         },
