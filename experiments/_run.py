@@ -455,12 +455,13 @@ def certify_folder(
     echo: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Verify the flagged records of a complete Monte-Carlo result folder with
-    ``certify.verify_steps``, as one step: the folder is locked, the new files are made in a
-    copy, and the copy takes the folder's place only when all is done (a failure leaves the
-    folder as it was).
+    ``certify.certify_batch`` (the fast pass, the ball-arithmetic path for what it leaves),
+    as one step: the folder is locked, the new files are made in a copy, and the copy takes
+    the folder's place only when all is done (a failure leaves the folder as it was).
 
-    Writes ``certificates.parquet`` and ``certification.json``, and marks the samples with a
-    refuted step as ``unreliable`` in ``per_sample.parquet``. Returns the summary.
+    Writes ``certificates.parquet`` and ``certification.json``, and in ``per_sample.parquet``
+    the per-sample step counts, ``unreliable`` (a refuted step) and ``doubtful`` (a refuted
+    or undecided step). Returns the summary.
 
     Raises:
         FolderError: not a complete Monte-Carlo result of this tool. LockedError: another

@@ -373,7 +373,7 @@ def test_certify_failure_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
     def broken(*a, **k):
         raise RuntimeError("worker died")
 
-    monkeypatch.setattr(certify, "verify_steps", broken)
+    monkeypatch.setattr(certify, "certify_batch", broken)
     before = snapshot(out)
     result = runner.invoke(app, ["certify", str(out)])
     assert result.exit_code == 1 and "worker died" in result.output
