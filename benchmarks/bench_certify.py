@@ -169,8 +169,14 @@ def _main_job(samples: int, jobs: int) -> None:
 
     import yaml
 
+    from cdpr_jax._xla_flags import use_host_devices
     from experiments import load_config
     from experiments._run import run_into, run_study
+    from experiments.cli import _compilation_cache
+
+    # as `cdpr-mc run` does: one XLA host device per core, the compilation cache
+    use_host_devices()
+    _compilation_cache()
 
     cfg_path = Path(__file__).resolve().parents[1] / "configs" / "study_case2_quick.yaml"
     raw = yaml.safe_load(cfg_path.read_text())
