@@ -67,7 +67,9 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
 
     Returns (ok (n,), Pieces of the rows that passed (rec = row), first-piece row of each row
     in those Pieces (-1 if not ok), start box (n, .) at a, end box (n, .) (a chaining box, not
-    yet tight: `_tight_end`), z at the end, last-piece row of each row (-1 if not ok))."""
+    yet tight: `_tight_end`), z at the end, last-piece row of each row (-1 if not ok),
+    stopped (n,): covered only up to reach (n,), where the float event function of some cable
+    had left the configuration's sign (`stop_at_float_event`; the end box is then there))."""
     n_rec, n = z_guess.shape
     b = np.asarray(path.end, dtype=float)
     min_len = b * 2.0 ** -opts["max_halvings"]
@@ -85,6 +87,8 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
     kept: list[Pieces] = []
     n_kept = 0
     last_piece = np.full(n_rec, -1)  # row of each row's last piece in the joined Pieces
+    stopped = np.zeros(n_rec, dtype=bool)  # covered only up to reach (`stop_at_float_event`)
+    reach = np.full(n_rec, np.nan)
     for _ in range(4 * opts["max_halvings"] + 64):
         act = np.flatnonzero(~ok & ~failed)
         if act.size == 0:
@@ -138,6 +142,15 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
             length = hi[win] - lo[win]
             cur[rows] = hi[win]
             fin = last[win]
+            if opts["stop_at_float_event"]:
+                # a cable whose float event function has left its configuration's sign at
+                # the piece's end: the configuration changes on the way, the path will go on
+                # from that event; covering on in this configuration would be wasted work
+                ps = psi(c_t.take(win), pc.zb[win], p_t.take(win).float(hi[win]))
+                flip = np.any(np.where(tt[win], ps < 0, ps > 0), axis=1) & ~fin
+                stopped[rows[flip]] = True
+                reach[rows[flip]] = hi[win][flip]
+                fin = fin | flip
             ok[rows[fin]] = True
             end.lo[rows[fin]], end.hi[rows[fin]] = edge.lo[win][fin], edge.hi[win][fin]
             grow = np.clip(aim[win], 0.5, 2.0)
@@ -157,7 +170,7 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
         head = np.ones(order.size, dtype=bool)
         head[1:] = rec_sorted[1:] != rec_sorted[:-1]
         first[rec_sorted[head]] = order[head]
-    return ok, pieces, first, start, end, z_end, last_piece
+    return ok, pieces, first, start, end, z_end, last_piece, stopped, reach
 
 
 def _edges(cons, path, taut, pc: Pieces, hi, good, rounds) -> Iv:
@@ -230,12 +243,14 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
     rising = np.zeros(n_rec, dtype=bool)
     last_hi = np.full(n_rec, -np.inf)
     active = np.arange(n_rec)
-    for seg in range(opts["max_events"] + 1):
+    # a segment ends at an event, or where the cover stopped early without one (it then goes
+    # on in the same configuration): at most max_events events and as many stops
+    for seg in range(2 * opts["max_events"] + 2):
         if active.size == 0:
             break
         c_a, p_a, t_a = cons.take(active), path.take(active), taut[active]
         nd = Iv(need_lo[active], need_hi[active])
-        ok, pc, first, start, end, z_end, last_piece = _cover(
+        ok, pc, first, start, end, z_end, last_piece, stopped, reach = _cover(
             c_a, p_a, t_a, guess[active], a[active], nd, opts
         )
         pc_all = pc
@@ -301,7 +316,10 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
         cross_rec = pc.rec[cr.piece]
         has = np.zeros(active.size, dtype=bool)
         has[cross_rec] = True
-        done = ok & ~has
+        # covered up to a float-predicted event that the search did not confirm: go on from
+        # there in the same configuration (a new segment, chained by the end box)
+        cont = ok & ~has & stopped
+        done = ok & ~has & ~stopped
         sel = active[done]
         out.ok[sel] = True
         if sel.size:
@@ -326,47 +344,64 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
                 why[row] = "event enclosure overlaps the previous event"
                 continue
             cable = cr.cable[k0]
+            if len(out.events[row]) >= opts["max_events"]:
+                why[row] = "too many events"
+                continue
             if bool(t_a[r, cable]) == bool(cr.rising[k0]):
                 why[row] = f"cable {cable}: crossing in the impossible direction"
                 continue
             nxt.append((r, k0))
-        if not nxt:
+        go_on = []
+        for r in np.flatnonzero(cont):
+            row = active[r]
+            need_lo[row], need_hi[row] = end.lo[r], end.hi[r]
+            guess[row] = z_end[r]
+            a[row] = reach[r]
+            changed[row] = -1
+            go_on.append(row)
+        if not nxt and not go_on:
             active = np.array([], dtype=int)
             break
-        rr = np.array([x[0] for x in nxt])
-        kk = np.array([x[1] for x in nxt])
-        piece_rows = cr.piece[kk]
-        sp = pc.take(piece_rows)
-        rows_c = sp.rec
-        c_n, p_n, t_n = c_a.take(rows_c), p_a.take(rows_c), t_a[rows_c]
-        lo, hi = cr.lo[kk], cr.hi[kk]
-        box = contract(c_n, p_n.over(lo, hi), t_n, quadratic(sp, 0.5 * lo + 0.5 * hi),
-                       sp.outer(), sp, 3)  # fmt: skip
-        l_ev = p_n.over(lo, hi)
         new_active = []
-        for i, r in enumerate(rr):
-            row = active[r]
-            j = cr.cable[kk[i]]
-            if np.any(box.lo[i] > box.hi[i]):
-                why[row] = "empty event box"
-                continue
-            was_taut = bool(taut[row, j])
-            out.events[row].append(
-                (int(j), "taut->slack" if was_taut else "slack->taut", float(lo[i]), float(hi[i]))
-            )
-            blo, bhi = box.lo[i].copy(), box.hi[i].copy()
-            if was_taut:  # rho_j becomes the dummy 0
-                blo[6 + j] = bhi[6 + j] = 0.0
-            else:  # at the event |A_j B_j| = l0_j: rho_j in l0_j over the event enclosure
-                blo[6 + j], bhi[6 + j] = l_ev.lo[i, j], l_ev.hi[i, j]
-            taut[row, j] = not was_taut
-            need_lo[row], need_hi[row] = blo, bhi
-            guess[row] = 0.5 * blo + 0.5 * bhi
-            a[row] = lo[i]
-            last_hi[row] = hi[i]
-            changed[row], rising[row] = j, not was_taut
-            new_active.append(row)
-        active = np.array(new_active, dtype=int)
+        if nxt:
+            rr = np.array([x[0] for x in nxt])
+            kk = np.array([x[1] for x in nxt])
+            piece_rows = cr.piece[kk]
+            sp = pc.take(piece_rows)
+            rows_c = sp.rec
+            c_n, p_n, t_n = c_a.take(rows_c), p_a.take(rows_c), t_a[rows_c]
+            lo, hi = cr.lo[kk], cr.hi[kk]
+            box = contract(c_n, p_n.over(lo, hi), t_n, quadratic(sp, 0.5 * lo + 0.5 * hi),
+                           sp.outer(), sp, 3)  # fmt: skip
+            l_ev = p_n.over(lo, hi)
+            for i, r in enumerate(rr):
+                row = active[r]
+                j = cr.cable[kk[i]]
+                if np.any(box.lo[i] > box.hi[i]):
+                    why[row] = "empty event box"
+                    continue
+                was_taut = bool(taut[row, j])
+                out.events[row].append(
+                    (
+                        int(j),
+                        "taut->slack" if was_taut else "slack->taut",
+                        float(lo[i]),
+                        float(hi[i]),
+                    )
+                )
+                blo, bhi = box.lo[i].copy(), box.hi[i].copy()
+                if was_taut:  # rho_j becomes the dummy 0
+                    blo[6 + j] = bhi[6 + j] = 0.0
+                else:  # at the event |A_j B_j| = l0_j: rho_j in l0_j over the event enclosure
+                    blo[6 + j], bhi[6 + j] = l_ev.lo[i, j], l_ev.hi[i, j]
+                taut[row, j] = not was_taut
+                need_lo[row], need_hi[row] = blo, bhi
+                guess[row] = 0.5 * blo + 0.5 * bhi
+                a[row] = lo[i]
+                last_hi[row] = hi[i]
+                changed[row], rising[row] = j, not was_taut
+                new_active.append(row)
+        active = np.array(sorted(new_active + go_on), dtype=int)
     why[active] = "too many events"
     why[out.ok] = ""
     return out
@@ -422,6 +457,7 @@ DEFAULT_FAST = {
     "max_contraction": 0.1,
     "retry_contraction": 0.02,
     "chain_rounds": 3,
+    "stop_at_float_event": True,
 }
 
 
@@ -446,7 +482,9 @@ def fast_pass(batch, pose_tolerance: float = 1e-9, **opts) -> FastResult:
     (configuration changes per path, 4), max_contraction (a piece with a larger bound of
     ||I - R J(Y)|| is shortened while it may be, 0.1), retry_contraction (the records left
     are run again with this bound, 0.02; None: no second run), chain_rounds (contraction
-    rounds with the piece's C for the box that chains a piece to the next, 3); tune_allocator (raise
+    rounds with the piece's C for the box that chains a piece to the next, 3),
+    stop_at_float_event (end a cover where a float event function leaves its sign, True;
+    docs/certify.md); tune_allocator (raise
     glibc's malloc thresholds once per process, `_alloc`, True: results are the same, the
     pass about twice as fast)."""
     if opts.pop("tune_allocator", True):
