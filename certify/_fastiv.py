@@ -73,7 +73,12 @@ class Iv:
     def shape(self):
         return np.broadcast_shapes(self.lo.shape, self.hi.shape)
 
+    # A point interval (lo is hi, the same array: `Iv(x)`) stays one through indexing, and a
+    # product with it takes two products instead of four (the same bounds: with lo = hi the
+    # four products are two pairs of equal ones).
     def __getitem__(self, idx) -> Iv:
+        if self.hi is self.lo:
+            return Iv(self.lo[idx])
         return Iv(self.lo[idx], self.hi[idx])
 
     def __repr__(self) -> str:
@@ -86,6 +91,8 @@ class Iv:
         return Iv(self.lo.reshape(*shape), self.hi.reshape(*shape))
 
     def swapaxes(self, a: int, b: int) -> Iv:
+        if self.hi is self.lo:
+            return Iv(np.swapaxes(self.lo, a, b))
         return Iv(np.swapaxes(self.lo, a, b), np.swapaxes(self.hi, a, b))
 
     # -- arithmetic ----------------------------------------------------------------------
@@ -108,6 +115,11 @@ class Iv:
         return Iv(dn(o - self.hi), up(o - self.lo))
 
     def __mul__(self, o) -> Iv:
+        if isinstance(o, Iv):
+            if o.hi is o.lo:
+                o = o.lo  # a point: the float-array case below
+            elif self.hi is self.lo:
+                return o * self.lo
         if isinstance(o, Iv):
             p1, p2 = self.lo * o.lo, self.lo * o.hi
             p3, p4 = self.hi * o.lo, self.hi * o.hi
