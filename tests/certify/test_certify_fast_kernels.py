@@ -54,8 +54,17 @@ def test_interval_operations_enclose_exact_results():
     b_lo = rng.normal(size=n) * 10.0 ** rng.integers(-8, 8, n)
     a = Iv(a_lo, a_lo + np.abs(rng.normal(size=n)) * 1e-3 * np.abs(a_lo))
     b = Iv(b_lo, b_lo + np.abs(rng.normal(size=n)) * 1e-3 * np.abs(b_lo))
+    pa, pb = Iv(a_lo), Iv(b_lo)  # point intervals (lo is hi): the two-product path
     with np.errstate(all="ignore"):
         results = {"+": a + b, "-": a - b, "*": a * b, "/": a / b, "sq": a.sqr(), "k*": a * 3.7}
+        results.update({"p*": pa * b, "*p": a * pb, "p*p": pa * pb, "p[]*": pa[::-1][::-1] * b})
+    for i in range(n):
+        x0, y0 = _fr(a_lo[i]), _fr(b_lo[i])
+        for t in (0.0, 0.37, 1.0):
+            y = _fr(b.lo[i]) + Fraction(t) * (_fr(b.hi[i]) - _fr(b.lo[i]))
+            x = _fr(a.lo[i]) + Fraction(t) * (_fr(a.hi[i]) - _fr(a.lo[i]))
+            for k, v in (("p*", x0 * y), ("*p", x * y0), ("p*p", x0 * y0), ("p[]*", x0 * y)):
+                assert _fr(results[k].lo[i]) <= v <= _fr(results[k].hi[i]), (k, i)
     for i in range(n):
         for t in (0.0, 0.37, 1.0):  # points of the operand intervals (exact rationals)
             x = _fr(a.lo[i]) + Fraction(t) * (_fr(a.hi[i]) - _fr(a.lo[i]))
