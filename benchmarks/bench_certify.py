@@ -11,8 +11,9 @@ with --jobs worker processes, the ratio, and whether the statuses agree.
 
 --main-job S: the main job (configs/study_case2_quick.yaml) scaled down to S samples (3 s),
 run with its streamed certification (every flagged step, beside the simulation, --jobs
-workers) into a temporary folder; prints the simulation's time and the certification's
-(wall, after the simulation, summed per step), and the per-step figures. --records FILE: the
+workers) into a temporary folder (--keep DIR: into DIR/out, kept); prints the simulation's
+time and the certification's (wall, after the simulation, summed per step), and the per-step
+figures. --records FILE: the
 fast pass alone on the records of a `RecordBatch.save` file (real flagged steps of such a run).
 
 Then (unless --fast-only) the ball-arithmetic path alone: median / p90 time per step without
@@ -162,7 +163,7 @@ def _side_by_side(name: str, batch, n_fast: int, n_arb: int, jobs: int, arb_rows
     )
 
 
-def _main_job(samples: int, jobs: int) -> None:
+def _main_job(samples: int, jobs: int, keep: str | None = None) -> None:
     """The main job scaled down to `samples`, certification streamed; both times printed."""
     import json
     import tempfile
@@ -183,6 +184,9 @@ def _main_job(samples: int, jobs: int) -> None:
     raw["montecarlo"]["samples"] = samples
     raw["certification"] = {"enabled": True, "stream": True, "n_jobs": jobs}
     with tempfile.TemporaryDirectory() as tmp:
+        if keep:
+            tmp = keep
+            Path(tmp).mkdir(parents=True, exist_ok=True)
         cfg = Path(tmp) / "main_job.yaml"
         cfg.write_text(yaml.safe_dump({**raw, "robot": str(_robot_file(raw["robot"]))}))
         config = load_config(cfg, workspace=False)
@@ -192,6 +196,8 @@ def _main_job(samples: int, jobs: int) -> None:
         total = time.perf_counter() - t
         man = json.loads((out / "manifest.json").read_text())
         cert = json.loads((out / "certification.json").read_text())
+        if keep:
+            print(f"  result folder kept: {out}")
     tm, fc = man["timings"], man["flag_counts"]
     sim = tm["run_s"] - tm["compile_s"]
     print(f"\n== main job scaled down: {samples} samples x 3 s, certification streamed ==")
@@ -240,6 +246,7 @@ def main() -> None:
     ap.add_argument("--fast-only", action="store_true")
     ap.add_argument("--main-job", type=int, default=0, metavar="SAMPLES")
     ap.add_argument("--records", default=None, metavar="FILE.npz")
+    ap.add_argument("--keep", default=None, metavar="DIR", help="--main-job: keep its folder")
     args = ap.parse_args()
     print(
         f"certify benchmark: python {platform.python_version()}, python-flint {flint.__version__},"
@@ -250,7 +257,7 @@ def main() -> None:
         _records_file(args.records, args.jobs)
         return
     if args.main_job:
-        _main_job(args.main_job, args.jobs)
+        _main_job(args.main_job, args.jobs, args.keep)
         return
     plain, events, wrong = _records(args.n)
     print("\n== fast pass vs arb path, same records ==")
