@@ -423,10 +423,10 @@ def run_montecarlo(
             and time chunk that has some: a `certify.RecordBatch` of those steps (compact
             arrays, the robot's arrays shared; no per-step Python object), in the order of
             `records`. The compiled chunk then holds up to `sink_capacity` flagged steps
-            per block and chunk (the steps beyond are counted in flag_counts
+            per device, block and chunk (the steps beyond are counted in flag_counts
             "sink_dropped"). None: no sink (records are kept up to `record_capacity`).
         sink_capacity: flagged steps per block and time chunk delivered to the sink
-            (default SINK_RECORDS, 32768).
+            per device (default SINK_RECORDS, 16384).
 
     Returns:
         A `MonteCarloResult`.
@@ -626,19 +626,18 @@ def run_montecarlo(
                     if sunk is not None:
                         n_sunk += len(sunk)
                         record_sink(sunk)
-                if len(records) >= record_capacity:
-                    continue
-                _take_records(
-                    rec,
-                    records,
-                    record_capacity,
-                    robot,
-                    settings,
-                    stiff,
-                    n_samples,
-                    StepRecord,
-                    real_length_jumps(study.error_model),
-                )
+                if len(records) < record_capacity:
+                    _take_records(
+                        rec,
+                        records,
+                        record_capacity,
+                        robot,
+                        settings,
+                        stiff,
+                        n_samples,
+                        StepRecord,
+                        real_length_jumps(study.error_model),
+                    )
         sig_all = np.concatenate(sig_all, axis=1)
         t_steps = (l_start + np.arange(n_steps) + 1) * settings.dt2
         t_band = t_steps[band_stride - 1 :: band_stride]
@@ -800,7 +799,9 @@ def _take_records(
 
 
 # ---- the record sink (streaming certification): one RecordBatch per block and chunk ----
-SINK_RECORDS = 32768  # flagged steps per block and time chunk for a record sink
+# flagged steps per device, block and time chunk for a record sink (the main job flags about
+# 5,000 per device and chunk of 500 periods; a buffer row is ~100 floats)
+SINK_RECORDS = 16384
 
 
 def _record_batch(buf, robot, settings, stiff, n_samples, study):
