@@ -560,7 +560,7 @@ def run_montecarlo(
             thresholds=study.thresholds,
             n_steps=n_steps,
             capacity=min(
-                CHUNK_RECORDS if record_sink is None else max(sink_capacity, CHUNK_RECORDS),
+                CHUNK_RECORDS if record_sink is None else sink_capacity,
                 n_steps * per_device,
             ),
         )
