@@ -441,7 +441,9 @@ def _certification(doc: _Doc, res: Results) -> None:
             f"refuted step: {c.get('samples_with_refuted', 0)}, with an undecided step: "
             f"{c.get('samples_with_undecided', 0)}."
         )
-        doc.table(pd.DataFrame([{"flag": k, **v} for k, v in c["by_flag"].items()]))
+        # counts as text: the table's number format keeps 4 significant digits
+        rows = [{"flag": k, **{s: str(n) for s, n in v.items()}} for k, v in c["by_flag"].items()]
+        doc.table(pd.DataFrame(rows))
     certs = res.tables.get("certificates")
     if certs is not None and len(certs) and "status" in certs:
         t = certs.groupby("status").size().rename("steps").reset_index()
