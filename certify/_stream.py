@@ -150,9 +150,14 @@ class StreamCertifier:
 
     def finish(self) -> StreamResult:
         """Wait for every chunk; the StreamResult (the certifier takes no more batches)."""
-        while self._pending:
-            self._collect_oldest()
-        self._closed = True
+        try:
+            while self._pending:
+                self._collect_oldest()
+        finally:
+            self._closed = True
+            if self._executor is not None:
+                self._executor.shutdown(wait=True, kill_workers=bool(self._pending))
+                self._executor = None
         cols = (
             {k: np.concatenate([c[k] for c in self._cols]) for k in KEPT_COLUMNS}
             if (self._cols)
@@ -176,9 +181,11 @@ class StreamCertifier:
     # -- internals -----------------------------------------------------------------------
     def _pool(self):
         if self._executor is None:
-            from joblib.externals.loky import get_reusable_executor
+            # a pool of its own (not loky's process-wide reusable one, which joblib's
+            # Parallel expects to have made itself), shut down by finish()
+            from joblib.externals.loky import ProcessPoolExecutor
 
-            self._executor = get_reusable_executor(max_workers=self.n_jobs)
+            self._executor = ProcessPoolExecutor(max_workers=self.n_jobs)
         return self._executor
 
     def _collect_oldest(self) -> None:
