@@ -32,6 +32,7 @@ import dataclasses
 
 import numpy as np
 
+from ._alloc import tune_allocator
 from ._fastevents import narrow, search, slope
 from ._fastiv import Iv, dn, up
 from ._fastpaths import JumpPathV, TimePathV
@@ -65,7 +66,10 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
     shortened) is shortened, down to path.end * 2**-max_halvings.
 
     Returns (ok (n,), Pieces of the rows that passed (rec = row), first-piece row of each row
-    in those Pieces (-1 if not ok), start box (n, .) at a, end box (n, .), z at the end)."""
+    in those Pieces (-1 if not ok), start box (n, .) at a, end box (n, .) (a chaining box, not
+    yet tight: `_tight_end`), z at the end, last-piece row of each row (-1 if not ok),
+    stopped (n,): covered only up to reach (n,), where the float event function of some cable
+    had left the configuration's sign (`stop_at_float_event`; the end box is then there))."""
     n_rec, n = z_guess.shape
     b = np.asarray(path.end, dtype=float)
     min_len = b * 2.0 ** -opts["max_halvings"]
@@ -81,6 +85,10 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
     prev_c = np.full(n_rec, np.inf)  # ||C|| bound of the last piece refused as loose
     count = np.zeros(n_rec, dtype=int)
     kept: list[Pieces] = []
+    n_kept = 0
+    last_piece = np.full(n_rec, -1)  # row of each row's last piece in the joined Pieces
+    stopped = np.zeros(n_rec, dtype=bool)  # covered only up to reach (`stop_at_float_event`)
+    reach = np.full(n_rec, np.nan)
     for _ in range(4 * opts["max_halvings"] + 64):
         act = np.flatnonzero(~ok & ~failed)
         if act.size == 0:
@@ -107,7 +115,7 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
         with np.errstate(all="ignore"):
             aim = np.where(np.isfinite(cnorm) & (cnorm > 0), 0.7 * cap / cnorm, 0.5)
         pc = safe_pieces(pc, good)
-        edge = point_box(c_t, p_t.at(hi), tt, np.where(good[:, None], pc.zb, 0.0), pc)
+        edge = _edges(c_t, p_t, tt, pc, hi, good, opts["chain_rounds"])
         good &= np.all(edge.lo <= edge.hi, axis=1) & np.all(np.isfinite(edge.lo), axis=1)
         first_now = good & ~have_first[act]
         if np.any(first_now):
@@ -127,11 +135,22 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
             piece = pc.take(win)
             piece.rec = rows.copy()
             kept.append(piece)
+            last_piece[rows] = n_kept + np.arange(win.size)
+            n_kept += win.size
             nd_lo[rows], nd_hi[rows] = edge.lo[win], edge.hi[win]
             z_cur[rows] = pc.zb[win]
             length = hi[win] - lo[win]
             cur[rows] = hi[win]
             fin = last[win]
+            if opts["stop_at_float_event"]:
+                # a cable whose float event function has left its configuration's sign at
+                # the piece's end: the configuration changes on the way, the path will go on
+                # from that event; covering on in this configuration would be wasted work
+                ps = psi(c_t.take(win), pc.zb[win], p_t.take(win).float(hi[win]))
+                flip = np.any(np.where(tt[win], ps < 0, ps > 0), axis=1) & ~fin
+                stopped[rows[flip]] = True
+                reach[rows[flip]] = hi[win][flip]
+                fin = fin | flip
             ok[rows[fin]] = True
             end.lo[rows[fin]], end.hi[rows[fin]] = edge.lo[win][fin], edge.hi[win][fin]
             grow = np.clip(aim[win], 0.5, 2.0)
@@ -151,7 +170,29 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
         head = np.ones(order.size, dtype=bool)
         head[1:] = rec_sorted[1:] != rec_sorted[:-1]
         first[rec_sorted[head]] = order[head]
-    return ok, pieces, first, start, end, z_end
+    return ok, pieces, first, start, end, z_end, last_piece, stopped, reach
+
+
+def _edges(cons, path, taut, pc: Pieces, hi, good, rounds) -> Iv:
+    """Enclosures of the zero at the end `hi` of the pieces that passed (NaN elsewhere), with
+    the piece's own C for `rounds` rounds: a box that chains the piece to the next one (it
+    must lie inside the next piece's Y). The box at the end of the path is made tight only
+    where the path ends there (`_tight_end`, after the event search)."""
+    out = _nan_iv(pc.zb.shape)
+    idx = np.flatnonzero(good)
+    if idx.size:
+        sub = pc.take(idx)
+        e = point_box(cons.take(idx), path.take(idx).at(hi[idx]), taut[idx], sub.zb, sub, 0, rounds)
+        out.lo[idx], out.hi[idx] = e.lo, e.hi
+    return out
+
+
+def _tight_end(cons, path, taut, pc: Pieces, last_piece) -> Iv:
+    """The tight enclosure (`point_box`: C formed again on the contracted box where the
+    piece's C contracts slowly) of the branch's zero at the end of the path, for rows whose
+    last piece is pc row last_piece (all >= 0); it is compared with the float pose."""
+    sub = pc.take(last_piece)
+    return point_box(cons, path.at(path.end), taut, sub.zb, sub)
 
 
 def _window(cons, path, taut, pc: Pieces, first, cable, rising, t_hi):
@@ -202,12 +243,17 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
     rising = np.zeros(n_rec, dtype=bool)
     last_hi = np.full(n_rec, -np.inf)
     active = np.arange(n_rec)
-    for seg in range(opts["max_events"] + 1):
+    # a segment ends at an event, or where the cover stopped early without one (it then goes
+    # on in the same configuration): at most max_events events and as many stops
+    for seg in range(2 * opts["max_events"] + 2):
         if active.size == 0:
             break
         c_a, p_a, t_a = cons.take(active), path.take(active), taut[active]
         nd = Iv(need_lo[active], need_hi[active])
-        ok, pc, first, start, end, z_end = _cover(c_a, p_a, t_a, guess[active], a[active], nd, opts)
+        ok, pc, first, start, end, z_end, last_piece, stopped, reach = _cover(
+            c_a, p_a, t_a, guess[active], a[active], nd, opts
+        )
+        pc_all = pc
         finite = np.all(np.isfinite(guess[active]), axis=1)
         why[active[~ok & finite]] = "Krawczyk failed (near-singular, or too much motion)"
         why[active[~finite]] = "no finite start point"
@@ -270,10 +316,19 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
         cross_rec = pc.rec[cr.piece]
         has = np.zeros(active.size, dtype=bool)
         has[cross_rec] = True
-        done = ok & ~has
+        # covered up to a float-predicted event that the search did not confirm: go on from
+        # there in the same configuration (a new segment, chained by the end box)
+        cont = ok & ~has & stopped
+        done = ok & ~has & ~stopped
         sel = active[done]
         out.ok[sel] = True
-        out.end.lo[sel], out.end.hi[sel] = end.lo[done], end.hi[done]
+        if sel.size:
+            di = np.flatnonzero(done)
+            tight = _tight_end(c_a.take(di), p_a.take(di), t_a[di], pc_all, last_piece[di])
+            fine = np.all(tight.lo <= tight.hi, axis=1) & np.all(np.isfinite(tight.lo), axis=1)
+            out.end.lo[sel], out.end.hi[sel] = tight.lo, tight.hi
+            why[sel[~fine]] = "empty end box"
+            out.ok[sel[~fine]] = False
         out.z_end[sel] = z_end[done]
         out.taut_end[sel] = t_a[done]
         nxt = []
@@ -289,47 +344,64 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
                 why[row] = "event enclosure overlaps the previous event"
                 continue
             cable = cr.cable[k0]
+            if len(out.events[row]) >= opts["max_events"]:
+                why[row] = "too many events"
+                continue
             if bool(t_a[r, cable]) == bool(cr.rising[k0]):
                 why[row] = f"cable {cable}: crossing in the impossible direction"
                 continue
             nxt.append((r, k0))
-        if not nxt:
+        go_on = []
+        for r in np.flatnonzero(cont):
+            row = active[r]
+            need_lo[row], need_hi[row] = end.lo[r], end.hi[r]
+            guess[row] = z_end[r]
+            a[row] = reach[r]
+            changed[row] = -1
+            go_on.append(row)
+        if not nxt and not go_on:
             active = np.array([], dtype=int)
             break
-        rr = np.array([x[0] for x in nxt])
-        kk = np.array([x[1] for x in nxt])
-        piece_rows = cr.piece[kk]
-        sp = pc.take(piece_rows)
-        rows_c = sp.rec
-        c_n, p_n, t_n = c_a.take(rows_c), p_a.take(rows_c), t_a[rows_c]
-        lo, hi = cr.lo[kk], cr.hi[kk]
-        box = contract(c_n, p_n.over(lo, hi), t_n, quadratic(sp, 0.5 * lo + 0.5 * hi),
-                       sp.outer(), sp, 3)  # fmt: skip
-        l_ev = p_n.over(lo, hi)
         new_active = []
-        for i, r in enumerate(rr):
-            row = active[r]
-            j = cr.cable[kk[i]]
-            if np.any(box.lo[i] > box.hi[i]):
-                why[row] = "empty event box"
-                continue
-            was_taut = bool(taut[row, j])
-            out.events[row].append(
-                (int(j), "taut->slack" if was_taut else "slack->taut", float(lo[i]), float(hi[i]))
-            )
-            blo, bhi = box.lo[i].copy(), box.hi[i].copy()
-            if was_taut:  # rho_j becomes the dummy 0
-                blo[6 + j] = bhi[6 + j] = 0.0
-            else:  # at the event |A_j B_j| = l0_j: rho_j in l0_j over the event enclosure
-                blo[6 + j], bhi[6 + j] = l_ev.lo[i, j], l_ev.hi[i, j]
-            taut[row, j] = not was_taut
-            need_lo[row], need_hi[row] = blo, bhi
-            guess[row] = 0.5 * blo + 0.5 * bhi
-            a[row] = lo[i]
-            last_hi[row] = hi[i]
-            changed[row], rising[row] = j, not was_taut
-            new_active.append(row)
-        active = np.array(new_active, dtype=int)
+        if nxt:
+            rr = np.array([x[0] for x in nxt])
+            kk = np.array([x[1] for x in nxt])
+            piece_rows = cr.piece[kk]
+            sp = pc.take(piece_rows)
+            rows_c = sp.rec
+            c_n, p_n, t_n = c_a.take(rows_c), p_a.take(rows_c), t_a[rows_c]
+            lo, hi = cr.lo[kk], cr.hi[kk]
+            box = contract(c_n, p_n.over(lo, hi), t_n, quadratic(sp, 0.5 * lo + 0.5 * hi),
+                           sp.outer(), sp, 3)  # fmt: skip
+            l_ev = p_n.over(lo, hi)
+            for i, r in enumerate(rr):
+                row = active[r]
+                j = cr.cable[kk[i]]
+                if np.any(box.lo[i] > box.hi[i]):
+                    why[row] = "empty event box"
+                    continue
+                was_taut = bool(taut[row, j])
+                out.events[row].append(
+                    (
+                        int(j),
+                        "taut->slack" if was_taut else "slack->taut",
+                        float(lo[i]),
+                        float(hi[i]),
+                    )
+                )
+                blo, bhi = box.lo[i].copy(), box.hi[i].copy()
+                if was_taut:  # rho_j becomes the dummy 0
+                    blo[6 + j] = bhi[6 + j] = 0.0
+                else:  # at the event |A_j B_j| = l0_j: rho_j in l0_j over the event enclosure
+                    blo[6 + j], bhi[6 + j] = l_ev.lo[i, j], l_ev.hi[i, j]
+                taut[row, j] = not was_taut
+                need_lo[row], need_hi[row] = blo, bhi
+                guess[row] = 0.5 * blo + 0.5 * bhi
+                a[row] = lo[i]
+                last_hi[row] = hi[i]
+                changed[row], rising[row] = j, not was_taut
+                new_active.append(row)
+        active = np.array(sorted(new_active + go_on), dtype=int)
     why[active] = "too many events"
     why[out.ok] = ""
     return out
@@ -384,6 +456,8 @@ DEFAULT_FAST = {
     "max_events": 4,
     "max_contraction": 0.1,
     "retry_contraction": 0.02,
+    "chain_rounds": 3,
+    "stop_at_float_event": True,
 }
 
 
@@ -407,7 +481,14 @@ def fast_pass(batch, pose_tolerance: float = 1e-9, **opts) -> FastResult:
     (most pieces per path, 64), max_events
     (configuration changes per path, 4), max_contraction (a piece with a larger bound of
     ||I - R J(Y)|| is shortened while it may be, 0.1), retry_contraction (the records left
-    are run again with this bound, 0.02; None: no second run)."""
+    are run again with this bound, 0.02; None: no second run), chain_rounds (contraction
+    rounds with the piece's C for the box that chains a piece to the next, 3),
+    stop_at_float_event (end a cover where a float event function leaves its sign, True;
+    docs/certify.md); tune_allocator (raise
+    glibc's malloc thresholds once per process, `_alloc`, True: results are the same, the
+    pass about twice as fast)."""
+    if opts.pop("tune_allocator", True):
+        tune_allocator()
     opts = {**DEFAULT_FAST, **opts}
     with np.errstate(all="ignore"):  # inf / NaN are data here: they fail every test
         out = _fast_pass(batch, float(pose_tolerance), opts)
