@@ -18,6 +18,9 @@ from ._batch import (
 from ._batch import (
     certify_chunk as certify_chunk,
 )
+from ._budget import (
+    DEFAULT_TIME_BUDGET as DEFAULT_TIME_BUDGET,
+)
 from ._fast import (
     FastResult as FastResult,
 )

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._budget import DEFAULT_TIME_BUDGET
 from ._fast import UNDECIDED_CODE, fast_pass
 from ._record import FLAG_NAMES, JUMP_FIELDS, MODEL_FIELDS, StepRecord
 
@@ -386,7 +387,7 @@ def certify_chunk(
     pose_tolerance: float = 1e-9,
     fast: bool = True,
     arb: bool = True,
-    time_budget: float | None = 5.0,
+    time_budget: float | None = DEFAULT_TIME_BUDGET,
     fast_options: dict | None = None,
     **arb_options,
 ) -> BatchResult:
@@ -484,7 +485,7 @@ def certify_batch(
     chunk_size: int = 1024,
     fast: bool = True,
     arb: bool = True,
-    time_budget: float | None = 5.0,
+    time_budget: float | None = DEFAULT_TIME_BUDGET,
     fast_options: dict | None = None,
     **arb_options,
 ) -> BatchResult:

@@ -3,7 +3,30 @@
 from __future__ import annotations
 
 import math
+import os
 import time
+
+
+def _default_budget() -> float | None:
+    """The default time budget per step: 5 s, or $CERTIFY_TIME_BUDGET (seconds; "none" for
+    no budget), read once when `certify` is imported (a slow or shared machine, or a test
+    run that must not depend on the machine's speed, sets it)."""
+    raw = os.environ.get("CERTIFY_TIME_BUDGET")
+    if raw is None or not raw.strip():
+        return 5.0
+    if raw.strip().lower() in ("none", "off", "inf"):
+        return None
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ValueError(f"CERTIFY_TIME_BUDGET: seconds or 'none', got {raw!r}") from None
+    if not value > 0:
+        raise ValueError(f"CERTIFY_TIME_BUDGET: must be > 0 s, got {raw!r}")
+    return value
+
+
+# s per step on the ball-arithmetic path, past which a step is `undecided` ("time budget")
+DEFAULT_TIME_BUDGET = _default_budget()
 
 
 class BudgetExceeded(Exception):

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from flint import arb
 
-from ._budget import NO_DEADLINE, BudgetExceeded, Deadline
+from ._budget import DEFAULT_TIME_BUDGET, NO_DEADLINE, BudgetExceeded, Deadline
 from ._events import Crossing, Unresolved, find_crossings, sign_holds
 from ._intervals import ball, inside, lower, precision, upper
 from ._kantorovich import kantorovich_test
@@ -509,7 +509,7 @@ def verify_step(
     max_events: int = 4,
     event_min_width: float = 1e-9,
     kantorovich: bool = True,
-    time_budget: float | None = 5.0,
+    time_budget: float | None = DEFAULT_TIME_BUDGET,
 ) -> Certificate:
     """Rigorously check one step; returns a `Certificate` (certified / refuted / undecided).
 
@@ -519,7 +519,8 @@ def verify_step(
     of the period may be halved. event_min_width: smallest time slice of the event search,
     as a fraction of dt (of lam's range for a jump). kantorovich: also run the paper's
     Kantorovich test (figures only). time_budget: s; past it the step is `undecided` with
-    reason "time budget ..." (None: no budget).
+    reason "time budget ..." (None: no budget; default `DEFAULT_TIME_BUDGET`, 5 s unless
+    $CERTIFY_TIME_BUDGET says otherwise).
 
     A record with a non-finite (or non-positive time constant) model input is `undecided`
     ("invalid input"); one whose float end pose is not finite is `refuted` once the end

@@ -25,6 +25,13 @@ Matrix3 = tuple[Vec3, Vec3, Vec3]
 Seed = Annotated[int, Field(ge=-(2**63), lt=2**63)]
 
 
+def _certify_time_budget() -> float | None:
+    """certify's default time budget per step (certify imports no JAX: cheap)."""
+    import certify
+
+    return certify.DEFAULT_TIME_BUDGET
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -290,7 +297,8 @@ class CertificationConfig(_Model):
     ``keep_certified`` certified ones); false: certify the records kept in records.jsonl
     after the run (``record_capacity`` of them at most). max_steps / fraction: verify a
     random subset of the kept records instead (only without stream). chunk_size: records per
-    worker task; time_budget: s per step on the ball-arithmetic path (null: none).
+    worker task; time_budget: s per step on the ball-arithmetic path (null: none; default
+    certify's, 5 s unless $CERTIFY_TIME_BUDGET says otherwise).
     """
 
     enabled: bool = False
@@ -301,7 +309,7 @@ class CertificationConfig(_Model):
     pose_tolerance: PosFloat | None = None
     keep_certified: Annotated[int, Field(ge=0)] = 1000
     chunk_size: Annotated[int, Field(ge=1)] = 1024
-    time_budget: PosFloat | None = 5.0
+    time_budget: PosFloat | None = Field(default_factory=_certify_time_budget)
 
     @model_validator(mode="after")
     def _one_subset(self) -> CertificationConfig:

@@ -3,6 +3,10 @@
 import os
 
 os.environ.setdefault("XLA_FLAGS", "")
+# certify's time budget per step (5 s by default) would make the tests' verdicts depend on the
+# speed of the machine (a loaded CI runner turns certified steps into "time budget"): the
+# tests give it 120 s, and test the budget itself with explicit values.
+os.environ.setdefault("CERTIFY_TIME_BUDGET", "120")
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
