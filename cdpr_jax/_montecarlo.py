@@ -134,9 +134,9 @@ class MonteCarloResult:
         return summarize(self.per_sample, confidence)
 
 
-def sample_keys(key, n_samples: int):
-    """Per-sample keys fold_in(key, i), i = 0 .. n-1 (independent of n)."""
-    return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_samples))
+def sample_keys(key, n_samples: int, first: int = 0):
+    """Per-sample keys fold_in(key, i), i = first .. first + n - 1 (independent of n)."""
+    return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_samples) + first)
 
 
 def _params_for(study: Study, keys, settings):
@@ -326,8 +326,9 @@ def _start_admissible(robot, schedule, offsets, tau_min, tau_max):
     return jax.vmap(one)(offsets)
 
 
-def _check_start_poses(robot, schedule, settings, offsets) -> None:
-    """Refuse a study in which some sample would start outside the static workspace."""
+def _check_start_poses(robot, schedule, settings, offsets, first=0) -> None:
+    """Refuse a study in which some sample would start outside the static workspace
+    (first: the global id of the first sample of `offsets`)."""
     ok = np.asarray(
         _start_admissible(
             robot,
@@ -342,7 +343,7 @@ def _check_start_poses(robot, schedule, settings, offsets) -> None:
         off = np.round(np.asarray(offsets[bad[0]]), 6).tolist()
         raise WorkspaceError(
             f"initial_pose_error: {bad.size} of {ok.size} samples start outside the static "
-            f"workspace (no admissible tensions), e.g. sample {int(bad[0])} with offset "
+            f"workspace (no admissible tensions), e.g. sample {first + int(bad[0])} with offset "
             f"(dp m, dtheta rad) {off}; reduce the position/orientation spread"
         )
 
@@ -400,6 +401,9 @@ def run_montecarlo(
     band_stride: int = 10,
     progress: bool = True,
     devices=None,
+    first_sample: int = 0,
+    fixed_block: bool = False,
+    band_gather=None,
 ) -> MonteCarloResult:
     """Run `n_samples` uncertainty samples of the two-loop controller on the study's trajectory.
 
@@ -417,6 +421,15 @@ def run_montecarlo(
         band_stride: quantile bands every `band_stride` inner periods.
         progress: a progress bar per chunk on a terminal (stderr).
         devices: devices to shard the sample axis over (default: all local devices).
+        first_sample, fixed_block, band_gather: for one slice of a study run over several
+            processes (`experiments._distributed`): the samples are the global sample ids
+            first_sample .. first_sample + n_samples - 1 (their keys, ids, traces and
+            records those of the whole study; trace_samples are global ids);
+            fixed_block keeps block_size samples per device even when there are fewer
+            samples (so that every process runs the program of the whole study);
+            band_gather(rows) receives this slice's band rows (rows, n_samples, signals)
+            of every time chunk and returns those of all samples of the study in id order,
+            of which the bands are taken (it is called at every chunk, in every process).
 
     Returns:
         A `MonteCarloResult`.
@@ -443,13 +456,14 @@ def run_montecarlo(
     per_device = block_size or DEFAULT_BLOCK
     if per_device < 1:
         raise ValueError(f"block_size: must be >= 1 sample per device, got {block_size}")
-    per_device = min(per_device, math.ceil(n_samples / n_dev))
+    if not fixed_block:
+        per_device = min(per_device, math.ceil(n_samples / n_dev))
     block = per_device * n_dev
     n_blocks = math.ceil(n_samples / block)
     padded = n_blocks * block
     t0 = time.perf_counter()
     schedule = command_schedule(robot, study.trajectory, settings, study.stiffness_assumed)
-    keys = sample_keys(key, padded)
+    keys = sample_keys(key, padded, first_sample)
     params = _params_for(study, keys, settings)
     ids = np.arange(padded)
     ids_host = np.minimum(ids, n_samples - 1)
@@ -493,14 +507,17 @@ def run_montecarlo(
     blocks = []  # blocks[b][d]: the state of block b on device d
     perturbed = study.initial_pose_error.active
     if perturbed:
-        _check_start_poses(robot, schedule, settings, params.initial_offset[:n_samples])
+        _check_start_poses(
+            robot, schedule, settings, params.initial_offset[:n_samples], first_sample
+        )
     init = _program("init", model=study.error_model, settings=settings, perturbed=perturbed)
-    traced = [i for i in trace_samples if 0 <= i < n_samples]
+    # local indices of the traced samples of this slice (global ids: first_sample + i)
+    traced = [i - first_sample for i in trace_samples if 0 <= i - first_sample < n_samples]
     for b in range(n_blocks):
         sl = slice(b * block, (b + 1) * block)
         parts = zip(
             split_params(sl),
-            split(ids_host[sl]),
+            split(first_sample + ids_host[sl]),
             split(ids[sl] < n_samples),
             strict=True,
         )
@@ -612,9 +629,12 @@ def run_montecarlo(
                     stiff,
                     n_samples,
                     StepRecord,
+                    first_sample,
                     real_length_jumps(study.error_model),
                 )
         sig_all = np.concatenate(sig_all, axis=1)
+        if band_gather is not None:
+            sig_all = band_gather(sig_all)
         t_steps = (l_start + np.arange(n_steps) + 1) * settings.dt2
         t_band = t_steps[band_stride - 1 :: band_stride]
         if len(t_band):
@@ -641,7 +661,7 @@ def run_montecarlo(
             trace_rows.append(
                 pd.DataFrame(
                     {
-                        "sample_id": i,
+                        "sample_id": first_sample + i,
                         "t_s": t_steps,
                         "position_error_m": trace_all[i][:, 0],
                         **{f"tension_{c_ + 1}_N": trace_all[i][:, 1 + c_] for c_ in range(m)},
@@ -658,7 +678,7 @@ def run_montecarlo(
     for k_ in accs[0]:
         per[k_] = np.concatenate([a[k_] for a in accs], axis=0)[:n_samples]
     stiff = stiff[:n_samples]
-    cols: dict[str, Any] = {"sample_id": np.arange(n_samples)}
+    cols: dict[str, Any] = {"sample_id": first_sample + np.arange(n_samples)}
     for k_, v in per.items():
         if k_ == "loss_reason":
             cols[k_] = np.array([LOSS_REASONS.get(int(c), "") for c in v], dtype=object)
@@ -711,12 +731,13 @@ def run_montecarlo(
 
 
 def _take_records(
-    buf, records, capacity, robot, settings, stiff, n_samples, record_cls, jumps
+    buf, records, capacity, robot, settings, stiff, n_samples, record_cls, jumps, first=0
 ) -> None:
     """Append the valid rows of one block's record buffer to `records` as `record_cls`
     (`certify.StepRecord`), up to `capacity` in all; stiff: every sample's real stiffness;
     jumps: the real rest lengths jump at the start of every period (the records then carry
-    the equilibrium before the jump, which certify follows by continuation)."""
+    the equilibrium before the jump, which certify follows by continuation); first: the
+    global id of the slice's first sample (the buffer's sample ids are global)."""
     valid = np.asarray(buf["valid"])
     if not valid.any():
         return
@@ -729,7 +750,7 @@ def _take_records(
     seen = set()
     for j in np.nonzero(valid)[0]:
         sid = int(sample[j])
-        if sid >= n_samples or (sid, int(step_[j])) in seen:
+        if sid - first >= n_samples or (sid, int(step_[j])) in seen:
             continue
         seen.add((sid, int(step_[j])))
         if len(records) >= capacity:
@@ -745,7 +766,7 @@ def _take_records(
                 mass=float(robot.mass),
                 centre_of_mass=np.asarray(robot.centre_of_mass),
                 gravity=float(robot.gravity),
-                stiffness=stiff[sid],
+                stiffness=stiff[sid - first],
                 position_start=rec[0][j],
                 rotation_start=rec[1][j],
                 taut_start=rec[2][j],

@@ -111,10 +111,13 @@ def run_study(
     *,
     progress: bool = True,
     status: Callable[[str], None] | None = None,
+    engine: Callable | None = None,
+    cluster=None,
 ) -> dict[str, Any]:
     """A single run (no ``montecarlo`` block) or a Monte-Carlo study, written into ``folder``.
 
-    ``status`` receives a line at each stage (setup, compilation, run, certification).
+    ``status`` receives a line at each stage (setup, compilation, run, certification);
+    ``engine`` and ``cluster``: see `run_mc`.
 
     Raises:
         AllSamplesLost: every sample was lost (nothing is written).
@@ -122,7 +125,7 @@ def run_study(
     """
     if config.montecarlo is None:
         return run_single(config, folder, status=status)
-    return run_mc(config, folder, progress=progress, status=status)
+    return run_mc(config, folder, progress=progress, status=status, engine=engine, cluster=cluster)
 
 
 # ------------------------------------------------------------------ single run
@@ -238,24 +241,58 @@ def run_mc(
     *,
     progress: bool = True,
     status: Callable[[str], None] | None = None,
+    engine: Callable | None = None,
+    cluster=None,
 ) -> dict[str, Any]:
     """``cdpr_jax.run_montecarlo`` of the study, then certification when enabled.
 
     Before it runs, the memory the study needs is estimated from its config (and, for a
     long study, from a short timed probe): a study that would not fit is refused with the
-    estimate (`experiments._estimate`)."""
+    estimate (`experiments._estimate`). ``engine``: a stand-in for ``run_montecarlo`` with
+    its signature (`experiments._distributed.distributed_montecarlo` for a study over
+    several processes: no probe then). ``cluster``: a Dask client for the certification
+    (`experiments._cluster`)."""
+    status = status or (lambda s: None)
+    cdpr_jax, _ = _run_montecarlo()
+    folder = Path(folder)
+    b = build(config)
+    result, wall, est = compute_mc(config, b, progress=progress, status=status, engine=engine)
+    lost = lost_samples(result.per_sample)
+    if lost["alive"] == 0:
+        raise AllSamplesLost(f"{describe_lost(lost)}; nothing was written")
+    if lost["lost"]:
+        status(f"{describe_lost(lost)}; the statistics are over the {lost['alive']} others")
+    write_mc_result(config, folder, result, wall, estimate=est.to_dict())
+    status("the run without uncertainty ...")
+    _write_nominal(cdpr_jax, b, folder)
+    summary = headline(result.per_sample)
+    if config.certification.enabled:
+        status("certifying the flagged steps ...")
+        summary["certification"] = _certify_into(folder, config, warn=status, cluster=cluster)
+    return summary
+
+
+def compute_mc(
+    config: StudyConfig,
+    b=None,
+    *,
+    progress: bool = True,
+    status: Callable[[str], None] | None = None,
+    engine: Callable | None = None,
+):
+    """The Monte-Carlo result of a study, nothing written: (result, wall seconds,
+    estimate). See `run_mc`."""
     import jax
 
     from ._estimate import PROBE_ABOVE_SAMPLE_STEPS, check_memory, estimate
 
     status = status or (lambda s: None)
     cdpr_jax, run_montecarlo = _run_montecarlo()
-    folder = Path(folder)
-    b = build(config)
+    b = b or build(config)
     mc = config.montecarlo
     est = estimate(config, probe=False, built=b)
     check_memory(est)
-    if mc.samples * est.steps >= PROBE_ABOVE_SAMPLE_STEPS:
+    if engine is None and mc.samples * est.steps >= PROBE_ABOVE_SAMPLE_STEPS:
         status(
             f"estimating time and memory: a probe of {est.block * est.devices} samples over "
             "one time chunk (it compiles a program of its own, 10-60 s) ..."
@@ -281,7 +318,7 @@ def run_mc(
         initial_pose_error=b.pose_error_model,
     )
     t0 = time.perf_counter()
-    result = run_montecarlo(
+    result = (engine or run_montecarlo)(
         study,
         mc.samples,
         jax.random.key(mc.seed),
@@ -292,19 +329,7 @@ def run_mc(
         progress=progress,
     )
     wall = time.perf_counter() - t0
-    lost = lost_samples(result.per_sample)
-    if lost["alive"] == 0:
-        raise AllSamplesLost(f"{describe_lost(lost)}; nothing was written")
-    if lost["lost"]:
-        status(f"{describe_lost(lost)}; the statistics are over the {lost['alive']} others")
-    write_mc_result(config, folder, result, wall, estimate=est.to_dict())
-    status("the run without uncertainty ...")
-    _write_nominal(cdpr_jax, b, folder)
-    summary = headline(result.per_sample)
-    if config.certification.enabled:
-        status("certifying the flagged steps ...")
-        summary["certification"] = _certify_into(folder, config, warn=status)
-    return summary
+    return result, wall, est
 
 
 def _write_nominal(cdpr_jax, b, folder: Path) -> None:
@@ -426,11 +451,13 @@ def certify_folder(
     *,
     n_jobs: int | None = None,
     echo: Callable[[str], None] | None = None,
+    cluster=None,
 ) -> dict[str, Any]:
     """Verify the flagged records of a complete Monte-Carlo result folder with
-    ``certify.verify_steps``, as one step: the folder is locked, the new files are made in a
-    copy, and the copy takes the folder's place only when all is done (a failure leaves the
-    folder as it was).
+    ``certify.verify_steps`` (on the workers of the Dask client ``cluster`` when given,
+    `experiments._cluster.verify_on_cluster`), as one step: the folder is locked, the new
+    files are made in a copy, and the copy takes the folder's place only when all is done (a
+    failure leaves the folder as it was).
 
     Writes ``certificates.parquet`` and ``certification.json``, and marks the samples with a
     refuted step as ``unreliable`` in ``per_sample.parquet``. Returns the summary.
@@ -446,7 +473,9 @@ def certify_folder(
     warn = echo or _stderr
     with folder_lock(folder, "the result folder", echo=echo):
         return update_folder(
-            folder, lambda tmp: _certify_into(tmp, config, n_jobs=n_jobs, warn=warn), echo=echo
+            folder,
+            lambda tmp: _certify_into(tmp, config, n_jobs=n_jobs, warn=warn, cluster=cluster),
+            echo=echo,
         )
 
 
@@ -481,6 +510,7 @@ def _certify_into(
     *,
     n_jobs: int | None = None,
     warn: Callable[[str], None] = _stderr,
+    cluster=None,
 ) -> dict[str, Any]:
     """The certification of a Monte-Carlo folder, written into that folder (see
     `certify_folder`); everything is read before anything is written."""
@@ -542,7 +572,7 @@ def _certify_into(
         chosen = candidates
     requested = n_jobs or cc.n_jobs
     cpus = cpu_count()
-    if requested > cpus:
+    if cluster is None and requested > cpus:
         warn(
             f"certification: n_jobs = {requested} is more than the {cpus} CPU cores of this "
             f"machine; {cpus} worker processes are used"
@@ -550,7 +580,13 @@ def _certify_into(
     jobs = max(1, min(requested, cpus, len(chosen)))
     opts = {} if cc.pose_tolerance is None else {"pose_tolerance": cc.pose_tolerance}
     t0 = time.perf_counter()
-    certs = certify.verify_steps(chosen, n_jobs=jobs, **opts) if chosen else []
+    if cluster is not None:
+        from ._cluster import n_workers, verify_on_cluster
+
+        jobs = n_workers(cluster)
+        certs = verify_on_cluster(cluster, chosen, opts)
+    else:
+        certs = certify.verify_steps(chosen, n_jobs=jobs, **opts) if chosen else []
     elapsed = time.perf_counter() - t0
     rows = [c.to_dict() for c in certs]
     table = pd.DataFrame(rows) if rows else pd.DataFrame({"sample_id": [], "step_index": []})

@@ -328,6 +328,43 @@ class SweepConfig(_Model):
         return self
 
 
+class ClusterConfig(_Model):
+    """A batch-system cluster of Dask workers (dask-jobqueue), named in ``clusters:`` and
+    chosen by ``--cluster NAME`` (docs/scaling.md). Each job runs ``processes`` worker
+    processes sharing its ``cores`` and ``memory``; ``jobs`` jobs are asked for."""
+
+    kind: Literal["slurm", "pbs", "lsf"]
+    cores: Annotated[int, Field(ge=1)]
+    memory: Annotated[str, Field(min_length=1)]
+    walltime: Annotated[str, Field(pattern=r"^\d+(:\d{1,2}){0,3}$")] = "01:00:00"
+    queue: str | None = None
+    account: str | None = None
+    processes: Annotated[int, Field(ge=1)] = 1
+    jobs: Annotated[int, Field(ge=1)] = 1
+    job_extra_directives: list[str] = []
+    job_script_prologue: list[str] = []
+    local_directory: str | None = None
+    interface: str | None = None
+
+    @field_validator("memory")
+    @classmethod
+    def _memory(cls, v: str) -> str:
+        import re
+
+        if not re.fullmatch(r"\s*\d+(\.\d+)?\s*([KMGTP]i?B|[KMGTP]|B)?\s*", v, re.IGNORECASE):
+            raise ValueError(f"memory: a size such as '16GB' or '4GiB', got {v!r}")
+        return v
+
+    @model_validator(mode="after")
+    def _split(self) -> ClusterConfig:
+        if self.processes > self.cores:
+            raise ValueError(
+                f"processes: {self.processes} worker processes per job need at least as many "
+                f"cores, got cores = {self.cores}"
+            )
+        return self
+
+
 FigureName = Literal[
     "max_position_error_m",
     "mean_position_error_m",
@@ -466,6 +503,7 @@ SECTIONS: dict[str, Any] = {
     "outputs": OutputsConfig,
     "sweep": SweepConfig,
     "tune": TuneConfig,
+    "clusters": dict[str, ClusterConfig],
 }
 REQUIRED = ("robot", "trajectory")
 
@@ -486,6 +524,8 @@ class StudyConfig(_Model):
     outputs: OutputsConfig = OutputsConfig()
     sweep: SweepConfig | None = None
     tune: TuneConfig | None = None
+    # Dask clusters for --cluster NAME (not part of a result: no sweep point depends on it)
+    clusters: dict[str, ClusterConfig] = {}
     # Where the file was read from (resolves relative robot paths); not part of the schema.
     source: str | None = None
 

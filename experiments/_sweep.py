@@ -19,7 +19,11 @@ A rerun skips the finished points whose key is unchanged; a finished point whose
 changed (the base config, the robot file, the result format) is refused with the changed
 fields named, or recomputed with ``recompute=True``. Points run in order in one process, so
 points that differ only in traced values (gains, spreads, error ranges, stiffness) reuse
-one compiled program.
+one compiled program; or, with a Dask client (``--cluster``, `experiments._cluster`), as
+futures on its workers, each worker computing and publishing its points by the same
+protocol (its temporary folder ``.tmp-NAME-PID`` carries the worker's process id: the
+folder of a worker that died is removed when the point runs again). The sweep root stays
+locked by the process that runs the sweep.
 """
 
 from __future__ import annotations
@@ -208,15 +212,15 @@ def is_complete(folder: Path) -> bool:
 
 
 def keyed_config(config: StudyConfig) -> dict[str, Any]:
-    """What a point's results depend on: the resolved config without its name and
-    description, the robot as its contents (the file's fields with the inline overrides)
+    """What a point's results depend on: the resolved config without its name, description
+    and clusters, the robot as its contents (the file's fields with the inline overrides)
     instead of a path."""
     import yaml
 
     from ._config import json_safe, resolved_dict, robot_file
 
     data = resolved_dict(config)
-    for k in ("name", "description"):
+    for k in ("name", "description", "clusters"):
         data.pop(k, None)
     robot = {}
     path = robot_file(config)
@@ -294,12 +298,19 @@ def run_sweep(
     *,
     echo: Callable[[str], None] = print,
     recompute: bool = False,
+    client=None,
+    retries: int = 0,
 ) -> dict[str, Any]:
     """Run every unfinished point of a validated sweep into ``root`` (see the module doc).
 
     ``run_point(point_config, folder)`` writes one point's results into ``folder`` and
     returns a small summary dict; the markers and the move into place are done here.
     The root is locked for the whole sweep (a second sweep on it is refused).
+
+    ``client``: a Dask client (`experiments._cluster.open_cluster`): the unfinished points
+    run as futures on its workers (``run_point`` must be picklable), each published by its
+    worker as above; ``retries``: how many times a point that raises is tried again.
+    Without a client the points run here, in order.
 
     Raises:
         FolderError: ``root`` is not a sweep root of this tool (nothing is touched).
@@ -309,9 +320,9 @@ def run_sweep(
 
     Returns the sweep manifest.
     """
-    from ._config import resolved_dict, validate_data
+    from ._config import validate_data
     from ._lock import folder_lock
-    from ._store import manifest_base, publish_folder, write_json
+    from ._store import manifest_base, write_json
 
     root = check_output_path(root)
     sweep = config.sweep
@@ -381,32 +392,102 @@ def run_sweep(
             if st == "complete" and point.name in old:
                 entries[-1].update(old[point.name])
         write_json(root / "manifest.json", manifest)
+        todo = []
         for point, pconfig, key, entry in zip(points, pconfigs, keys, entries, strict=True):
-            final = root / point.name
             if entry["status"] == "complete":
                 echo(f"[{point.index + 1}/{len(points)}] {point.name}: done, unchanged, skipped")
-                continue
-            echo(f"[{point.index + 1}/{len(points)}] {point.name}: running")
-            t0 = time.perf_counter()
-
-            def fill(tmp, point=point, pconfig=pconfig, key=key):
-                summary = run_point(pconfig, tmp)
-                write_json(
-                    tmp / "point.json",
-                    {
-                        "point": dataclasses.asdict(point),
-                        "key": key,
-                        "format": RESULT_FORMAT,
-                        "config": resolved_dict(pconfig),
-                        "keyed_config": keyed_config(pconfig),
-                    },
-                )
-                return summary
-
-            summary = publish_folder(final, fill, replace=True, echo=echo)
-            entry["status"] = "complete"
-            entry["seconds"] = time.perf_counter() - t0
-            entry["summary"] = summary
-            write_json(root / "manifest.json", manifest)
+            else:
+                todo.append((point, pconfig, key, entry))
+        if client is None:
+            for point, pconfig, key, entry in todo:
+                echo(f"[{point.index + 1}/{len(points)}] {point.name}: running")
+                t0 = time.perf_counter()
+                summary = publish_point(run_point, point, pconfig, key, root, echo=echo)
+                entry["status"] = "complete"
+                entry["seconds"] = time.perf_counter() - t0
+                entry["summary"] = summary
+                write_json(root / "manifest.json", manifest)
+        else:
+            _run_on_cluster(client, todo, run_point, root, manifest, len(points), echo, retries)
         write_complete(root, "sweep")
     return manifest
+
+
+def publish_point(run_point, point, pconfig, key, root: Path, *, echo=None):
+    """Compute one point into a temporary folder of ``root`` and move it into place as
+    ``root/NAME`` (`experiments._store.publish_folder`): the point is complete or absent,
+    never half-written, in whichever process (or Dask worker) this runs. Returns the
+    point's summary."""
+    from ._config import resolved_dict
+    from ._store import publish_folder, write_json
+
+    def fill(tmp):
+        summary = run_point(pconfig, tmp)
+        write_json(
+            tmp / "point.json",
+            {
+                "point": dataclasses.asdict(point),
+                "key": key,
+                "format": RESULT_FORMAT,
+                "config": resolved_dict(pconfig),
+                "keyed_config": keyed_config(pconfig),
+            },
+        )
+        return summary
+
+    return publish_folder(Path(root) / point.name, fill, replace=True, echo=echo)
+
+
+def _timed_point(run_point, point, pconfig, key, root):
+    """`publish_point` on a Dask worker: (summary, seconds, worker address)."""
+    from distributed import get_worker
+
+    t0 = time.perf_counter()
+    summary = publish_point(run_point, point, pconfig, key, root)
+    try:
+        where = get_worker().address
+    except ValueError:
+        where = "?"
+    return summary, time.perf_counter() - t0, where
+
+
+def _run_on_cluster(client, todo, run_point, root, manifest, n_points, echo, retries) -> None:
+    """The unfinished points as futures on the workers of ``client``; the manifest is
+    updated as each point is published. A point whose worker dies is run again on another
+    worker by the scheduler (at most ``distributed.scheduler.allowed-failures`` times); a
+    point that fails stops the sweep: the points not started are cancelled, the finished
+    ones are kept (a rerun resumes)."""
+    from distributed import as_completed
+
+    from ._store import write_json
+
+    futures = {}
+    for point, pconfig, key, entry in todo:
+        fut = client.submit(
+            _timed_point,
+            run_point,
+            point,
+            pconfig,
+            key,
+            root,
+            pure=False,
+            retries=retries,
+            key=f"cdpr-point-{point.name}-{key}-{time.time_ns()}",
+        )
+        futures[fut] = (point, entry)
+        echo(f"[{point.index + 1}/{n_points}] {point.name}: submitted")
+    done = as_completed(list(futures))
+    try:
+        for fut in done:
+            point, entry = futures[fut]
+            if fut.status != "finished":
+                fut.result()  # raises the point's error
+            summary, seconds, where = fut.result()
+            entry["status"] = "complete"
+            entry["seconds"] = seconds
+            entry["summary"] = summary
+            write_json(root / "manifest.json", manifest)
+            echo(f"[{point.index + 1}/{n_points}] {point.name}: done on {where} ({seconds:.1f} s)")
+    except BaseException:
+        client.cancel(list(futures))
+        raise

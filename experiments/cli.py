@@ -99,12 +99,42 @@ def run(
             "--dry-run", help="validate, estimate memory and time (a short timed probe), stop"
         ),
     ] = False,
+    cluster: Annotated[str | None, typer.Option(help=CLUSTER_HELP + " (certification)")] = None,
+    distributed: Annotated[
+        str,
+        typer.Option(
+            help="one study over several processes: auto (explicit options, else srun / "
+            "mpirun detected), on, off"
+        ),
+    ] = "auto",
+    coordinator: Annotated[
+        str | None, typer.Option(help="HOST:PORT of process 0 (a plain multi-process launch)")
+    ] = None,
+    num_processes: Annotated[int | None, typer.Option(help="processes of the launch")] = None,
+    process_id: Annotated[int | None, typer.Option(help="this process, 0 .. N - 1")] = None,
 ) -> None:
-    """Run one study: a single simulation, or a Monte-Carlo study if it has `montecarlo`."""
+    """Run one study: a single simulation, or a Monte-Carlo study if it has `montecarlo`.
+
+    Started in several processes (srun, mpirun, or --coordinator/--num-processes/
+    --process-id), a Monte-Carlo study is split over the devices of all of them and merged
+    exactly; process 0 writes the result (docs/scaling.md)."""
+    from ._distributed import LaunchError, launch_from_options
     from ._run import AllSamplesLost, check_target, run_into, run_study
 
     if out is None and not dry_run:
         _fail("Missing option '--out' / '-o' (the result folder).", EXIT_USAGE)
+    try:
+        launch = launch_from_options(
+            coordinator, num_processes, process_id, distributed=distributed
+        )
+    except LaunchError as exc:
+        _fail(str(exc), EXIT_USAGE)
+    _check_cluster(cluster)
+    if launch is not None:
+        if dry_run:
+            _fail("--dry-run: runs in one process (drop the multi-process options)", EXIT_USAGE)
+        _run_distributed(config, out, force, progress, cluster, launch)
+        return
     if out is not None:
         try:
             check_target(out, force)  # before anything, validation included
@@ -116,13 +146,17 @@ def run(
     if dry_run:
         _dry_run(cfg, out, force)
         return
+    _check_cluster(cluster, cfg.clusters)
     try:
-        summary = run_into(
-            out,
-            lambda folder: run_study(cfg, folder, progress=progress, status=_status),
-            force=force,
-            echo=_status,
-        )
+        with _maybe_cluster(cluster, cfg.clusters) as client:
+            summary = run_into(
+                out,
+                lambda folder: run_study(
+                    cfg, folder, progress=progress, status=_status, cluster=client
+                ),
+                force=force,
+                echo=_status,
+            )
     except KeyboardInterrupt:
         _fail(
             f"interrupted (Ctrl-C): nothing was written to {out} (its temporary folder was "
@@ -138,6 +172,113 @@ def run(
     typer.echo(f"wrote {out}")
     for k, v in summary.items():
         typer.echo(f"  {k}: {v}")
+
+
+CLUSTER_HELP = (
+    "Dask cluster: local:N (N worker processes here), a scheduler address (tcp://host:port) "
+    "or a name of the config's clusters section; default: this process"
+)
+
+
+def _check_cluster(spec: str | None, clusters=None) -> None:
+    """Exit with 2 on a bad --cluster SPEC: its form only (``clusters=None``, before the
+    config is read), or also the name among the config's clusters."""
+    if spec is None:
+        return
+    from ._cluster import ClusterSpecError, parse_cluster
+
+    try:
+        parse_cluster(spec, clusters)
+    except ClusterSpecError as exc:
+        if clusters is not None or spec.startswith("local") or "://" in spec:
+            _fail(str(exc), EXIT_USAGE)
+
+
+def _maybe_cluster(spec: str | None, clusters=None):
+    """A Dask client for --cluster SPEC (closed on exit; checked by `_check_cluster`), or
+    None without it."""
+    import contextlib
+
+    if spec is None:
+        return contextlib.nullcontext(None)
+    from ._cluster import open_cluster
+
+    return open_cluster(spec, clusters or {}, echo=_status)
+
+
+def _run_distributed(config: Path, out: Path, force: bool, progress: bool, cluster, launch):
+    """`run` in one process of a multi-process launch (see `experiments._distributed`)."""
+    import jax
+
+    from ._distributed import LaunchError, distributed_montecarlo, gather_objects, initialize
+    from ._run import AllSamplesLost, check_target, compute_mc, run_into, run_study
+
+    try:
+        initialize(launch)
+    except Exception as exc:  # noqa: BLE001 - the runtime's own message says why
+        _fail(f"--distributed: could not join the processes: {exc}", EXIT_USAGE)
+    rank, size = jax.process_index(), jax.process_count()
+    refused = None
+    if rank == 0:
+        try:
+            check_target(out, force)
+        except _refusals() as exc:
+            refused = str(exc)
+    cfg = _load(config)  # every process reads the same file: the same errors everywhere
+    if cfg.sweep is not None:
+        refused = refused or f"{config}: has a sweep block; use `cdpr-mc sweep`"
+    elif cfg.montecarlo is None:
+        refused = refused or f"{config}: a single run runs in one process (no montecarlo block)"
+    if cluster is not None and rank == 0:
+        from ._cluster import ClusterSpecError, parse_cluster
+
+        try:
+            parse_cluster(cluster, cfg.clusters)
+        except ClusterSpecError as exc:
+            refused = refused or str(exc)
+    refusals = [r for r in gather_objects(refused) if r]
+    if refusals:
+        _fail(refusals[0], EXIT_USAGE)
+    _status(f"process {rank} of {size}: {len(jax.local_devices())} local device(s)")
+    outcome: tuple[int, str] = (EXIT_OK, "")
+    try:
+        if rank == 0:
+            with _maybe_cluster(cluster, cfg.clusters) as client:
+                summary = run_into(
+                    out,
+                    lambda folder: run_study(
+                        cfg,
+                        folder,
+                        progress=progress,
+                        status=_status,
+                        engine=distributed_montecarlo,
+                        cluster=client,
+                    ),
+                    force=force,
+                    echo=_status,
+                )
+            lines = [f"wrote {out}"] + [f"  {k}: {v}" for k, v in summary.items()]
+            outcome = (EXIT_OK, "\n".join(lines))
+        else:
+            compute_mc(cfg, progress=False, status=_status, engine=distributed_montecarlo)
+    except KeyboardInterrupt:
+        outcome = (EXIT_INTERRUPTED, f"interrupted (Ctrl-C): nothing was written to {out}")
+    except _refusals() as exc:
+        outcome = (EXIT_USAGE, str(exc))
+    except (AllSamplesLost, LaunchError) as exc:
+        outcome = (EXIT_RUNTIME, f"run failed: {exc}")
+    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure as exit 1
+        outcome = (EXIT_RUNTIME, f"run failed: {type(exc).__name__}: {exc}")
+    # the processes wait for process 0 to have written the result, and end together
+    every = gather_objects(outcome)
+    code, message = every[rank]
+    if rank != 0 and code == EXIT_OK:
+        code, message = every[0]
+        if code == EXIT_OK:
+            message = f"process {rank}: done; process 0 wrote {out}"
+    if code != EXIT_OK:
+        _fail(message, code)
+    typer.echo(message)
 
 
 def _dry_run(cfg, out: Path | None, force: bool) -> None:
@@ -176,23 +317,44 @@ def sweep(
         bool,
         typer.Option(help="recompute the finished points whose config changed (else refused)"),
     ] = False,
+    cluster: Annotated[str | None, typer.Option(help=CLUSTER_HELP)] = None,
+    retries: Annotated[
+        int, typer.Option(help="with --cluster: tries again of a point that raises")
+    ] = 0,
 ) -> None:
-    """Run every unfinished point of a sweep (a rerun skips the finished, unchanged points)."""
+    """Run every unfinished point of a sweep (a rerun skips the finished, unchanged points).
+
+    With --cluster the points run as futures on the workers of a Dask cluster."""
+    import functools
+
     from ._run import run_study
     from ._sweep import run_sweep
 
+    if retries < 0:
+        _fail(f"--retries: must be >= 0, got {retries}", EXIT_USAGE)
+    _check_cluster(cluster)
     cfg = _load(config)
     if cfg.sweep is None:
         _fail(f"{config}: has no sweep block; use `cdpr-mc run`", EXIT_USAGE)
+    _check_cluster(cluster, cfg.clusters)
     try:
-        run_sweep(
-            cfg,
-            _raw(config),
-            out,
-            lambda c, folder: run_study(c, folder, progress=progress, status=_status),
-            echo=typer.echo,
-            recompute=recompute,
-        )
+        with _maybe_cluster(cluster, cfg.clusters) as client:
+            run_point = (
+                functools.partial(run_study, progress=progress, status=_status)
+                if client is None
+                # on a worker: no progress bar, its status lines in the worker's log
+                else functools.partial(run_study, progress=False, status=_status)
+            )
+            run_sweep(
+                cfg,
+                _raw(config),
+                out,
+                run_point,
+                echo=typer.echo,
+                recompute=recompute,
+                client=client,
+                retries=retries,
+            )
     except KeyboardInterrupt:
         _fail(
             f"interrupted (Ctrl-C): the finished points are kept in {out}; run the same "
@@ -241,14 +403,24 @@ def certify(
     n_jobs: Annotated[
         int | None, typer.Option(help="worker processes (at most the CPU count)")
     ] = None,
+    cluster: Annotated[
+        str | None,
+        typer.Option(help=CLUSTER_HELP.replace("the config's", "the stored config's")),
+    ] = None,
 ) -> None:
     """Re-verify the flagged steps of an existing Monte-Carlo result folder."""
     from ._run import certify_folder
 
     if n_jobs is not None and n_jobs < 1:
         _fail(f"--n-jobs: must be >= 1, got {n_jobs}", EXIT_USAGE)
+    if n_jobs is not None and cluster is not None:
+        _fail("--n-jobs: not with --cluster (the cluster's workers do the work)", EXIT_USAGE)
+    _check_cluster(cluster)
+    clusters = _stored_clusters(folder, cluster)
+    _check_cluster(cluster, clusters)
     try:
-        s = certify_folder(folder, n_jobs=n_jobs, echo=_status)
+        with _maybe_cluster(cluster, clusters) as client:
+            s = certify_folder(folder, n_jobs=n_jobs, echo=_status, cluster=client)
     except KeyboardInterrupt:
         _fail(f"interrupted (Ctrl-C): {folder} is left as it was", EXIT_INTERRUPTED)
     except _refusals() as exc:
@@ -267,6 +439,30 @@ def certify(
             else ""
         )
     )
+
+
+def _stored_clusters(folder: Path, spec: str | None) -> dict:
+    """The clusters section of the config stored in a result folder's manifest (for
+    `certify --cluster NAME`); a bad section exits with 2 and names the field."""
+    import json
+
+    from pydantic import ValidationError
+
+    from ._schema import ClusterConfig
+
+    if spec is None:
+        return {}
+    try:
+        stored = json.loads((folder / "manifest.json").read_text()).get("config", {})
+    except (OSError, ValueError):
+        return {}
+    out = {}
+    for name, data in (stored.get("clusters") or {}).items():
+        try:
+            out[name] = ClusterConfig.model_validate(data)
+        except ValidationError as exc:
+            _fail(f"{folder / 'manifest.json'}: config.clusters.{name}: {exc}", EXIT_USAGE)
+    return out
 
 
 @app.command()

@@ -1,0 +1,217 @@
+"""Dask clusters for sweeps and certification (``--cluster SPEC``, docs/scaling.md).
+
+SPEC is one of:
+
+* ``local:N``: a `distributed.LocalCluster` of N worker processes of one thread each on
+  this machine (each worker process has a nanny, which restarts it if it dies);
+* a scheduler address (``tcp://host:8786``, any ``scheme://``): a running Dask cluster;
+* a name: the section ``clusters: {NAME: {...}}`` of the study config (`ClusterConfig`),
+  a batch-system cluster built with dask-jobqueue (SLURM, PBS, LSF).
+
+Without ``--cluster`` everything runs in the calling process, as before. Every worker runs
+`JaxWorkerSetup` once when it starts (and again when its nanny restarts it): float64, the
+XLA flags and the persistent compilation cache of the calling process (a local cluster) or
+of the worker's own machine, and JAX imported, so that the first point a worker runs pays
+the compilation of its programs and nothing else.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+from collections.abc import Callable, Iterator
+from typing import Any
+
+__all__ = [
+    "ClusterSpecError",
+    "parse_cluster",
+    "open_cluster",
+    "JaxWorkerSetup",
+    "verify_on_cluster",
+    "n_workers",
+]
+
+
+class ClusterSpecError(ValueError):
+    """A --cluster value that names no cluster (the message says what is accepted)."""
+
+
+def parse_cluster(spec: str, clusters: dict[str, Any] | None = None) -> tuple[str, Any]:
+    """(kind, value) of a --cluster SPEC, checked before any work: ("local", N),
+    ("address", "tcp://..."), ("jobqueue", (name, ClusterConfig)).
+
+    Raises:
+        ClusterSpecError: a malformed ``local:N``, or a name that is not a section of the
+            config's ``clusters`` (the known names are listed)."""
+    spec = spec.strip()
+    if spec.startswith("local:") or spec == "local":
+        n = spec.partition(":")[2]
+        if not n.isdigit() or int(n) < 1:
+            raise ClusterSpecError(
+                f"--cluster: local:N needs a number of workers N >= 1, got {spec!r}"
+            )
+        return "local", int(n)
+    if re.match(r"^[a-z][a-z0-9+.-]*://", spec):
+        return "address", spec
+    clusters = clusters or {}
+    if spec in clusters:
+        return "jobqueue", (spec, clusters[spec])
+    known = ", ".join(sorted(clusters)) or "none in this config"
+    raise ClusterSpecError(
+        f"--cluster: {spec!r} is not local:N, a scheduler address (tcp://host:port) or a "
+        f"section of the config's clusters: ({known})"
+    )
+
+
+class JaxWorkerSetup:
+    """A Dask worker plugin: before the worker runs anything, the XLA flags and the JAX
+    compilation cache are set, float64 is enabled and JAX (with cdpr_jax) is imported.
+
+    xla_flags: XLA_FLAGS for the worker (None: the worker's own, with one XLA host device
+    per core as `cdpr-mc` sets them); cache_dir: the persistent compilation cache
+    (None: the worker's own ``JAX_COMPILATION_CACHE_DIR``, if any)."""
+
+    name = "cdpr-jax-setup"
+    idempotent = True
+
+    def __init__(self, xla_flags: str | None = None, cache_dir: str | None = None):
+        self.xla_flags = xla_flags
+        self.cache_dir = cache_dir
+
+    def setup(self, worker=None) -> None:
+        import sys
+        import time
+
+        t0 = time.perf_counter()
+        if "jax" not in sys.modules:  # flags count only before JAX starts
+            if self.xla_flags is not None:
+                os.environ["XLA_FLAGS"] = self.xla_flags
+            else:
+                from .cli import _cpu_flags
+
+                _cpu_flags()
+            if self.cache_dir is not None:
+                os.environ["JAX_COMPILATION_CACHE_DIR"] = self.cache_dir
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+        folder = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+        if folder:
+            jax.config.update("jax_compilation_cache_dir", folder)
+        import cdpr_jax  # noqa: F401  (its import sets float64 as well)
+
+        jax.devices()  # the backend starts here, not in the first point
+        self.seconds = time.perf_counter() - t0
+
+    def teardown(self, worker=None) -> None:
+        pass
+
+
+def _jobqueue_cluster(name: str, cfg) -> Any:
+    try:
+        import dask_jobqueue
+    except ImportError:  # pragma: no cover - a declared dependency
+        raise ClusterSpecError(
+            f"--cluster {name}: needs dask-jobqueue (pip install dask-jobqueue)"
+        ) from None
+    cls = {
+        "slurm": dask_jobqueue.SLURMCluster,
+        "pbs": dask_jobqueue.PBSCluster,
+        "lsf": dask_jobqueue.LSFCluster,
+    }[cfg.kind]
+    kw: dict[str, Any] = {
+        "cores": cfg.cores,
+        "memory": cfg.memory,
+        "processes": cfg.processes,
+        "walltime": cfg.walltime,
+        "job_extra_directives": list(cfg.job_extra_directives),
+        "job_script_prologue": list(cfg.job_script_prologue),
+        # one thread per worker process: JAX uses the cores of its process itself
+        "worker_extra_args": ["--nthreads", "1"],
+    }
+    for field in ("queue", "account", "local_directory", "interface"):
+        value = getattr(cfg, field)
+        if value is not None:
+            kw[field] = value
+    cluster = cls(**kw)
+    cluster.scale(jobs=cfg.jobs)
+    return cluster
+
+
+@contextlib.contextmanager
+def open_cluster(
+    spec: str,
+    clusters: dict[str, Any] | None = None,
+    *,
+    echo: Callable[[str], None] | None = None,
+    timeout_s: float = 600.0,
+) -> Iterator[Any]:
+    """A `distributed.Client` on the cluster of SPEC (see the module doc) with
+    `JaxWorkerSetup` registered; the cluster this made is closed on exit (its workers
+    stopped), a cluster given by address is left running. Waits for the first worker
+    (at most ``timeout_s``)."""
+    from distributed import Client, LocalCluster
+
+    kind, value = parse_cluster(spec, clusters)
+    echo = echo or (lambda s: None)
+    cluster = None
+    if kind == "local":
+        cluster = LocalCluster(
+            n_workers=value,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+        )
+        # local workers run this process's flags: the same devices, so the same programs
+        # and bit-identical results
+        plugin = JaxWorkerSetup(
+            os.environ.get("XLA_FLAGS", ""), os.environ.get("JAX_COMPILATION_CACHE_DIR")
+        )
+        client = Client(cluster)
+        echo(f"started a local Dask cluster of {value} worker process(es)")
+    elif kind == "address":
+        client = Client(value, timeout=timeout_s)
+        plugin = JaxWorkerSetup()
+        echo(f"connected to the Dask scheduler at {value}")
+    else:
+        name, cfg = value
+        cluster = _jobqueue_cluster(name, cfg)
+        client = Client(cluster)
+        plugin = JaxWorkerSetup()
+        echo(f"asked {cfg.kind} for {cfg.jobs} job(s) of {cfg.processes} worker(s) ({name})")
+    try:
+        client.register_plugin(plugin)
+        client.wait_for_workers(1, timeout=timeout_s)
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def n_workers(client) -> int:
+    """The workers the scheduler knows now (at least 1)."""
+    return max(1, len(client.scheduler_info(n_workers=-1).get("workers", {})))
+
+
+def _verify_batch(records, opts):
+    import certify
+
+    return certify.verify_steps(records, n_jobs=1, **opts)
+
+
+def verify_on_cluster(client, records, opts: dict[str, Any], *, per_worker: int = 4) -> list:
+    """`certify.verify_steps` of ``records`` as futures over batches of consecutive records
+    (``per_worker`` batches per worker), the certificates in record order: the same list
+    as in one process."""
+    if not records:
+        return []
+    n = min(len(records), n_workers(client) * per_worker)
+    size = -(-len(records) // n)
+    batches = [records[i : i + size] for i in range(0, len(records), size)]
+    futures = [client.submit(_verify_batch, b, opts, pure=False) for b in batches]
+    out = []
+    for part in client.gather(futures):
+        out.extend(part)
+    return out
