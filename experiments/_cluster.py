@@ -23,6 +23,8 @@ import re
 from collections.abc import Callable, Iterator
 from typing import Any
 
+from distributed import WorkerPlugin
+
 __all__ = [
     "ClusterSpecError",
     "parse_cluster",
@@ -64,7 +66,7 @@ def parse_cluster(spec: str, clusters: dict[str, Any] | None = None) -> tuple[st
     )
 
 
-class JaxWorkerSetup:
+class JaxWorkerSetup(WorkerPlugin):
     """A Dask worker plugin: before the worker runs anything, the XLA flags and the JAX
     compilation cache are set, float64 is enabled and JAX (with cdpr_jax) is imported.
 
@@ -146,11 +148,13 @@ def open_cluster(
     *,
     echo: Callable[[str], None] | None = None,
     timeout_s: float = 600.0,
+    cache_dir: str | None = None,
 ) -> Iterator[Any]:
     """A `distributed.Client` on the cluster of SPEC (see the module doc) with
     `JaxWorkerSetup` registered; the cluster this made is closed on exit (its workers
     stopped), a cluster given by address is left running. Waits for the first worker
-    (at most ``timeout_s``)."""
+    (at most ``timeout_s``). ``cache_dir``: the workers' persistent compilation cache
+    (default: that of this process for a local cluster, the workers' own otherwise)."""
     from distributed import Client, LocalCluster
 
     kind, value = parse_cluster(spec, clusters)
@@ -166,19 +170,20 @@ def open_cluster(
         # local workers run this process's flags: the same devices, so the same programs
         # and bit-identical results
         plugin = JaxWorkerSetup(
-            os.environ.get("XLA_FLAGS", ""), os.environ.get("JAX_COMPILATION_CACHE_DIR")
+            os.environ.get("XLA_FLAGS", ""),
+            cache_dir or os.environ.get("JAX_COMPILATION_CACHE_DIR"),
         )
         client = Client(cluster)
         echo(f"started a local Dask cluster of {value} worker process(es)")
     elif kind == "address":
         client = Client(value, timeout=timeout_s)
-        plugin = JaxWorkerSetup()
+        plugin = JaxWorkerSetup(cache_dir=cache_dir)
         echo(f"connected to the Dask scheduler at {value}")
     else:
         name, cfg = value
         cluster = _jobqueue_cluster(name, cfg)
         client = Client(cluster)
-        plugin = JaxWorkerSetup()
+        plugin = JaxWorkerSetup(cache_dir=cache_dir)
         echo(f"asked {cfg.kind} for {cfg.jobs} job(s) of {cfg.processes} worker(s) ({name})")
     try:
         client.register_plugin(plugin)

@@ -128,6 +128,52 @@ def test_cli_refuses_a_bad_cluster_before_any_work(tmp_path):
 # ------------------------------------------------------------------ sweeps on a local cluster
 
 
+def _stand_in(cfg, folder, *, flag: str | None = None):
+    """A point's run without JAX: files made from the point's config; with ``flag``, the
+    worker process of the point seed 4 / fraction 0.05 dies once in the middle (a file
+    written, the markers not yet)."""
+    (folder / "manifest.json").write_text(json.dumps({"kind": "run"}))
+    values = {"fraction": cfg.uncertainty.stiffness.fraction, "seed": cfg.montecarlo.seed}
+    (folder / "metrics.json").write_text(json.dumps(values))
+    mine = values == {"fraction": 0.05, "seed": 4}
+    if flag is not None and mine and not os.path.exists(flag):
+        Path(flag).write_text(str(os.getpid()))
+        os._exit(1)
+    return values
+
+
+def test_sweep_mechanics_on_a_local_cluster(tmp_path):
+    """Futures, publication by the workers, a worker killed in the middle of a point (its
+    nanny restarts it, the point runs again), resume: with a stand-in point runner."""
+    path = tmp_path / "s.yaml"
+    path.write_text(SWEEP)
+    cfg = load_config(path, workspace=False)
+    raw = yaml.safe_load(path.read_text())
+    serial, out, flag = tmp_path / "serial", tmp_path / "cluster", tmp_path / "died"
+    run_sweep(cfg, raw, serial, _stand_in, echo=lambda s: None)
+    with open_cluster("local:2") as client:
+        lines = []
+        run = functools.partial(_stand_in, flag=str(flag))
+        manifest = run_sweep(cfg, raw, out, run, echo=lines.append, client=client)
+        assert flag.is_file()  # a worker died in the middle of a point
+        assert not any(flag.read_text() in p.name for p in out.iterdir())
+        assert not list(out.glob(".tmp-*"))
+        assert sum("submitted" in s for s in lines) == 4
+        assert [e["status"] for e in manifest["points"]] == ["complete"] * 4
+        for p in sorted(serial.glob("p*")):
+            for f in ("metrics.json", "point.json"):
+                assert (p / f).read_text() == (out / p.name / f).read_text()
+            assert (out / p.name / "_COMPLETE").is_file()
+        sa = json.loads((serial / "manifest.json").read_text())["points"]
+        sb = json.loads((out / "manifest.json").read_text())["points"]
+        assert [e["summary"] for e in sa] == [e["summary"] for e in sb]
+        # a rerun skips every finished point
+        lines.clear()
+        run_sweep(cfg, raw, out, _stand_in, echo=lines.append, client=client)
+        assert sum("skipped" in s for s in lines) == 4
+        assert not any("submitted" in s for s in lines)
+
+
 def _tables(folder: Path) -> dict:
     res = experiments.load(folder)
     return {name: res[name] for name in TABLES}
@@ -170,8 +216,10 @@ def sweep_setup(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def local2():
-    with open_cluster("local:2") as client:
+def local2(tmp_path_factory):
+    # the workers share a compilation cache: a restarted worker loads what the others compiled
+    cache = tmp_path_factory.mktemp("jax-cache")
+    with open_cluster("local:2", cache_dir=str(cache)) as client:
         yield client
 
 
