@@ -147,6 +147,9 @@ def run(
         _dry_run(cfg, out, force)
         return
     _check_cluster(cluster, cfg.clusters)
+    if cluster is not None and not (cfg.montecarlo and cfg.certification.enabled):
+        _status("--cluster: this study certifies nothing (certification.enabled: false); unused")
+        cluster = None
     try:
         with _maybe_cluster(cluster, cfg.clusters) as client:
             summary = run_into(
