@@ -340,3 +340,37 @@ def test_two_processes_give_the_single_process_figures(tmp_path):
     assert mb["timings"]["processes"] == 2 and mb["timings"]["process_samples"] == [3, 3]
     assert ma["timings"]["block_size"] == mb["timings"]["block_size"] == 3
     assert not list(tmp_path.glob(".tmp-*"))
+
+
+def test_merge_of_traces_and_records_follows_the_one_process_order():
+    """The layout of the engine's tables (chunk by chunk, the traced samples in the order
+    asked), rebuilt from per-process tables; records chunk by chunk in sample order, cut."""
+    from types import SimpleNamespace
+
+    from experiments._distributed import _merge_records, _merge_traces
+
+    slices = [(0, 3), (3, 4)]
+    chunks = [4, 4, 2]
+    asked = (5, 0, 2, 5, 9)  # 9 is no sample; 5 twice
+
+    def table(traced):
+        rows = []
+        for c, n_c in enumerate(chunks):
+            for i in traced:
+                rows += [{"sample_id": i, "t": 10 * c + k} for k in range(n_c)]
+        return pd.DataFrame(rows)
+
+    whole = table([i for i in asked if i < 7])
+    parts = [
+        {"traces": table([i for i in asked if f <= i < f + n]), "records": []} for f, n in slices
+    ]
+    got = _merge_traces(parts, slices, asked, 7, chunks)
+    pd.testing.assert_frame_equal(got, whole)
+
+    def rec(sample, step):
+        return SimpleNamespace(sample_id=sample, step_index=step)
+
+    parts[0]["records"] = [rec(0, 1), rec(2, 1), rec(1, 5), rec(0, 9)]
+    parts[1]["records"] = [rec(3, 0), rec(6, 2), rec(4, 4)]
+    order = [(r.sample_id, r.step_index) for r in _merge_records(parts, 4, 5)]
+    assert order == [(0, 1), (2, 1), (3, 0), (6, 2), (1, 5)]
