@@ -629,8 +629,8 @@ def run_montecarlo(
                     stiff,
                     n_samples,
                     StepRecord,
-                    first_sample,
                     real_length_jumps(study.error_model),
+                    first=first_sample,
                 )
         sig_all = np.concatenate(sig_all, axis=1)
         if band_gather is not None:
