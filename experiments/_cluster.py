@@ -165,7 +165,8 @@ def open_cluster(
             n_workers=value,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            # a free port: never a clash with another cluster's (the default 8787)
+            dashboard_address=":0",
         )
         # local workers run this process's flags: the same devices, so the same programs
         # and bit-identical results
