@@ -216,10 +216,11 @@ def sweep_setup(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def local2(tmp_path_factory):
-    # the workers share a compilation cache: a restarted worker loads what the others compiled
-    cache = tmp_path_factory.mktemp("jax-cache")
-    with open_cluster("local:2", cache_dir=str(cache)) as client:
+def local2():
+    # no persistent compilation cache, as in this process: with one shared by the workers,
+    # one point of four differed from the serial sweep by 2e-14 in one sample's slack
+    # fraction (docs/scaling.md)
+    with open_cluster("local:2") as client:
         yield client
 
 
