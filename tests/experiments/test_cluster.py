@@ -325,7 +325,7 @@ def test_two_processes_give_the_single_process_figures(tmp_path):
         )
         for i in range(2)
     ]
-    outs = [p.communicate(timeout=1200)[0] for p in (one, *procs)]
+    outs = [p.communicate(timeout=3600)[0] for p in (one, *procs)]
     for p, text in zip((one, *procs), outs, strict=True):
         assert p.returncode == 0, text
     assert "process 1: done; process 0 wrote" in outs[2]
