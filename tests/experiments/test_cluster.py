@@ -221,10 +221,10 @@ def local2():
         yield client
 
 
-# Observed twice (with and without a compilation cache shared by the workers): point p001
-# equals the serial sweep's in every figure but one, sample 5's slack_fraction_3,
-# 0.3241540060145208 serial against 0.3241540060145401 on a worker (2e-14 relative); the
-# other three points are bit-identical. The cause is not established (docs/scaling.md).
+# Observed twice (with and without a compilation cache shared by the workers): p000 equal
+# in every table; p001's per-sample table differs at sample 5's slack_fraction_3,
+# 0.3241540060145208 serial against 0.3241540060145401 on a worker (2e-14 relative), where
+# the comparison stops. The cause is not established (docs/scaling.md).
 NOT_BIT_IDENTICAL = pytest.mark.xfail(
     reason="one figure of one point differs by 2e-14 relative from the serial sweep "
     "(cause not established, docs/scaling.md)",
