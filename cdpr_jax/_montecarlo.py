@@ -134,9 +134,9 @@ class MonteCarloResult:
         return summarize(self.per_sample, confidence)
 
 
-def sample_keys(key, n_samples: int):
-    """Per-sample keys fold_in(key, i), i = 0 .. n-1 (independent of n)."""
-    return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_samples))
+def sample_keys(key, n_samples: int, first: int = 0):
+    """Per-sample keys fold_in(key, i), i = first .. first + n - 1 (independent of n)."""
+    return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_samples) + first)
 
 
 def _params_for(study: Study, keys, settings):
@@ -326,8 +326,9 @@ def _start_admissible(robot, schedule, offsets, tau_min, tau_max):
     return jax.vmap(one)(offsets)
 
 
-def _check_start_poses(robot, schedule, settings, offsets) -> None:
-    """Refuse a study in which some sample would start outside the static workspace."""
+def _check_start_poses(robot, schedule, settings, offsets, first=0) -> None:
+    """Refuse a study in which some sample would start outside the static workspace
+    (first: the global id of the first sample of `offsets`)."""
     ok = np.asarray(
         _start_admissible(
             robot,
@@ -342,7 +343,7 @@ def _check_start_poses(robot, schedule, settings, offsets) -> None:
         off = np.round(np.asarray(offsets[bad[0]]), 6).tolist()
         raise WorkspaceError(
             f"initial_pose_error: {bad.size} of {ok.size} samples start outside the static "
-            f"workspace (no admissible tensions), e.g. sample {int(bad[0])} with offset "
+            f"workspace (no admissible tensions), e.g. sample {first + int(bad[0])} with offset "
             f"(dp m, dtheta rad) {off}; reduce the position/orientation spread"
         )
 
@@ -402,6 +403,9 @@ def run_montecarlo(
     devices=None,
     record_sink=None,
     sink_capacity: int | None = None,
+    first_sample: int = 0,
+    fixed_block: bool = False,
+    band_gather=None,
 ) -> MonteCarloResult:
     """Run `n_samples` uncertainty samples of the two-loop controller on the study's trajectory.
 
@@ -427,6 +431,15 @@ def run_montecarlo(
             "sink_dropped"). None: no sink (records are kept up to `record_capacity`).
         sink_capacity: flagged steps per block and time chunk delivered to the sink
             per device (default SINK_RECORDS, 16384).
+        first_sample, fixed_block, band_gather: for one slice of a study run over several
+            processes (`experiments._distributed`): the samples are the global sample ids
+            first_sample .. first_sample + n_samples - 1 (their keys, ids, traces and
+            records those of the whole study; trace_samples are global ids);
+            fixed_block keeps block_size samples per device even when there are fewer
+            samples (so that every process runs the program of the whole study);
+            band_gather(rows) receives this slice's band rows (rows, n_samples, signals)
+            of every time chunk and returns those of all samples of the study in id order,
+            of which the bands are taken (it is called at every chunk, in every process).
 
     Returns:
         A `MonteCarloResult`.
@@ -456,13 +469,14 @@ def run_montecarlo(
     per_device = block_size or DEFAULT_BLOCK
     if per_device < 1:
         raise ValueError(f"block_size: must be >= 1 sample per device, got {block_size}")
-    per_device = min(per_device, math.ceil(n_samples / n_dev))
+    if not fixed_block:
+        per_device = min(per_device, math.ceil(n_samples / n_dev))
     block = per_device * n_dev
     n_blocks = math.ceil(n_samples / block)
     padded = n_blocks * block
     t0 = time.perf_counter()
     schedule = command_schedule(robot, study.trajectory, settings, study.stiffness_assumed)
-    keys = sample_keys(key, padded)
+    keys = sample_keys(key, padded, first_sample)
     params = _params_for(study, keys, settings)
     ids = np.arange(padded)
     ids_host = np.minimum(ids, n_samples - 1)
@@ -506,14 +520,17 @@ def run_montecarlo(
     blocks = []  # blocks[b][d]: the state of block b on device d
     perturbed = study.initial_pose_error.active
     if perturbed:
-        _check_start_poses(robot, schedule, settings, params.initial_offset[:n_samples])
+        _check_start_poses(
+            robot, schedule, settings, params.initial_offset[:n_samples], first_sample
+        )
     init = _program("init", model=study.error_model, settings=settings, perturbed=perturbed)
-    traced = [i for i in trace_samples if 0 <= i < n_samples]
+    # local indices of the traced samples of this slice (global ids: first_sample + i)
+    traced = [i - first_sample for i in trace_samples if 0 <= i - first_sample < n_samples]
     for b in range(n_blocks):
         sl = slice(b * block, (b + 1) * block)
         parts = zip(
             split_params(sl),
-            split(ids_host[sl]),
+            split(first_sample + ids_host[sl]),
             split(ids[sl] < n_samples),
             strict=True,
         )
@@ -622,7 +639,9 @@ def run_montecarlo(
                 # device-major: the order of a run on one device with the same per-device block
                 rec = fetch([{k: v for k, v in o[3][1].items() if k != "counts"} for o in outs])
                 if record_sink is not None:  # ---- the record sink (streaming) ----
-                    sunk = _record_batch(rec, robot, settings, stiff, n_samples, study)
+                    sunk = _record_batch(
+                        rec, robot, settings, stiff, n_samples, study, first=first_sample
+                    )
                     if sunk is not None:
                         n_sunk += len(sunk)
                         record_sink(sunk)
@@ -637,8 +656,11 @@ def run_montecarlo(
                         n_samples,
                         StepRecord,
                         real_length_jumps(study.error_model),
+                        first=first_sample,
                     )
         sig_all = np.concatenate(sig_all, axis=1)
+        if band_gather is not None:
+            sig_all = band_gather(sig_all)
         t_steps = (l_start + np.arange(n_steps) + 1) * settings.dt2
         t_band = t_steps[band_stride - 1 :: band_stride]
         if len(t_band):
@@ -665,7 +687,7 @@ def run_montecarlo(
             trace_rows.append(
                 pd.DataFrame(
                     {
-                        "sample_id": i,
+                        "sample_id": first_sample + i,
                         "t_s": t_steps,
                         "position_error_m": trace_all[i][:, 0],
                         **{f"tension_{c_ + 1}_N": trace_all[i][:, 1 + c_] for c_ in range(m)},
@@ -682,7 +704,7 @@ def run_montecarlo(
     for k_ in accs[0]:
         per[k_] = np.concatenate([a[k_] for a in accs], axis=0)[:n_samples]
     stiff = stiff[:n_samples]
-    cols: dict[str, Any] = {"sample_id": np.arange(n_samples)}
+    cols: dict[str, Any] = {"sample_id": first_sample + np.arange(n_samples)}
     for k_, v in per.items():
         if k_ == "loss_reason":
             cols[k_] = np.array([LOSS_REASONS.get(int(c), "") for c in v], dtype=object)
@@ -738,12 +760,13 @@ def run_montecarlo(
 
 
 def _take_records(
-    buf, records, capacity, robot, settings, stiff, n_samples, record_cls, jumps
+    buf, records, capacity, robot, settings, stiff, n_samples, record_cls, jumps, first=0
 ) -> None:
     """Append the valid rows of one block's record buffer to `records` as `record_cls`
     (`certify.StepRecord`), up to `capacity` in all; stiff: every sample's real stiffness;
     jumps: the real rest lengths jump at the start of every period (the records then carry
-    the equilibrium before the jump, which certify follows by continuation)."""
+    the equilibrium before the jump, which certify follows by continuation); first: the
+    global id of the slice's first sample (the buffer's sample ids are global)."""
     valid = np.asarray(buf["valid"])
     if not valid.any():
         return
@@ -756,7 +779,7 @@ def _take_records(
     seen = set()
     for j in np.nonzero(valid)[0]:
         sid = int(sample[j])
-        if sid >= n_samples or (sid, int(step_[j])) in seen:
+        if sid - first >= n_samples or (sid, int(step_[j])) in seen:
             continue
         seen.add((sid, int(step_[j])))
         if len(records) >= capacity:
@@ -772,7 +795,7 @@ def _take_records(
                 mass=float(robot.mass),
                 centre_of_mass=np.asarray(robot.centre_of_mass),
                 gravity=float(robot.gravity),
-                stiffness=stiff[sid],
+                stiffness=stiff[sid - first],
                 position_start=rec[0][j],
                 rotation_start=rec[1][j],
                 taut_start=rec[2][j],
@@ -804,15 +827,16 @@ def _take_records(
 SINK_RECORDS = 16384
 
 
-def _record_batch(buf, robot, settings, stiff, n_samples, study):
+def _record_batch(buf, robot, settings, stiff, n_samples, study, first=0):
     """The valid rows of one block's record buffer as a `certify.RecordBatch` (vectorised,
-    the same rows and order as `_take_records`); None if there is none."""
+    the same rows and order as `_take_records`); None if there is none. first: the global id
+    of the slice's first sample (the buffer's sample ids are global)."""
     from certify import RecordBatch
 
     valid = np.asarray(buf["valid"])
     sample = np.asarray(buf["sample"])
     step_ = np.asarray(buf["step"])
-    keep = valid & (sample < n_samples)
+    keep = valid & (sample - first < n_samples)
     if not keep.any():
         return None
     idx = np.flatnonzero(keep)
@@ -833,7 +857,7 @@ def _record_batch(buf, robot, settings, stiff, n_samples, study):
         step_index=steps,
         t0=steps * settings.dt2,
         dt=np.full(n, settings.dt2),
-        stiffness=np.asarray(stiff, dtype=float)[sid],
+        stiffness=np.asarray(stiff, dtype=float)[sid - first],
         position_start=rec[0],
         rotation_start=rec[1],
         taut_start=rec[2].astype(bool),

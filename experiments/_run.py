@@ -111,10 +111,13 @@ def run_study(
     *,
     progress: bool = True,
     status: Callable[[str], None] | None = None,
+    engine: Callable | None = None,
+    cluster=None,
 ) -> dict[str, Any]:
     """A single run (no ``montecarlo`` block) or a Monte-Carlo study, written into ``folder``.
 
-    ``status`` receives a line at each stage (setup, compilation, run, certification).
+    ``status`` receives a line at each stage (setup, compilation, run, certification);
+    ``engine`` and ``cluster``: see `run_mc`.
 
     Raises:
         AllSamplesLost: every sample was lost (nothing is written).
@@ -122,7 +125,7 @@ def run_study(
     """
     if config.montecarlo is None:
         return run_single(config, folder, status=status)
-    return run_mc(config, folder, progress=progress, status=status)
+    return run_mc(config, folder, progress=progress, status=status, engine=engine, cluster=cluster)
 
 
 # ------------------------------------------------------------------ single run
@@ -238,24 +241,85 @@ def run_mc(
     *,
     progress: bool = True,
     status: Callable[[str], None] | None = None,
+    engine: Callable | None = None,
+    cluster=None,
 ) -> dict[str, Any]:
     """``cdpr_jax.run_montecarlo`` of the study, then certification when enabled.
 
     Before it runs, the memory the study needs is estimated from its config (and, for a
     long study, from a short timed probe): a study that would not fit is refused with the
-    estimate (`experiments._estimate`)."""
+    estimate (`experiments._estimate`). ``engine``: a stand-in for ``run_montecarlo`` with
+    its signature (`experiments._distributed.distributed_montecarlo` for a study over
+    several processes: no probe then, and the kept records are certified after the run
+    instead of streamed). ``cluster``: a Dask client for the certification after the run
+    (`experiments._cluster`)."""
+    status = status or (lambda s: None)
+    cdpr_jax, _ = _run_montecarlo()
+    folder = Path(folder)
+    b = build(config)
+    result, wall, est, stream, sink = _compute_mc(
+        config, b, progress=progress, status=status, engine=engine, cluster=cluster
+    )
+    lost = lost_samples(result.per_sample)
+    if lost["alive"] == 0:
+        raise AllSamplesLost(f"{describe_lost(lost)}; nothing was written")
+    if lost["lost"]:
+        status(f"{describe_lost(lost)}; the statistics are over the {lost['alive']} others")
+    write_mc_result(config, folder, result, wall, estimate=est.to_dict())
+    status("the run without uncertainty ...")
+    _write_nominal(cdpr_jax, b, folder)
+    summary = headline(result.per_sample)
+    if stream is not None:
+        summary["certification"] = _write_stream_certification(
+            folder, config, stream, sink, wall_s=wall
+        )
+    elif config.certification.enabled:
+        status("certifying the flagged steps ...")
+        summary["certification"] = _certify_into(folder, config, warn=status, cluster=cluster)
+    return summary
+
+
+def compute_mc(
+    config: StudyConfig,
+    b=None,
+    *,
+    progress: bool = True,
+    status: Callable[[str], None] | None = None,
+    engine: Callable | None = None,
+):
+    """The Monte-Carlo result of a study, nothing written and nothing certified: (result,
+    wall seconds, estimate). See `run_mc`."""
+    result, wall, est, _, _ = _compute_mc(
+        config, b, progress=progress, status=status, engine=engine, certify_stream=False
+    )
+    return result, wall, est
+
+
+def _compute_mc(
+    config: StudyConfig,
+    b=None,
+    *,
+    progress: bool = True,
+    status: Callable[[str], None] | None = None,
+    engine: Callable | None = None,
+    cluster=None,
+    certify_stream: bool = True,
+):
+    """`compute_mc`, with the streamed certification when the config asks for it (and
+    ``certify_stream``; not with a stand-in ``engine`` or a Dask ``cluster``, whose
+    certification runs after the run on the kept records): (result, wall, estimate,
+    stream result or None, sink or None)."""
     import jax
 
     from ._estimate import PROBE_ABOVE_SAMPLE_STEPS, check_memory, estimate
 
     status = status or (lambda s: None)
     cdpr_jax, run_montecarlo = _run_montecarlo()
-    folder = Path(folder)
-    b = build(config)
+    b = b or build(config)
     mc = config.montecarlo
     est = estimate(config, probe=False, built=b)
     check_memory(est)
-    if mc.samples * est.steps >= PROBE_ABOVE_SAMPLE_STEPS:
+    if engine is None and mc.samples * est.steps >= PROBE_ABOVE_SAMPLE_STEPS:
         status(
             f"estimating time and memory: a probe of {est.block * est.devices} samples over "
             "one time chunk (it compiles a program of its own, 10-60 s) ..."
@@ -282,14 +346,20 @@ def run_mc(
     )
     cc = config.certification
     sink = None
-    if cc.enabled and cc.stream:
-        sink = _StreamSink(cc, mc.seed, warn=status)
-        status(
-            f"certifying every flagged step beside the simulation ({sink.certifier.n_jobs} "
-            "worker process(es))"
-        )
+    if cc.enabled and cc.stream and certify_stream:
+        if engine is not None or cluster is not None:
+            status(
+                "certification: the kept records after the run (streaming runs in this "
+                "process's worker processes only, not over several processes or a cluster)"
+            )
+        else:
+            sink = _StreamSink(cc, mc.seed, warn=status)
+            status(
+                f"certifying every flagged step beside the simulation "
+                f"({sink.certifier.n_jobs} worker process(es))"
+            )
     t0 = time.perf_counter()
-    result = run_montecarlo(
+    result = (engine or run_montecarlo)(
         study,
         mc.samples,
         jax.random.key(mc.seed),
@@ -315,23 +385,7 @@ def run_mc(
         fc = result.flag_counts
         fc["records_kept"] = len(result.records)
         fc["records_dropped"] = int(fc.get("sink_dropped", 0))
-    lost = lost_samples(result.per_sample)
-    if lost["alive"] == 0:
-        raise AllSamplesLost(f"{describe_lost(lost)}; nothing was written")
-    if lost["lost"]:
-        status(f"{describe_lost(lost)}; the statistics are over the {lost['alive']} others")
-    write_mc_result(config, folder, result, wall, estimate=est.to_dict())
-    status("the run without uncertainty ...")
-    _write_nominal(cdpr_jax, b, folder)
-    summary = headline(result.per_sample)
-    if stream is not None:
-        summary["certification"] = _write_stream_certification(
-            folder, config, stream, sink, wall_s=wall
-        )
-    elif config.certification.enabled:
-        status("certifying the flagged steps ...")
-        summary["certification"] = _certify_into(folder, config, warn=status)
-    return summary
+    return result, wall, est, stream, sink
 
 
 def _write_nominal(cdpr_jax, b, folder: Path) -> None:
@@ -453,11 +507,14 @@ def certify_folder(
     *,
     n_jobs: int | None = None,
     echo: Callable[[str], None] | None = None,
+    cluster=None,
 ) -> dict[str, Any]:
     """Verify the flagged records of a complete Monte-Carlo result folder with
-    ``certify.certify_batch`` (the fast pass, the ball-arithmetic path for what it leaves),
-    as one step: the folder is locked, the new files are made in a copy, and the copy takes
-    the folder's place only when all is done (a failure leaves the folder as it was).
+    ``certify.certify_batch`` (the fast pass, the ball-arithmetic path for what it leaves;
+    on the workers of the Dask client ``cluster`` when given,
+    `experiments._cluster.certify_on_cluster`), as one step: the folder is locked, the new
+    files are made in a copy, and the copy takes the folder's place only when all is done (a
+    failure leaves the folder as it was).
 
     Writes ``certificates.parquet`` and ``certification.json``, and in ``per_sample.parquet``
     the per-sample step counts, ``unreliable`` (a refuted step) and ``doubtful`` (a refuted
@@ -474,7 +531,9 @@ def certify_folder(
     warn = echo or _stderr
     with folder_lock(folder, "the result folder", echo=echo):
         return update_folder(
-            folder, lambda tmp: _certify_into(tmp, config, n_jobs=n_jobs, warn=warn), echo=echo
+            folder,
+            lambda tmp: _certify_into(tmp, config, n_jobs=n_jobs, warn=warn, cluster=cluster),
+            echo=echo,
         )
 
 
@@ -509,6 +568,7 @@ def _certify_into(
     *,
     n_jobs: int | None = None,
     warn: Callable[[str], None] = _stderr,
+    cluster=None,
 ) -> dict[str, Any]:
     """The certification of a Monte-Carlo folder, written into that folder (see
     `certify_folder`); everything is read before anything is written."""
@@ -571,7 +631,7 @@ def _certify_into(
         chosen = candidates
     requested = n_jobs or cc.n_jobs
     cpus = cpu_count()
-    if requested > cpus:
+    if cluster is None and requested > cpus:
         warn(
             f"certification: n_jobs = {requested} is more than the {cpus} CPU cores of this "
             f"machine; {cpus} worker processes are used"
@@ -580,7 +640,15 @@ def _certify_into(
     t0 = time.perf_counter()
     if chosen:
         batch = certify.RecordBatch.from_records(chosen)
-        res = certify.certify_batch(batch, n_jobs=jobs, **_certify_options(cc))
+        opts = _certify_options(cc)
+        if cluster is not None:
+            from ._cluster import certify_on_cluster, n_workers
+
+            jobs = n_workers(cluster)
+            chunk = opts.pop("chunk_size")
+            res = certify_on_cluster(cluster, batch, opts, chunk_size=chunk)
+        else:
+            res = certify.certify_batch(batch, n_jobs=jobs, **opts)
         cols = res.columns()
         table = pd.DataFrame(cols)
         status_codes, flags, sids = res.status, res.flags, res.sample_id
