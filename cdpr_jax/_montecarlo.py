@@ -93,6 +93,10 @@ class Study:
     stiffness_model: how each sample's real stiffness is drawn. error_model: rest-length
     measurement error. gains: (Kp 1/s, kp -), default `default_gains`. thresholds: flags.
     initial_pose_error: how far from the trajectory's first pose each sample starts.
+    stiffness_nominal: N/m, scalar or (m,): the nominal the real stiffness of each sample is
+    drawn around (`stiffness_model`); default None: the controller's assumed stiffness
+    (`stiffness_assumed`, else the robot's). Give it to assume in the controller a stiffness
+    other than the real cables' nominal one (a tuned `stiffness_assumed`).
     """
 
     robot: Robot
@@ -104,6 +108,16 @@ class Study:
     thresholds: FlagThresholds = FlagThresholds()
     stiffness_assumed: Any = None
     initial_pose_error: InitialPoseErrorModel = InitialPoseErrorModel()
+    stiffness_nominal: Any = None
+
+
+def real_stiffness_nominal(study: Study) -> np.ndarray:
+    """(m,) N/m: the nominal of the study's real stiffness draws (see `Study`)."""
+    m = study.robot.n_cables
+    for k in (study.stiffness_nominal, study.stiffness_assumed):
+        if k is not None:
+            return np.broadcast_to(np.asarray(k, np.float64), (m,)).copy()
+    return np.broadcast_to(np.asarray(study.robot.stiffness, np.float64), (m,)).copy()
 
 
 @dataclasses.dataclass
@@ -141,12 +155,7 @@ def sample_keys(key, n_samples: int):
 
 def _params_for(study: Study, keys, settings):
     kp, kv = default_gains(settings) if study.gains is None else study.gains
-    nominal = (
-        study.robot.stiffness
-        if study.stiffness_assumed is None
-        else jnp.asarray(study.stiffness_assumed, jnp.float64)
-    )
-    nominal = jnp.broadcast_to(nominal, (study.robot.n_cables,))
+    nominal = jnp.asarray(real_stiffness_nominal(study))
     return _sample_params(
         keys,
         nominal,

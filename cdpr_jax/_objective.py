@@ -37,7 +37,8 @@ import numpy as np
 
 from ._kinematics import Pose, gravity_wrench, wrench_matrix
 from ._linalg import spd_solve
-from ._schedule import CommandSchedule, ControllerSettings, _tensions, command_schedule
+from ._montecarlo import real_stiffness_nominal
+from ._schedule import CommandSchedule, _tensions, command_schedule
 from ._simulate import default_gains
 from ._step import SampleParams, init_batch, step
 from ._tension import rest_length_command
@@ -177,12 +178,10 @@ def risk(values, measure: str, level: float = 0.95):
 def draw_samples(study, n_samples: int, key) -> SampleParams:
     """The `SampleParams` of `n_samples` samples of a `Study`, drawn as `run_montecarlo`
     draws them: sample i from `fold_in(key, i)`, its real stiffness (around the study's
-    `stiffness_assumed`, default the robot's) from fold_in 0, its measurement-error key
+    `real_stiffness_nominal`) from fold_in 0, its measurement-error key
     fold_in 1, its start-pose offset fold_in 2; the study's gains."""
-    robot = study.robot
     kp, kv = default_gains(study.settings) if study.gains is None else study.gains
-    nominal = robot.stiffness if study.stiffness_assumed is None else study.stiffness_assumed
-    nominal = jnp.broadcast_to(jnp.asarray(nominal, jnp.float64), (robot.n_cables,))
+    nominal = jnp.asarray(real_stiffness_nominal(study))
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_samples))
     return _draw(
         keys, nominal, float(kp), float(kv), study.stiffness_model, study.initial_pose_error
@@ -232,10 +231,10 @@ def check_variable(name: str, m: int) -> None:
 
 
 def _traced_copy(obj, **fields):
-    """A copy of a frozen settings object (`ControllerSettings`, `MeasurementErrorModel`)
-    whose `fields` hold traced values. Their `__post_init__` checks need concrete floats, so
-    the copy is made without it; it lives inside one trace only (never hashed as a static
-    argument), and the values it holds were checked where they were chosen (bounds)."""
+    """A copy of a frozen settings object (a `MeasurementErrorModel`) whose `fields` hold
+    traced values. Their `__post_init__` checks need concrete floats, so the copy is made
+    without it; it lives inside one trace only (never hashed as a static argument), and the
+    values it holds were checked where they were chosen (bounds)."""
     new = copy.copy(obj)
     for k, v in fields.items():
         object.__setattr__(new, k, v)
@@ -279,11 +278,16 @@ def active_sets(robot, base: CommandSchedule, targets: _Targets, tau_min, tau_ma
 
 
 def _schedule_with(robot, base: CommandSchedule, targets: _Targets, active, settings, values):
-    """`base` (the study's `command_schedule`) with the tension level tau_min and/or the
-    controller's assumed stiffness (a scalar, every cable) of `values` traced: the same
-    formulas as `command_schedule` (optimal tensions at the inner instants and at the command
-    targets, for the active sets `active` of `active_sets`; rest-length commands
-    rho - tau / K_assumed)."""
+    """`base` (the study's `command_schedule`) with the tension level tau_min, the
+    controller's assumed stiffness (a scalar, every cable) and/or the actuators' velocity
+    limit (a scalar, every cable) of `values` traced: the same formulas as
+    `command_schedule` (optimal tensions at the inner instants and at the command targets,
+    for the active sets `active` of `active_sets`; rest-length commands rho - tau /
+    K_assumed)."""
+    if "velocity_limit" in values:
+        base = base._replace(
+            velocity_limit=jnp.broadcast_to(values["velocity_limit"], base.velocity_limit.shape)
+        )
     if "tau_min" not in values and "stiffness_assumed" not in values:
         return base
     m = robot.n_cables
@@ -330,12 +334,6 @@ def _params_with(params: SampleParams, values) -> SampleParams:
 def _model_with(model: MeasurementErrorModel, values) -> MeasurementErrorModel:
     fields = {n.removeprefix("error_"): values[n] for n in ERROR_VARIABLES if n in values}
     return _traced_copy(model, **fields) if fields else model
-
-
-def _settings_with(settings: ControllerSettings, values) -> ControllerSettings:
-    if "velocity_limit" in values:
-        return _traced_copy(settings, velocity_limit=values["velocity_limit"])
-    return settings
 
 
 # ------------------------------------------------------------------ figures over a run
@@ -446,13 +444,12 @@ def _figures(
     schedule = _schedule_with(robot, base, targets, active, settings, values)
     params = _params_with(params, values)
     model = _model_with(model, values)
-    settings_t = _settings_with(settings, values)
     n = params.stiffness.shape[0]
-    state, _ = init_batch(robot, schedule, params, model, settings_t, perturbed)
+    state, _ = init_batch(robot, schedule, params, model, settings, perturbed)
 
     def body(carry, l):
         st, acc = carry
-        st, out = step(robot, schedule, settings_t, model, thresholds, params, st, l)
+        st, out = step(robot, schedule, settings, model, thresholds, params, st, l)
         return (st, _update_acc(acc, out, temperatures)), None
 
     (_, acc), _ = jax.lax.scan(body, (state, _init_acc(n)), jnp.arange(settings.n_inner))

@@ -161,6 +161,8 @@ class CommandSchedule(NamedTuple):
     optimal_tension (L+1, m) N: optimal tensions at the desired pose at l dt2.
     initial_l0 (m,) m: rest lengths at t = 0 (the robot at rest in its optimal tensions).
     stiffness_assumed (m,) N/m: the stiffness the high level assumes in its commands.
+    velocity_limit (m,) m/s: the bound on |order| of each actuator (inf: none), from
+    `ControllerSettings.velocity_limit`; an array here, so that it may be traced (tuned).
     """
 
     l0c: jnp.ndarray
@@ -170,6 +172,7 @@ class CommandSchedule(NamedTuple):
     optimal_tension: jnp.ndarray
     initial_l0: jnp.ndarray
     stiffness_assumed: jnp.ndarray
+    velocity_limit: jnp.ndarray
 
 
 @jax.jit
@@ -229,6 +232,7 @@ def command_schedule(
         optimal_tension=sol_i.tensions,
         initial_l0=initial_l0,
         stiffness_assumed=jnp.broadcast_to(jnp.asarray(k_assumed, jnp.float64), initial_l0.shape),
+        velocity_limit=jnp.full(initial_l0.shape, float(settings.velocity_limit)),
     )
 
 

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import ndtr, ndtri
 
+from ._montecarlo import real_stiffness_nominal
 from ._objective import FIGURE_NAMES, Evaluator, draw_samples, temperatures_for
 from ._step import SampleParams
 from ._uncertainty import initial_pose_offset
@@ -145,10 +146,7 @@ def _params_from_unit(study, u, key) -> SampleParams:
     col = {name: i for i, name in enumerate(names)}
     m = study.robot.n_cables
     if "stiffness_1" in col:
-        nominal = (
-            study.robot.stiffness if study.stiffness_assumed is None else study.stiffness_assumed
-        )
-        nominal = np.broadcast_to(np.asarray(nominal, float), (m,))
+        nominal = real_stiffness_nominal(study)
         stiffness = _stiffness_from_unit(
             study.stiffness_model, jnp.asarray(nominal)[None, :], jnp.asarray(u[:, :m])
         )

@@ -650,7 +650,7 @@ def step(
             order = vc + p.velocity_gain * (vc - vm)
         else:
             order = model_inversion_order(l0c, l0m, vm, u, end - t)
-        order = clip_order(order, settings.velocity_limit)
+        order = clip_order(order, schedule.velocity_limit)
         return order, e, l0m, vm
 
     order, error, l0m, vm = jax.vmap(controller)(params, state, errors)

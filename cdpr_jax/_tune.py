@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._montecarlo import real_stiffness_nominal
 from ._objective import (
     CONTROL_VARIABLES,
     FIGURE_NAMES,
@@ -158,13 +159,6 @@ def check_variables(study, variables) -> None:
         if v.name == "velocity_gain" and law != "velocity":
             raise ValueError(f"velocity_gain: the inner law is {law!r}, not 'velocity'")
         if v.name == "stiffness_assumed":
-            if study.stiffness_model.kind != "fixed":
-                raise ValueError(
-                    "stiffness_assumed: needs the stiffness kind 'fixed' (the Monte-Carlo "
-                    "engine draws the real stiffness around the controller's assumed one, so "
-                    f"with kind {study.stiffness_model.kind!r} a held-out run of another "
-                    "assumed stiffness would change the real cables too)"
-                )
             if math.isnan(values["stiffness_assumed"]):
                 raise ValueError(
                     "stiffness_assumed: the study's assumed stiffness differs per cable"
@@ -186,20 +180,26 @@ def check_variables(study, variables) -> None:
 
 
 def tuned_study(study, values: dict[str, float]):
-    """The `Study` with the decision variables set to `values` (for `run_montecarlo`)."""
+    """The `Study` with the decision variables set to `values` (for `run_montecarlo`). A
+    tuned assumed stiffness changes the controller only: the study's real-stiffness nominal
+    (`real_stiffness_nominal`) is kept as `stiffness_nominal`, so that the same key draws the
+    same real cables."""
     settings = study.settings
     kp, kv = default_gains(settings) if study.gains is None else study.gains
     kp = float(values.get("proportional_gain", kp))
     kv = float(values.get("velocity_gain", kv))
     repl = {k: float(values[k]) for k in ("tau_min", "velocity_limit") if k in values}
-    k_assumed = study.stiffness_assumed
+    k_assumed, k_real = study.stiffness_assumed, study.stiffness_nominal
     if "stiffness_assumed" in values:
+        # the controller's K moves, the real cables' nominal stays where it was
+        k_real = real_stiffness_nominal(study)
         k_assumed = np.full(study.robot.n_cables, float(values["stiffness_assumed"]))
     return dataclasses.replace(
         study,
         settings=dataclasses.replace(settings, **repl),
         gains=(kp, kv),
         stiffness_assumed=k_assumed,
+        stiffness_nominal=k_real,
     )
 
 

@@ -1,11 +1,11 @@
 # Robust tuning of the paper's case 2 (the README's quick study: CoGiRo's paper variant, real
 # stiffness 1000 N/m +- 10 %, the fresh l0 error U[-0.01, 0.1] cm between encoder and cable):
-# the inner loop's velocity gain and the tension level tau_min against the mean over the
-# samples of the maximum tension deviation (% of the optimal tension), with the 95 % quantile
-# of the maximum positioning error kept under 1.5 mm. The result is in docs/findings.md.
+# the inner loop's velocity gain, the tension level tau_min and the controller's assumed
+# stiffness against the mean over the samples of the maximum tension deviation (% of the
+# optimal tension), with the 95 % quantile of the maximum positioning error kept under 1.5 mm. The result is in docs/findings.md.
 # Run: cdpr-mc tune configs/tune_case2.yaml --out results/tune-case2 && cdpr-mc report results/tune-case2
 name: tune_case2
-description: "Case 2: the velocity gain and tau_min tuned against the mean maximum tension deviation (%), held-out comparison and sensitivity."
+description: "Case 2: the velocity gain, tau_min and the assumed stiffness tuned against the mean maximum tension deviation (%), held-out comparison and sensitivity."
 robot: cogiro_paper
 trajectory:
   kind: circle
@@ -29,7 +29,8 @@ uncertainty:
   stiffness:
     kind: uniform_pct          # K = 1000 (1 + U(-0.1, 0.1)) per cable and sample
     fraction: 0.1
-  stiffness_assumed: 1000.0    # N/m, the controller's K
+  stiffness_assumed: 1000.0    # N/m, the controller's K (a decision variable below)
+  stiffness_nominal: 1000.0    # N/m, the real cables' nominal
   measurement_error:
     distribution: uniform
     low: -0.01
@@ -50,6 +51,9 @@ tune:
     # the minimum-norm tensions on this trajectory lie in [0.36, 0.44] N, and the tension
     # distribution is feasible up to about 0.39 N: tau_min acts only in between
     tau_min: {lower: 0.0, upper: 0.38}
+    # the controller's K (the real cables keep their nominal 1000 N/m): a lower K commands
+    # more elongation, against the error's mean of 0.45 mm that lengthens the real cables
+    stiffness_assumed: {lower: 300.0, upper: 1500.0, scale: log}
   objective:
     figure: max_tension_deviation_pct
     risk: mean

@@ -307,9 +307,10 @@ def _physical_checks(config: StudyConfig, issues: _Issues, invalid: set[str], ro
             ("uncertainty", "stiffness", "values"),
             f"{len(u.stiffness.values)} stiffnesses given for a robot of {m} cables",
         )
-    sa = u.stiffness_assumed
-    if isinstance(sa, list) and len(sa) != m:
-        issues.add(("uncertainty", "stiffness_assumed"), f"{len(sa)} values for {m} cables")
+    for field in ("stiffness_assumed", "stiffness_nominal"):
+        sa = getattr(u, field)
+        if isinstance(sa, list) and len(sa) != m:
+            issues.add(("uncertainty", field), f"{len(sa)} values for {m} cables")
     if (
         mc is not None
         and "controller" not in invalid
@@ -606,6 +607,18 @@ class Built:
     gains: tuple[float, float]
     stiffness_assumed: Any
     pose_error_model: Any = None
+    stiffness_nominal: Any = None
+
+    @property
+    def real_nominal(self):
+        """(m,) N/m: the nominal of the real stiffness draws (stiffness_nominal, else the
+        assumed stiffness, else the robot's)."""
+        import numpy as np
+
+        m = self.robot.n_cables
+        for k in (self.stiffness_nominal, self.stiffness_assumed, self.robot.stiffness):
+            if k is not None:
+                return np.broadcast_to(np.asarray(k, float), (m,)).copy()
 
 
 def trajectory_of(config: StudyConfig):
@@ -676,6 +689,9 @@ def build(config: StudyConfig) -> Built:
     assumed = None
     if u.stiffness_assumed is not None:
         assumed = np.broadcast_to(np.asarray(u.stiffness_assumed, float), (robot.n_cables,))
+    real_nominal = None
+    if u.stiffness_nominal is not None:
+        real_nominal = np.broadcast_to(np.asarray(u.stiffness_nominal, float), (robot.n_cables,))
     return Built(
         robot,
         trajectory_of(config),
@@ -686,6 +702,7 @@ def build(config: StudyConfig) -> Built:
         gains,
         assumed,
         pose_error_model,
+        real_nominal,
     )
 
 

@@ -261,6 +261,7 @@ def run_probe(config, built=None) -> dict[str, Any]:
         thresholds=b.thresholds,
         stiffness_assumed=b.stiffness_assumed,
         initial_pose_error=b.pose_error_model,
+        stiffness_nominal=b.stiffness_nominal,
     )
     res = cdpr_jax.run_montecarlo(
         study,

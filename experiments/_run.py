@@ -150,7 +150,7 @@ def run_single(
     t0 = time.perf_counter()
     key_k, key_e = jax.random.split(jax.random.key(config.seed))
     nominal_k = b.robot.stiffness if b.stiffness_assumed is None else b.stiffness_assumed
-    stiffness = cdpr_jax.sample_stiffness(b.stiffness_model, key_k, nominal_k)
+    stiffness = cdpr_jax.sample_stiffness(b.stiffness_model, key_k, b.real_nominal)
     schedule = cdpr_jax.command_schedule(b.robot, b.trajectory, b.settings, b.stiffness_assumed)
     offset = None
     if b.pose_error_model.active:  # its own key: the other draws stay those of the seed
@@ -279,6 +279,7 @@ def run_mc(
         thresholds=b.thresholds,
         stiffness_assumed=b.stiffness_assumed,
         initial_pose_error=b.pose_error_model,
+        stiffness_nominal=b.stiffness_nominal,
     )
     t0 = time.perf_counter()
     result = run_montecarlo(
@@ -308,8 +309,9 @@ def run_mc(
 
 
 def _write_nominal(cdpr_jax, b, folder: Path) -> None:
-    """The same trajectory without uncertainty (real stiffness = assumed, no measurement
-    error): the reference line of the paper's figure 1 next to the Monte-Carlo bands."""
+    """The same trajectory without uncertainty (the real stiffness at its nominal, no
+    measurement error): the reference line of the paper's figure 1 next to the Monte-Carlo
+    bands."""
     import numpy as np
 
     k = b.robot.stiffness if b.stiffness_assumed is None else b.stiffness_assumed
@@ -318,7 +320,7 @@ def _write_nominal(cdpr_jax, b, folder: Path) -> None:
         b.robot,
         b.trajectory,
         b.settings,
-        stiffness=k,
+        stiffness=b.real_nominal,
         stiffness_assumed=k,
         gains=b.gains,
         thresholds=b.thresholds,

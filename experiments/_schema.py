@@ -242,10 +242,13 @@ class InitialPoseErrorConfig(_Model):
 
 class UncertaintyConfig(_Model):
     """Real stiffness, the controller's assumed stiffness, the measurement error and the
-    error of the start pose."""
+    error of the start pose. stiffness_nominal (N/m, one value or one per cable): the nominal
+    the real stiffness is drawn around; default: the controller's assumed stiffness
+    (stiffness_assumed, else the robot file's)."""
 
     stiffness: StiffnessConfig = StiffnessConfig()
     stiffness_assumed: float | list[float] | None = None
+    stiffness_nominal: float | list[float] | None = None
     measurement_error: MeasurementErrorConfig = MeasurementErrorConfig()
     initial_pose_error: InitialPoseErrorConfig = InitialPoseErrorConfig()
 
@@ -253,6 +256,11 @@ class UncertaintyConfig(_Model):
     @classmethod
     def _assumed_positive(cls, v: Any) -> Any:
         return v if v is None else _positive_values("stiffness_assumed", v)
+
+    @field_validator("stiffness_nominal")
+    @classmethod
+    def _nominal_positive(cls, v: Any) -> Any:
+        return v if v is None else _positive_values("stiffness_nominal", v)
 
 
 class MonteCarloConfig(_Model):

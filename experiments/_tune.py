@@ -37,8 +37,8 @@ BOOTSTRAP = 2000
 
 def check_tune(config: StudyConfig, issues, *, workspace: bool = True) -> None:
     """Cross-field checks of the `tune` block (`issues.add(loc, message)`): each variable
-    applies to the study (a gain of its inner law, the assumed stiffness only with a fixed
-    real stiffness, a start value for a velocity limit the study does not have), and, with
+    applies to the study (a gain of its inner law, one assumed stiffness for every cable, a
+    start value for a velocity limit the study does not have), and, with
     `workspace`, that tau_min's upper bound keeps the trajectory in the static workspace."""
     t = config.tune
     c = config.controller
@@ -57,14 +57,6 @@ def check_tune(config: StudyConfig, issues, *, workspace: bool = True) -> None:
             if not v.upper < c.tau_max:
                 issues.add((*loc, "upper"), f"must be below controller.tau_max = {c.tau_max:g} N")
         if name == "stiffness_assumed":
-            if u.stiffness.kind != "fixed":
-                issues.add(
-                    loc,
-                    "needs uncertainty.stiffness.kind 'fixed': the Monte-Carlo engine draws the "
-                    "real stiffness around the controller's assumed one, so a held-out run of "
-                    f"another assumed stiffness would change the real cables of kind "
-                    f"{u.stiffness.kind!r} too",
-                )
             sa = u.stiffness_assumed
             if isinstance(sa, list) and len(set(sa)) > 1:
                 issues.add(loc, "uncertainty.stiffness_assumed differs per cable; give one value")
@@ -145,13 +137,15 @@ def _study(cdpr_jax, b):
         thresholds=b.thresholds,
         stiffness_assumed=b.stiffness_assumed,
         initial_pose_error=b.pose_error_model,
+        stiffness_nominal=b.stiffness_nominal,
     )
 
 
 def best_config(config: StudyConfig, raw: dict[str, Any], best: dict[str, float]) -> dict:
     """The study file's content with the tuned settings in place (controller gains, tau_min,
-    velocity_limit; uncertainty.stiffness_assumed), the robot file as an absolute path, no
-    `tune` block, and a `montecarlo` block of the held-out size when it had none: a config
+    velocity_limit; uncertainty.stiffness_assumed, with uncertainty.stiffness_nominal set to
+    the real cables' nominal so that they do not move with it), the robot file as an absolute
+    path, no `tune` block, and a `montecarlo` block of the held-out size when it had none: a config
     that `cdpr-mc run` runs as it is."""
     data = copy.deepcopy(raw)
     data.pop("tune", None)
@@ -168,7 +162,15 @@ def best_config(config: StudyConfig, raw: dict[str, Any], best: dict[str, float]
         if name in best:
             controller[name] = float(best[name])
     if "stiffness_assumed" in best:
-        data.setdefault("uncertainty", {})["stiffness_assumed"] = float(best["stiffness_assumed"])
+        u = data.setdefault("uncertainty", {}) or {}
+        data["uncertainty"] = u
+        if u.get("stiffness_nominal") is None:
+            # the real cables keep their nominal: only the controller's K was tuned
+            real = build(config).real_nominal
+            u["stiffness_nominal"] = (
+                float(real[0]) if np.all(real == real[0]) else [float(k) for k in real]
+            )
+        u["stiffness_assumed"] = float(best["stiffness_assumed"])
     if data.get("montecarlo") is None:
         h = config.tune.heldout
         data["montecarlo"] = {"samples": h.samples, "seed": h.seed}

@@ -195,8 +195,6 @@ def test_variables_are_checked():
         cj.Variable("tau_min", 0.0, 0.3, scale="log")
     with pytest.raises(ValueError, match="inner law is 'velocity'"):
         _tune.check_variables(STUDY, [cj.Variable("proportional_gain", 10.0, 200.0)])
-    with pytest.raises(ValueError, match="stiffness kind 'fixed'"):
-        _tune.check_variables(STUDY, [cj.Variable("stiffness_assumed", 900.0, 1100.0)])
     with pytest.raises(ValueError, match="tau_min: upper bound 0.5 N is infeasible"):
         _tune.check_variables(STUDY, [cj.Variable("tau_min", 0.0, 0.5)])
     with pytest.raises(ValueError, match="velocity_limit: the study has no value"):
@@ -205,6 +203,30 @@ def test_variables_are_checked():
     assert v.from_unit(v.to_unit(3.0)) == pytest.approx(3.0, rel=1e-14)
     assert v.dx_du(0.3) == pytest.approx(
         (v.from_unit(0.3 + 1e-7) - v.from_unit(0.3)) / 1e-7, rel=1e-6
+    )
+
+
+def test_tuned_assumed_stiffness_keeps_the_real_cables(key):
+    """A tuned controller's K is the controller's only: the held-out study draws the same
+    real stiffness as the study (its nominal is kept as `stiffness_nominal`), and its
+    schedule commands with the tuned K."""
+    _tune.check_variables(STUDY, [cj.Variable("stiffness_assumed", 500.0, 1500.0)])
+    tuned = cj.tuned_study(STUDY, {"stiffness_assumed": 700.0, "velocity_limit": 0.3})
+    np.testing.assert_array_equal(tuned.stiffness_assumed, np.full(8, 700.0))
+    np.testing.assert_array_equal(tuned.stiffness_nominal, np.full(8, 1000.0))
+    before, after = cj.draw_samples(STUDY, 5, key), cj.draw_samples(tuned, 5, key)
+    np.testing.assert_array_equal(before.stiffness, after.stiffness)
+    assert np.all(np.abs(np.asarray(after.stiffness) / 1000.0 - 1.0) <= 0.05)
+    base = cj.command_schedule(ROBOT, LINE, STUDY.settings, STUDY.stiffness_assumed)
+    moved = cj.command_schedule(ROBOT, LINE, tuned.settings, tuned.stiffness_assumed)
+    np.testing.assert_array_equal(moved.velocity_limit, np.full(8, 0.3))
+    assert np.all(np.isinf(base.velocity_limit))
+    # l0 = rho - tau / K at the start: the commanded elongation scales as 1 / K
+    np.testing.assert_allclose(
+        np.asarray(moved.initial_l0 - base.initial_l0),
+        np.asarray(base.optimal_tension[0]) * (1 / 1000.0 - 1 / 700.0),
+        rtol=1e-9,
+        atol=1e-15,
     )
 
 
