@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from experiments import ConfigError, load_config
-from experiments._config import validate_data
+from experiments._config import build, validate_data
 from experiments._tune import best_config, risk_ci
 from tests.helpers import ROOT
 
@@ -97,15 +97,38 @@ def test_tune_errors_name_field_and_line(tmp_path):
 
 
 def test_tune_cross_field_errors(tmp_path):
-    text = STUDY.replace("  law: velocity\n", "  law: proportional\n").replace(
-        "    velocity_gain: {lower: 0.5",
-        "    stiffness_assumed: {lower: 900.0, upper: 1100.0}\n    velocity_gain: {lower: 0.5",
+    per_cable = "[" + ", ".join(["1000.0"] * 7 + ["1100.0"]) + "]"
+    text = (
+        STUDY.replace("  law: velocity\n", "  law: proportional\n")
+        .replace(
+            "    velocity_gain: {lower: 0.5",
+            "    stiffness_assumed: {lower: 900.0, upper: 1100.0}\n    velocity_gain: {lower: 0.5",
+        )
+        .replace("stiffness_assumed: 1000.0", f"stiffness_assumed: {per_cable}")
     )
     found = issues(write(tmp_path, text))
     gain = ("tune.variables.velocity_gain", line_of(text, "velocity_gain: {lower"))
     assert "velocity_gain needs 'velocity'" in found[gain]
     stiff = ("tune.variables.stiffness_assumed", line_of(text, "stiffness_assumed: {lower"))
-    assert "needs uncertainty.stiffness.kind 'fixed'" in found[stiff]
+    assert "differs per cable" in found[stiff]
+
+
+def test_assumed_stiffness_is_a_variable_of_a_random_real_stiffness(tmp_path):
+    """The assumed stiffness is tuned apart from the real cables' nominal (any stiffness
+    model): the best config sets both, and builds a study whose real draws are the same."""
+    text = STUDY.replace(
+        "    velocity_gain: {lower: 0.5",
+        "    stiffness_assumed: {lower: 500.0, upper: 1500.0}\n    velocity_gain: {lower: 0.5",
+    )
+    path = write(tmp_path, text)
+    config = load_config(path, workspace=False)
+    data = best_config(config, yaml.safe_load(text), {"stiffness_assumed": 640.0})
+    assert data["uncertainty"]["stiffness_assumed"] == 640.0
+    assert data["uncertainty"]["stiffness_nominal"] == 1000.0
+    best = validate_data(data, str(tmp_path / "best_config.yaml"), workspace=False)
+    built = build(best)
+    np.testing.assert_array_equal(built.stiffness_assumed, np.full(8, 640.0))
+    np.testing.assert_array_equal(built.real_nominal, np.full(8, 1000.0))
 
 
 def test_tau_min_upper_bound_leaves_the_workspace(tmp_path):
