@@ -489,7 +489,8 @@ def _start_conditions(robot, schedule, params: SampleParams, model, settings, pe
     admissible = jnp.asarray(True)
     if perturbed:
         pose0 = apply_increment(pose0, params.initial_offset)
-        sol = optimal_tensions(robot, pose0, settings.tau_min, settings.tau_max)
+        # no LAPACK kernel in the simulator's programs (see `cdpr_jax._tension`)
+        sol = optimal_tensions(robot, pose0, settings.tau_min, settings.tau_max, linalg="unrolled")
         l0_state = rest_length_command(robot, pose0, sol.tensions, schedule.stiffness_assumed)
         admissible = sol.feasible
     m = l0_state.shape[0]

@@ -9,6 +9,15 @@ method on the dual (generalised Hessian W D W^T, D the free cables, Armijo backt
 dual function) identifies the optimal active set in a few iterations; once it has, the step
 is exact, so the minimiser is found to round-off. When the constraints admit no solution the
 dual is unbounded and `feasible` comes back False.
+
+Linear algebra (`linalg`): "lapack" (LAPACK's LU solves, and the polish of the free tensions
+by an SVD pseudo-inverse) or "unrolled" (the hand-written Cholesky of `cdpr_jax._linalg` for
+the Newton systems, and the polish by the normal equations W_F W_F^T y = r with one step of
+iterative refinement): no LAPACK kernel, for use inside the simulator's compiled programs
+(batched LAPACK kernels on CPU wait on XLA's intra-op thread pool, and two of them, an SVD
+among them, deadlocked a forward-mode program of the step). Where the normal equations are not
+positive definite (fewer than six independent free cables) the "unrolled" polish is skipped
+and the dual iterate's tensions are kept, as "lapack" does when its polish fails.
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._kinematics import Pose, gravity_wrench, inverse_kinematics, wrench_matrix
+from ._linalg import spd_solve
 from ._robot import Robot
 
 __all__ = ["TensionSolution", "optimal_tensions", "solve_tension_qp", "rest_length_command"]
@@ -42,20 +52,43 @@ def _dual(w, b, lo, hi, lam):
 
 
 _STEPS = 2.0 ** -np.arange(40.0)  # NumPy: no JAX computation at import
+LINALG = ("lapack", "unrolled")
 
 
-def solve_tension_qp(w, b, tau_min, tau_max, *, max_iter: int = 60, tol: float = 1e-12):
+def _min_norm_normal_equations(w_free, r):
+    """Minimum-norm solution of w_free x = r by the normal equations (Cholesky) and one step
+    of iterative refinement; ok: the normal matrix was positive definite."""
+    gram = w_free @ w_free.T
+    y, ok = spd_solve(gram, r)
+    x = w_free.T @ y
+    dy, _ = spd_solve(gram, r - w_free @ x)
+    return x + w_free.T @ dy, ok
+
+
+def solve_tension_qp(
+    w, b, tau_min, tau_max, *, max_iter: int = 60, tol: float = 1e-12, linalg: str = "lapack"
+):
     """min |tau|^2 s.t. w tau = b, tau_min <= tau <= tau_max (w (n, m), b (n,)).
 
     Returns a `TensionSolution`; `feasible` is False when no tau satisfies the constraints
-    (to within `tol` relative to |b| + max |tau|).
+    (to within `tol` relative to |b| + max |tau|). linalg: "lapack" or "unrolled" (no LAPACK
+    kernel; see the module docstring).
     """
+    if linalg not in LINALG:
+        raise ValueError(f"linalg: expected one of {LINALG}, got {linalg!r}")
+    if linalg == "lapack":
+        solve = jnp.linalg.solve
+    else:
+
+        def solve(a, rhs):
+            return spd_solve(a, rhs)[0]
+
     n, m = w.shape
     lo = jnp.broadcast_to(jnp.asarray(tau_min, jnp.float64), (m,))
     hi = jnp.broadcast_to(jnp.asarray(tau_max, jnp.float64), (m,))
     gram = w @ w.T
     reg = 1e-14 * jnp.trace(gram)
-    lam0 = jnp.linalg.solve(gram + reg * jnp.eye(n), b)
+    lam0 = solve(gram + reg * jnp.eye(n), b)
 
     def grad(lam):
         return w @ jnp.clip(w.T @ lam, lo, hi) - b
@@ -77,7 +110,7 @@ def solve_tension_qp(w, b, tau_min, tau_max, *, max_iter: int = 60, tol: float =
         # vanishes at the solution (superlinear convergence; the polish below makes it exact).
         shift = jnp.minimum(1.0, jnp.linalg.norm(g) / (1.0 + jnp.linalg.norm(b)))
         hess = (w * free[None, :]) @ w.T + (reg + shift * jnp.trace(gram) / m) * jnp.eye(n)
-        step = -jnp.linalg.solve(hess, g)
+        step = -solve(hess, g)
         f0, _ = _dual(w, b, lo, hi, lam)
         slope = jnp.dot(g, step)
 
@@ -94,26 +127,37 @@ def solve_tension_qp(w, b, tau_min, tau_max, *, max_iter: int = 60, tol: float =
     done0 = jnp.linalg.norm(grad(lam0)) <= tol * scale(lam0)
     lam, iters, _ = jax.lax.while_loop(cond, body, (lam0, jnp.asarray(0), done0))
     # Polish on the identified active set: the free tensions are the minimum-norm solution of
-    # W_F tau_F = b - W_A tau_A, computed by SVD (stable, unlike the normal equations).
+    # W_F tau_F = b - W_A tau_A, computed by SVD ("lapack": stable for any rank) or by the
+    # refined normal equations ("unrolled").
     s = w.T @ lam
     at_lo, at_hi = s <= lo, s >= hi
     fixed = jnp.where(at_lo, lo, jnp.where(at_hi, hi, 0.0))
     free = ~(at_lo | at_hi)
     w_free = w * free[None, :]
-    tau = fixed + jnp.linalg.pinv(w_free) @ (b - w @ fixed)
+    if linalg == "lapack":
+        tau = fixed + jnp.linalg.pinv(w_free) @ (b - w @ fixed)
+        spd = jnp.asarray(True)
+    else:
+        x, spd = _min_norm_normal_equations(w_free, b - w @ fixed)
+        tau = fixed + x
     tau = jnp.where(free, tau, fixed)
-    polished_ok = jnp.all(tau >= lo - 1e-9 * scale(lam)) & jnp.all(tau <= hi + 1e-9 * scale(lam))
+    polished_ok = (
+        spd & jnp.all(tau >= lo - 1e-9 * scale(lam)) & jnp.all(tau <= hi + 1e-9 * scale(lam))
+    )
     tau = jnp.where(polished_ok, jnp.clip(tau, lo, hi), jnp.clip(s, lo, hi))
     res = jnp.linalg.norm(w @ tau - b)
     feasible = (res <= 1e3 * tol * scale(lam)) & jnp.all(jnp.isfinite(tau))
     return TensionSolution(tau, feasible, res, iters)
 
 
-def optimal_tensions(robot: Robot, pose: Pose, tau_min=0.0, tau_max=jnp.inf) -> TensionSolution:
+def optimal_tensions(
+    robot: Robot, pose: Pose, tau_min=0.0, tau_max=jnp.inf, *, linalg: str = "lapack"
+) -> TensionSolution:
     """Minimum-norm tensions (m,) N holding the platform still at `pose` against gravity.
 
     The exact minimiser of sum tau^2 subject to W tau = -w_gravity and
-    tau_min <= tau <= tau_max; check `feasible`.
+    tau_min <= tau <= tau_max; check `feasible`. linalg: "lapack" or "unrolled" (no LAPACK
+    kernel, for the simulator's compiled programs: see the module docstring).
 
     >>> import cdpr_jax
     >>> robot = cdpr_jax.load_robot("configs/robots/cogiro_paper.yaml")
@@ -123,7 +167,7 @@ def optimal_tensions(robot: Robot, pose: Pose, tau_min=0.0, tau_max=jnp.inf) -> 
     """
     w = wrench_matrix(robot, pose)
     b = -gravity_wrench(robot, pose)
-    return solve_tension_qp(w, b, tau_min, tau_max)
+    return solve_tension_qp(w, b, tau_min, tau_max, linalg=linalg)
 
 
 def rest_length_command(robot: Robot, pose: Pose, tensions, stiffness_assumed=None):

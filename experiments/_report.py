@@ -493,7 +493,7 @@ def make_report(folder: str | Path, *, echo=None) -> tuple[Path, Path]:
     from ._store import update_folder
 
     folder = Path(folder)
-    _check_result(folder, "report", kinds=("run", "montecarlo", "sweep"))
+    _check_result(folder, "report", kinds=("run", "montecarlo", "sweep", "tune"))
     with folder_lock(folder, "the result folder", echo=echo):
         update_folder(folder, lambda tmp: _write_report(tmp, folder.name), echo=echo)
     return folder / "report.md", folder / "report.html"

@@ -8,7 +8,7 @@ import pytest
 import cdpr_jax as cj
 from tests.helpers import ROBOTS, optimal
 
-qp = jax.jit(cj.solve_tension_qp)
+qp = jax.jit(cj.solve_tension_qp, static_argnames="linalg")
 
 
 def brute_force_qp(w, b, lo, hi):
@@ -59,7 +59,8 @@ def _cases(rng, n_cases, robot="ipanema3.yaml"):
         yield w, b
 
 
-def test_matches_brute_force_kkt_with_active_bounds(rng):
+@pytest.mark.parametrize("linalg", ["lapack", "unrolled"])
+def test_matches_brute_force_kkt_with_active_bounds(rng, linalg):
     n_active = 0
     for w, b in _cases(rng, 6):
         # IPAnema 3's unbounded minimum-norm tensions are partly negative: tau >= 0 is active
@@ -70,7 +71,9 @@ def test_matches_brute_force_kkt_with_active_bounds(rng):
             lo = np.full(8, lo_v)
             hi = np.full(8, hi_v)
             ref = brute_force_qp(w, b, lo, hi)
-            sol = qp(jnp.asarray(w), jnp.asarray(b), jnp.asarray(lo), jnp.asarray(hi))
+            sol = qp(
+                jnp.asarray(w), jnp.asarray(b), jnp.asarray(lo), jnp.asarray(hi), linalg=linalg
+            )
             if ref is None:
                 assert not bool(sol.feasible)
                 continue
@@ -80,10 +83,41 @@ def test_matches_brute_force_kkt_with_active_bounds(rng):
     assert n_active > 0, "the cases must exercise active bounds"
 
 
-def test_infeasible_bounds_are_flagged(rng):
+@pytest.mark.parametrize("linalg", ["lapack", "unrolled"])
+def test_infeasible_bounds_are_flagged(rng, linalg):
     w, b = next(_cases(rng, 1, "cogiro.yaml"))
-    sol = qp(jnp.asarray(w), jnp.asarray(b), jnp.zeros(8), jnp.full(8, 1.0))  # 1 N for 893 N
+    # 1 N for 893 N
+    sol = qp(jnp.asarray(w), jnp.asarray(b), jnp.zeros(8), jnp.full(8, 1.0), linalg=linalg)
     assert not bool(sol.feasible)
+
+
+def test_unrolled_linear_algebra_gives_the_lapack_tensions(rng):
+    """The LAPACK-free variant (Cholesky, refined normal equations) against LAPACK's (LU,
+    SVD polish) on the paper's robot over its workspace, with the tension level active."""
+    robot = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
+    n = 32
+    pos = rng.uniform([-1.0, -0.7, 1.5], [1.0, 0.7, 2.5], (n, 3))
+    rot = jax.vmap(cj.rotation_from_vector)(jnp.asarray(rng.uniform(-0.05, 0.05, (n, 3))))
+    poses = cj.Pose(jnp.asarray(pos), rot)
+    active = 0
+    for lo in (0.0, 0.37):
+        sols = {
+            linalg: jax.vmap(lambda p, la=linalg: cj.optimal_tensions(robot, p, lo, linalg=la))(
+                poses
+            )
+            for linalg in ("lapack", "unrolled")
+        }
+        a, u = sols["lapack"], sols["unrolled"]
+        np.testing.assert_array_equal(np.asarray(a.feasible), np.asarray(u.feasible))
+        ok = np.asarray(a.feasible)
+        assert ok.sum() >= 8
+        np.testing.assert_allclose(
+            np.asarray(u.tensions)[ok], np.asarray(a.tensions)[ok], rtol=0, atol=1e-13
+        )
+        active += int(np.sum(np.asarray(a.tensions)[ok] <= lo + 1e-12)) if lo > 0 else 0
+    assert active > 0  # the tension level is active somewhere
+    with pytest.raises(ValueError, match="linalg"):
+        cj.optimal_tensions(robot, cj.make_pose([0.0, 0.0, 2.0]), linalg="qr")
 
 
 def test_paper_home_tensions_and_rest_length_command():

@@ -66,6 +66,19 @@ SMOOTH_STUDY = dataclasses.replace(STUDY, error_model=cj.MeasurementErrorModel()
 SMOOTH_NAMES = NAMES[:3]
 
 
+# the default test's tiny problem: 2 samples x 20 inner periods (the cost is the compile)
+TINY_STUDY = dataclasses.replace(
+    SMOOTH_STUDY, settings=dataclasses.replace(SETTINGS, duration=0.02)
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_evaluator():
+    params = cj.draw_samples(TINY_STUDY, 2, jax.random.key(3))
+    temps = ob.temperatures_for(())
+    return cj.Evaluator(TINY_STUDY, params, SMOOTH_NAMES, temps, compiler_options=FAST_COMPILE)
+
+
 @pytest.fixture(scope="module")
 def smooth_evaluator():
     params = cj.draw_samples(SMOOTH_STUDY, 4, jax.random.key(3))
@@ -90,10 +103,17 @@ def _central_difference(ev, x, i, h):
     return (fp[1] - fm[1]) / (2 * h), fp[2], fm[2]
 
 
-def test_gradient_matches_central_differences_smooth(smooth_evaluator):
+def test_gradient_matches_central_differences_smooth(tiny_evaluator):
     """No measurement error, tau_min active, every cable taut: the figures are smooth in
     the settings, and forward mode gives their derivative to the accuracy of the central
-    differences (relative 1e-4 of the largest derivative of each figure over the samples)."""
+    differences (relative 1e-4 of the largest derivative of each figure over the samples).
+    A tiny problem (2 samples x 20 inner periods); the slow test below runs 4 x 100."""
+    _check_smooth(tiny_evaluator, SMOOTH[:3], SMOOTH_NAMES)
+
+
+@pytest.mark.slow
+def test_gradient_matches_central_differences_smooth_longer(smooth_evaluator):
+    """As above over 4 samples x 100 inner periods (the commands move farther)."""
     _check_smooth(smooth_evaluator, SMOOTH[:3], SMOOTH_NAMES)
 
 
@@ -109,9 +129,10 @@ def _check_smooth(evaluator, x, names):
     # the smooth setting: no configuration change, no sample lost
     assert counts.sum() == 0
     # a smoothed maximum lies between the maximum and the maximum plus T log(terms)
+    n_inner = evaluator.study.settings.n_inner
     for f, signal in (("max_position_error_m", 0), ("max_tension_deviation_pct", 3)):
         t = ob.temperatures_for(())[signal]
-        terms = SETTINGS.n_inner * (ROBOT.n_cables if signal >= 2 else 1)
+        terms = n_inner * (ROBOT.n_cables if signal >= 2 else 1)
         assert np.all(smooth[:, COL[f]] >= exact[:, COL[f]])
         assert np.all(smooth[:, COL[f]] <= exact[:, COL[f]] + t * math.log(terms))
     for i, name in enumerate(names):

@@ -205,3 +205,69 @@ def test_tune_command_and_report(tmp_path):
     text = (out / "report.md").read_text()
     for heading in ("Tuning", "Held-out comparison", "gradients of the mean", "Sobol indices"):
         assert heading in text
+
+
+def test_report_section_of_the_sensitivity(tmp_path):
+    """The tune report's sensitivity part: the Sobol table (one row per input and figure,
+    with the bootstrap half-widths) and its bar chart, the gradient table and its chart."""
+    from types import SimpleNamespace
+
+    import pandas as pd
+
+    from experiments._report import _Doc
+    from experiments._tune import report_tune
+
+    inputs = ["stiffness_1", "stiffness_2", "measurement_error"]
+    sobol = pd.DataFrame(
+        {
+            "input": inputs,
+            "figure": "max_tension_deviation_pct",
+            "S1": [0.0125, 0.0311, 0.8125],
+            "S1_conf": [0.01, 0.02, 0.05],
+            "ST": [0.0250, 0.0420, 0.9375],
+            "ST_conf": [0.01, 0.02, 0.06],
+            "variance": 4.0,
+            "dropped_base_rows": 0,
+        }
+    )
+    grads = pd.DataFrame(
+        {
+            "input": ["stiffness_1", "error_high"],
+            "figure": "max_tension_deviation_pct",
+            "mean": 114.0,
+            "derivative": [0.02, 360.0],
+            "ci_low": [0.01, 270.0],
+            "ci_high": [0.03, 450.0],
+            "input_value": [1000.0, 0.1],
+            "elasticity": [0.175, 0.316],
+            "per_pct": [0.2, 0.36],
+        }
+    )
+    manifest = {
+        "objective": "mean of max_tension_deviation_pct",
+        "temperature": 1.0,
+        "training": {"samples": 8, "seed": 0},
+        "steps": 3,
+        "best_step": 2,
+        "stop_reason": "step limit (2 steps)",
+        "initial": {"velocity_gain": 2.0},
+        "best": {"velocity_gain": 1.5},
+        "config": {"tune": {"variables": {"velocity_gain": {"lower": 0.5, "upper": 8.0}}}},
+    }
+    res = SimpleNamespace(
+        manifest=manifest, tables={"sobol": sobol, "sensitivity_gradients": grads}
+    )
+    doc = _Doc(tmp_path)
+    fig_dir = tmp_path / "figures"
+    fig_dir.mkdir()
+    report_tune(doc, res, fig_dir)
+    text = doc.markdown()
+    assert "Sobol indices of the uncertain inputs" in text
+    rows = [line for line in text.splitlines() if line.startswith("| measurement_error |")]
+    assert rows == [
+        "| measurement_error | max_tension_deviation_pct | 0.8125 | 0.05 | 0.9375 | 0.06 |"
+    ]
+    assert sum(line.startswith("| stiffness_") for line in text.splitlines()) == 3  # 2 + 1
+    for name in ("report_tune_sobol.png", "report_tune_gradients.png"):
+        assert (fig_dir / name).stat().st_size > 1000
+        assert f"figures/{name}" in text
