@@ -572,6 +572,14 @@ class Evaluator:
             for i in range(len(outs[0]))
         )
 
+    def lower(self, x, jacobian: bool = True):
+        """The lowered program (a `jax.stages.Lowered`, not compiled) of the first device's
+        part at the values x: to inspect what it calls (`.as_text()`)."""
+        fn = _program(jacobian, self.compiler_options, **self._static)
+        x = np.asarray(x, np.float64).reshape(len(self.names))
+        dev, fixed, part = self._parts[0]
+        return fn.lower(x, *fixed, self._active(x), part)
+
     def figures(self, x):
         """(exact, smoothed, counts) at the values x: figures (S, 8) in the order of
         `FIGURES`, counts (S, 2): configuration changes and lost periods per sample."""

@@ -171,6 +171,25 @@ def test_gradient_across_configuration_changes(evaluator):
             assert rel <= 0.05, (name, f, rel)
 
 
+def test_programs_call_no_lapack_kernel(key):
+    """The forward-mode program of a study with a perturbed start (the start's tension
+    distribution inside the program) calls no LAPACK kernel: batched LAPACK kernels on CPU
+    wait on XLA's thread pool, and two SVDs deadlocked such a program. Lowered only (no
+    compile); the LAPACK variant of the same tension distribution shows what is looked for."""
+    lapack = jax.jit(lambda p: cj.optimal_tensions(ROBOT, cj.make_pose(p), 0.3)).lower(
+        jnp.array([0.0, 0.0, 2.0])
+    )
+    assert "lapack" in lapack.as_text()
+    study = dataclasses.replace(
+        TINY_STUDY, initial_pose_error=cj.InitialPoseErrorModel("uniform", 1e-3, 1e-3)
+    )
+    ev = cj.Evaluator(study, cj.draw_samples(study, 2, key), SMOOTH_NAMES, ob.temperatures_for(()))
+    # the values' program (the tangents of its operations call what they call)
+    text = ev.lower(SMOOTH[:3], jacobian=False).as_text()
+    assert "stablehlo.while" in text  # the step's loops are in it
+    assert "lapack" not in text
+
+
 def test_risk_measures(rng):
     x = rng.normal(size=40)
     assert float(cj.risk(x, "mean")) == pytest.approx(x.mean(), rel=1e-14)
