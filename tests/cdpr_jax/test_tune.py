@@ -66,9 +66,12 @@ SMOOTH_STUDY = dataclasses.replace(STUDY, error_model=cj.MeasurementErrorModel()
 SMOOTH_NAMES = NAMES[:3]
 
 
-# the default test's tiny problem: 2 samples x 20 inner periods (the cost is the compile)
+# the default test's small problem: 2 samples x 100 inner periods, and no extra Newton
+# iterations (never needed here: the two iterations reach round-off), a stage less to compile
+# (the cost of the test is the compile). Over 20 periods the orientation figures moved with
+# the gain by too little for the central differences (2e-3 off).
 TINY_STUDY = dataclasses.replace(
-    SMOOTH_STUDY, settings=dataclasses.replace(SETTINGS, duration=0.02)
+    SMOOTH_STUDY, settings=dataclasses.replace(SETTINGS, newton_extra_iterations=0)
 )
 
 
@@ -107,13 +110,14 @@ def test_gradient_matches_central_differences_smooth(tiny_evaluator):
     """No measurement error, tau_min active, every cable taut: the figures are smooth in
     the settings, and forward mode gives their derivative to the accuracy of the central
     differences (relative 1e-4 of the largest derivative of each figure over the samples).
-    A tiny problem (2 samples x 20 inner periods); the slow test below runs 4 x 100."""
+    A small problem (2 samples x 100 inner periods); the slow test below runs 4 samples with
+    the extra Newton iterations."""
     _check_smooth(tiny_evaluator, SMOOTH[:3], SMOOTH_NAMES)
 
 
 @pytest.mark.slow
 def test_gradient_matches_central_differences_smooth_longer(smooth_evaluator):
-    """As above over 4 samples x 100 inner periods (the commands move farther)."""
+    """As above over 4 samples, with the extra Newton iterations compiled in."""
     _check_smooth(smooth_evaluator, SMOOTH[:3], SMOOTH_NAMES)
 
 
