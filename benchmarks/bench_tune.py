@@ -3,11 +3,11 @@ respect to the decision variables, then the objective and its gradient) against 
 run alone, on the case-2 tuning config (configs/tune_case2.yaml: 1 s, the velocity gain and
 tau_min), at 1024 samples by default.
 
-    python benchmarks/bench_tune.py [--samples 1024] [--repeats 2]
+    python benchmarks/bench_tune.py [--samples 1024] [--repeats 2] [--no-engine]
 
 Prints the compile time of each program (its first call) and the best of `repeats` calls;
 the forward run is timed twice: the same evaluator without tangents, and the Monte-Carlo
-engine (`run_montecarlo`) on the same samples.
+engine (`run_montecarlo`) on the same samples (`--no-engine`: the evaluator only).
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=1024)
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--no-engine", action="store_true", help="skip the run_montecarlo row")
     args = parser.parse_args()
     config = load_config(CONFIG, workspace=False)
     study = _study(cdpr_jax, build(config))
@@ -79,11 +80,10 @@ def main() -> None:
     def engine():
         cdpr_jax.run_montecarlo(study, args.samples, jax.random.key(0), progress=False)
 
-    for label, fn in (
-        ("tuning step (values + Jacobian)", tuning_step),
-        ("forward, same evaluator", forward),
-        ("forward, run_montecarlo", engine),
-    ):
+    rows = [("tuning step (values + Jacobian)", tuning_step), ("forward, same evaluator", forward)]
+    if not args.no_engine:
+        rows.append(("forward, run_montecarlo", engine))
+    for label, fn in rows:
         first, best, times = _best(fn, args.repeats)
         print(
             f"{label:34s} first call {first:8.1f} s   best {best:7.2f} s   "

@@ -271,3 +271,15 @@ def test_report_section_of_the_sensitivity(tmp_path):
     for name in ("report_tune_sobol.png", "report_tune_gradients.png"):
         assert (fig_dir / name).stat().st_size > 1000
         assert f"figures/{name}" in text
+
+
+def test_stiffness_nominal_errors_name_the_field(tmp_path):
+    for value, message in (("[1000.0, 1000.0]", "2 values for 8 cables"), ("-5.0", "> 0")):
+        text = STUDY.replace(
+            "  stiffness_assumed: 1000.0\n",
+            f"  stiffness_assumed: 1000.0\n  stiffness_nominal: {value}\n",
+        )
+        found = issues(write(tmp_path, text))
+        key = ("uncertainty.stiffness_nominal", line_of(text, "stiffness_nominal:"))
+        assert key in found, found
+        assert message in found[key]
