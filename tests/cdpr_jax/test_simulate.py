@@ -198,3 +198,23 @@ def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
     gaps = [float(np.max(np.abs(e.position[0] - pose2.position[1]))) for e in ends]
     assert min(gaps) <= 1e-15, gaps
     np.testing.assert_allclose(pose2.position[1], eq.position, atol=1e-11)
+
+
+def test_velocity_limit_of_the_schedule_bounds_the_orders():
+    """The actuators' velocity limit is an array of the command schedule (traceable, so
+    tunable): a schedule with a limit gives orders within it, attained, where the same
+    settings without one order faster."""
+    line = cj.Line(start=(0.0, 0.0, 2.0), end=(0.05, 0.02, 2.01), duration=0.2, time_law="constant")
+    settings = cj.ControllerSettings(
+        duration=0.02, law="velocity", measure_every="inner", locate_events=False
+    )
+    base = cj.command_schedule(ROBOT, line, settings)
+    limited = base._replace(velocity_limit=jnp.full(8, 0.05))
+    runs = {
+        name: cj.simulate(ROBOT, line, settings, gains=(100.0, 2.0), schedule=s)
+        for name, s in (("free", base), ("limited", limited))
+    }
+    free = np.abs(np.asarray(runs["free"].outputs.order))
+    lim = np.abs(np.asarray(runs["limited"].outputs.order))
+    assert free.max() > 0.06
+    assert lim.max() <= 0.05 and lim.max() == pytest.approx(0.05, rel=1e-12)
