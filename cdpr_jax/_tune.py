@@ -165,6 +165,11 @@ def check_variables(study, variables) -> None:
                 )
         if v.name == "tau_min" and not v.upper < study.settings.tau_max:
             raise ValueError(f"tau_min: upper bound {v.upper} N must be below tau_max")
+        if v.name == "tau_min" and study.initial_pose_error.active:
+            raise ValueError(
+                "tau_min: not a variable of a study with a start-pose error (the perturbed "
+                "start's tensions are computed with the study's own tau_min)"
+            )
         if v.initial is None and math.isnan(values[v.name]):
             raise ValueError(f"{v.name}: the study has no value of it; give `initial`")
     tau = [v for v in variables if v.name == "tau_min"]

@@ -56,6 +56,13 @@ def check_tune(config: StudyConfig, issues, *, workspace: bool = True) -> None:
                 issues.add((*loc, "lower"), f"must be >= 0 N, got {v.lower:g}")
             if not v.upper < c.tau_max:
                 issues.add((*loc, "upper"), f"must be below controller.tau_max = {c.tau_max:g} N")
+            pe = u.initial_pose_error
+            if pe.distribution != "none" and (pe.position > 0 or pe.orientation > 0):
+                issues.add(
+                    loc,
+                    "not a variable of a study with uncertainty.initial_pose_error (the "
+                    "perturbed start's tensions are computed with the study's own tau_min)",
+                )
         if name == "stiffness_assumed":
             sa = u.stiffness_assumed
             if isinstance(sa, list) and len(set(sa)) > 1:

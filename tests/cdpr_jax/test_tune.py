@@ -241,6 +241,11 @@ def test_variables_are_checked():
         _tune.check_variables(STUDY, [cj.Variable("proportional_gain", 10.0, 200.0)])
     with pytest.raises(ValueError, match="tau_min: upper bound 0.5 N is infeasible"):
         _tune.check_variables(STUDY, [cj.Variable("tau_min", 0.0, 0.5)])
+    perturbed = dataclasses.replace(
+        STUDY, initial_pose_error=cj.InitialPoseErrorModel("uniform", 1e-3, 0.0)
+    )
+    with pytest.raises(ValueError, match="tau_min: not a variable of a study with a start-pose"):
+        _tune.check_variables(perturbed, [cj.Variable("tau_min", 0.0, 0.3)])
     with pytest.raises(ValueError, match="velocity_limit: the study has no value"):
         _tune.check_variables(STUDY, [cj.Variable("velocity_limit", 0.1, 1.0)])
     v = cj.Variable("velocity_gain", 0.5, 8.0, scale="log")

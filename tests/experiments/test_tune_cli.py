@@ -111,6 +111,13 @@ def test_tune_cross_field_errors(tmp_path):
     assert "velocity_gain needs 'velocity'" in found[gain]
     stiff = ("tune.variables.stiffness_assumed", line_of(text, "stiffness_assumed: {lower"))
     assert "differs per cable" in found[stiff]
+    text = STUDY.replace(
+        "  measurement_error:\n",
+        "  initial_pose_error: {distribution: uniform, position: 1.0e-3}\n  measurement_error:\n",
+    )
+    found = issues(write(tmp_path, text))
+    tau = ("tune.variables.tau_min", line_of(text, "tau_min: {lower"))
+    assert "start's tensions" in found[tau]
 
 
 def test_assumed_stiffness_is_a_variable_of_a_random_real_stiffness(tmp_path):
