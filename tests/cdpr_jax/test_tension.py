@@ -59,8 +59,8 @@ def _cases(rng, n_cases, robot="ipanema3.yaml"):
         yield w, b
 
 
-@pytest.mark.parametrize("linalg", ["lapack", "unrolled"])
-def test_matches_brute_force_kkt_with_active_bounds(rng, linalg):
+def test_matches_brute_force_kkt_with_active_bounds(rng):
+    """Both linear algebras (LAPACK's, the unrolled one) against the enumerated KKT point."""
     n_active = 0
     for w, b in _cases(rng, 6):
         # IPAnema 3's unbounded minimum-norm tensions are partly negative: tau >= 0 is active
@@ -71,14 +71,19 @@ def test_matches_brute_force_kkt_with_active_bounds(rng, linalg):
             lo = np.full(8, lo_v)
             hi = np.full(8, hi_v)
             ref = brute_force_qp(w, b, lo, hi)
-            sol = qp(
-                jnp.asarray(w), jnp.asarray(b), jnp.asarray(lo), jnp.asarray(hi), linalg=linalg
-            )
+            for linalg in ("lapack", "unrolled"):
+                sol = qp(
+                    jnp.asarray(w), jnp.asarray(b), jnp.asarray(lo), jnp.asarray(hi), linalg=linalg
+                )
+                if ref is None:
+                    assert not bool(sol.feasible), linalg
+                    continue
+                assert bool(sol.feasible), linalg
+                np.testing.assert_allclose(
+                    np.asarray(sol.tensions), ref, atol=1e-10, rtol=0, err_msg=linalg
+                )
             if ref is None:
-                assert not bool(sol.feasible)
                 continue
-            assert bool(sol.feasible)
-            np.testing.assert_allclose(np.asarray(sol.tensions), ref, atol=1e-10, rtol=0)
             n_active += int(np.sum(np.isclose(ref, lo) | np.isclose(ref, hi)))
     assert n_active > 0, "the cases must exercise active bounds"
 
