@@ -124,11 +124,15 @@ def test_gradient_matches_central_differences_smooth_longer(smooth_evaluator):
 @pytest.mark.slow
 def test_gradient_matches_central_differences_smooth_with_jumps(evaluator):
     """As above, with the case-2 error model at bounds of a few micrometres: the real rest
-    lengths jump at every measurement (the jump solve), and the error bounds are variables."""
-    _check_smooth(evaluator, SMOOTH, NAMES)
+    lengths jump at every measurement (the jump solve), and the error bounds are variables.
+    The fresh errors move the tensions by up to 10 mN around the optimal ones, so |tau - tau*|
+    passes through 0 (a kink) in some periods: the step of tau_min, which moves tau* of the
+    cable at the bound one for one, is 1e-5 N here (at 1e-4 N one sample's mean tension
+    deviation straddled such kinks: 6e-4 off)."""
+    _check_smooth(evaluator, SMOOTH, NAMES, steps=np.where(np.arange(5) == 1, 1e-5, STEPS))
 
 
-def _check_smooth(evaluator, x, names):
+def _check_smooth(evaluator, x, names, steps=STEPS):
     exact, smooth, counts, jac = evaluator.figures_and_jacobian(x)
     # the smooth setting: no configuration change, no sample lost
     assert counts.sum() == 0
@@ -140,7 +144,7 @@ def _check_smooth(evaluator, x, names):
         assert np.all(smooth[:, COL[f]] >= exact[:, COL[f]])
         assert np.all(smooth[:, COL[f]] <= exact[:, COL[f]] + t * math.log(terms))
     for i, name in enumerate(names):
-        fd, cp, cm = _central_difference(evaluator, x, i, STEPS[i])
+        fd, cp, cm = _central_difference(evaluator, x, i, steps[i])
         assert cp.sum() == 0 and cm.sum() == 0, name
         ad = jac[:, :, i]
         # the figures that depend on the variable (a derivative not at round-off)
