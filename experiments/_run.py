@@ -153,7 +153,7 @@ def run_single(
     t0 = time.perf_counter()
     key_k, key_e = jax.random.split(jax.random.key(config.seed))
     nominal_k = b.robot.stiffness if b.stiffness_assumed is None else b.stiffness_assumed
-    stiffness = cdpr_jax.sample_stiffness(b.stiffness_model, key_k, nominal_k)
+    stiffness = cdpr_jax.sample_stiffness(b.stiffness_model, key_k, b.real_nominal)
     schedule = cdpr_jax.command_schedule(b.robot, b.trajectory, b.settings, b.stiffness_assumed)
     offset = None
     if b.pose_error_model.active:  # its own key: the other draws stay those of the seed
@@ -343,6 +343,7 @@ def _compute_mc(
         thresholds=b.thresholds,
         stiffness_assumed=b.stiffness_assumed,
         initial_pose_error=b.pose_error_model,
+        stiffness_nominal=b.stiffness_nominal,
     )
     cc = config.certification
     sink = None
@@ -389,8 +390,9 @@ def _compute_mc(
 
 
 def _write_nominal(cdpr_jax, b, folder: Path) -> None:
-    """The same trajectory without uncertainty (real stiffness = assumed, no measurement
-    error): the reference line of the paper's figure 1 next to the Monte-Carlo bands."""
+    """The same trajectory without uncertainty (the real stiffness at its nominal, no
+    measurement error): the reference line of the paper's figure 1 next to the Monte-Carlo
+    bands."""
     import numpy as np
 
     k = b.robot.stiffness if b.stiffness_assumed is None else b.stiffness_assumed
@@ -399,7 +401,7 @@ def _write_nominal(cdpr_jax, b, folder: Path) -> None:
         b.robot,
         b.trajectory,
         b.settings,
-        stiffness=k,
+        stiffness=b.real_nominal,
         stiffness_assumed=k,
         gains=b.gains,
         thresholds=b.thresholds,

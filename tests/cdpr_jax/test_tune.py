@@ -66,6 +66,22 @@ SMOOTH_STUDY = dataclasses.replace(STUDY, error_model=cj.MeasurementErrorModel()
 SMOOTH_NAMES = NAMES[:3]
 
 
+# the default test's small problem: 2 samples x 100 inner periods, and no extra Newton
+# iterations (never needed here: the two iterations reach round-off), a stage less to compile
+# (the cost of the test is the compile). Over 20 periods the orientation figures moved with
+# the gain by too little for the central differences (2e-3 off).
+TINY_STUDY = dataclasses.replace(
+    SMOOTH_STUDY, settings=dataclasses.replace(SETTINGS, newton_extra_iterations=0)
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_evaluator():
+    params = cj.draw_samples(TINY_STUDY, 2, jax.random.key(3))
+    temps = ob.temperatures_for(())
+    return cj.Evaluator(TINY_STUDY, params, SMOOTH_NAMES, temps, compiler_options=FAST_COMPILE)
+
+
 @pytest.fixture(scope="module")
 def smooth_evaluator():
     params = cj.draw_samples(SMOOTH_STUDY, 4, jax.random.key(3))
@@ -90,32 +106,45 @@ def _central_difference(ev, x, i, h):
     return (fp[1] - fm[1]) / (2 * h), fp[2], fm[2]
 
 
-def test_gradient_matches_central_differences_smooth(smooth_evaluator):
+def test_gradient_matches_central_differences_smooth(tiny_evaluator):
     """No measurement error, tau_min active, every cable taut: the figures are smooth in
     the settings, and forward mode gives their derivative to the accuracy of the central
-    differences (relative 1e-4 of the largest derivative of each figure over the samples)."""
+    differences (relative 1e-4 of the largest derivative of each figure over the samples).
+    A small problem (2 samples x 100 inner periods); the slow test below runs 4 samples with
+    the extra Newton iterations."""
+    _check_smooth(tiny_evaluator, SMOOTH[:3], SMOOTH_NAMES)
+
+
+@pytest.mark.slow
+def test_gradient_matches_central_differences_smooth_longer(smooth_evaluator):
+    """As above over 4 samples, with the extra Newton iterations compiled in."""
     _check_smooth(smooth_evaluator, SMOOTH[:3], SMOOTH_NAMES)
 
 
 @pytest.mark.slow
 def test_gradient_matches_central_differences_smooth_with_jumps(evaluator):
     """As above, with the case-2 error model at bounds of a few micrometres: the real rest
-    lengths jump at every measurement (the jump solve), and the error bounds are variables."""
-    _check_smooth(evaluator, SMOOTH, NAMES)
+    lengths jump at every measurement (the jump solve), and the error bounds are variables.
+    The fresh errors move the tensions by up to 10 mN around the optimal ones, so |tau - tau*|
+    passes through 0 (a kink) in some periods: the step of tau_min, which moves tau* of the
+    cable at the bound one for one, is 1e-5 N here (at 1e-4 N one sample's mean tension
+    deviation straddled such kinks: 6e-4 off)."""
+    _check_smooth(evaluator, SMOOTH, NAMES, steps=np.where(np.arange(5) == 1, 1e-5, STEPS))
 
 
-def _check_smooth(evaluator, x, names):
+def _check_smooth(evaluator, x, names, steps=STEPS):
     exact, smooth, counts, jac = evaluator.figures_and_jacobian(x)
     # the smooth setting: no configuration change, no sample lost
     assert counts.sum() == 0
     # a smoothed maximum lies between the maximum and the maximum plus T log(terms)
+    n_inner = evaluator.study.settings.n_inner
     for f, signal in (("max_position_error_m", 0), ("max_tension_deviation_pct", 3)):
         t = ob.temperatures_for(())[signal]
-        terms = SETTINGS.n_inner * (ROBOT.n_cables if signal >= 2 else 1)
+        terms = n_inner * (ROBOT.n_cables if signal >= 2 else 1)
         assert np.all(smooth[:, COL[f]] >= exact[:, COL[f]])
         assert np.all(smooth[:, COL[f]] <= exact[:, COL[f]] + t * math.log(terms))
     for i, name in enumerate(names):
-        fd, cp, cm = _central_difference(evaluator, x, i, STEPS[i])
+        fd, cp, cm = _central_difference(evaluator, x, i, steps[i])
         assert cp.sum() == 0 and cm.sum() == 0, name
         ad = jac[:, :, i]
         # the figures that depend on the variable (a derivative not at round-off)
@@ -148,6 +177,25 @@ def test_gradient_across_configuration_changes(evaluator):
             rel = abs(fd[:, COL[f]].mean() - ad) / abs(ad)
             print(name, f, ad, fd[:, COL[f]].mean(), rel)
             assert rel <= 0.05, (name, f, rel)
+
+
+def test_programs_call_no_lapack_kernel(key):
+    """The forward-mode program of a study with a perturbed start (the start's tension
+    distribution inside the program) calls no LAPACK kernel: batched LAPACK kernels on CPU
+    wait on XLA's thread pool, and two SVDs deadlocked such a program. Lowered only (no
+    compile); the LAPACK variant of the same tension distribution shows what is looked for."""
+    lapack = jax.jit(lambda p: cj.optimal_tensions(ROBOT, cj.make_pose(p), 0.3)).lower(
+        jnp.array([0.0, 0.0, 2.0])
+    )
+    assert "lapack" in lapack.as_text()
+    study = dataclasses.replace(
+        TINY_STUDY, initial_pose_error=cj.InitialPoseErrorModel("uniform", 1e-3, 1e-3)
+    )
+    ev = cj.Evaluator(study, cj.draw_samples(study, 2, key), SMOOTH_NAMES, ob.temperatures_for(()))
+    # the values' program (the tangents of its operations call what they call)
+    text = ev.lower(SMOOTH[:3], jacobian=False).as_text()
+    assert "stablehlo.while" in text  # the step's loops are in it
+    assert "lapack" not in text
 
 
 def test_risk_measures(rng):
@@ -195,16 +243,43 @@ def test_variables_are_checked():
         cj.Variable("tau_min", 0.0, 0.3, scale="log")
     with pytest.raises(ValueError, match="inner law is 'velocity'"):
         _tune.check_variables(STUDY, [cj.Variable("proportional_gain", 10.0, 200.0)])
-    with pytest.raises(ValueError, match="stiffness kind 'fixed'"):
-        _tune.check_variables(STUDY, [cj.Variable("stiffness_assumed", 900.0, 1100.0)])
     with pytest.raises(ValueError, match="tau_min: upper bound 0.5 N is infeasible"):
         _tune.check_variables(STUDY, [cj.Variable("tau_min", 0.0, 0.5)])
+    perturbed = dataclasses.replace(
+        STUDY, initial_pose_error=cj.InitialPoseErrorModel("uniform", 1e-3, 0.0)
+    )
+    with pytest.raises(ValueError, match="tau_min: not a variable of a study with a start-pose"):
+        _tune.check_variables(perturbed, [cj.Variable("tau_min", 0.0, 0.3)])
     with pytest.raises(ValueError, match="velocity_limit: the study has no value"):
         _tune.check_variables(STUDY, [cj.Variable("velocity_limit", 0.1, 1.0)])
     v = cj.Variable("velocity_gain", 0.5, 8.0, scale="log")
     assert v.from_unit(v.to_unit(3.0)) == pytest.approx(3.0, rel=1e-14)
     assert v.dx_du(0.3) == pytest.approx(
         (v.from_unit(0.3 + 1e-7) - v.from_unit(0.3)) / 1e-7, rel=1e-6
+    )
+
+
+def test_tuned_assumed_stiffness_keeps_the_real_cables(key):
+    """A tuned controller's K is the controller's only: the held-out study draws the same
+    real stiffness as the study (its nominal is kept as `stiffness_nominal`), and its
+    schedule commands with the tuned K."""
+    _tune.check_variables(STUDY, [cj.Variable("stiffness_assumed", 500.0, 1500.0)])
+    tuned = cj.tuned_study(STUDY, {"stiffness_assumed": 700.0, "velocity_limit": 0.3})
+    np.testing.assert_array_equal(tuned.stiffness_assumed, np.full(8, 700.0))
+    np.testing.assert_array_equal(tuned.stiffness_nominal, np.full(8, 1000.0))
+    before, after = cj.draw_samples(STUDY, 5, key), cj.draw_samples(tuned, 5, key)
+    np.testing.assert_array_equal(before.stiffness, after.stiffness)
+    assert np.all(np.abs(np.asarray(after.stiffness) / 1000.0 - 1.0) <= 0.05)
+    base = cj.command_schedule(ROBOT, LINE, STUDY.settings, STUDY.stiffness_assumed)
+    moved = cj.command_schedule(ROBOT, LINE, tuned.settings, tuned.stiffness_assumed)
+    np.testing.assert_array_equal(moved.velocity_limit, np.full(8, 0.3))
+    assert np.all(np.isinf(base.velocity_limit))
+    # l0 = rho - tau / K at the start: the commanded elongation scales as 1 / K
+    np.testing.assert_allclose(
+        np.asarray(moved.initial_l0 - base.initial_l0),
+        np.asarray(base.optimal_tension[0]) * (1 / 1000.0 - 1 / 700.0),
+        rtol=1e-9,
+        atol=1e-15,
     )
 
 

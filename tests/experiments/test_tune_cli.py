@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from experiments import ConfigError, load_config
-from experiments._config import validate_data
+from experiments._config import build, validate_data
 from experiments._tune import best_config, risk_ci
 from tests.helpers import ROOT
 
@@ -97,15 +97,45 @@ def test_tune_errors_name_field_and_line(tmp_path):
 
 
 def test_tune_cross_field_errors(tmp_path):
-    text = STUDY.replace("  law: velocity\n", "  law: proportional\n").replace(
-        "    velocity_gain: {lower: 0.5",
-        "    stiffness_assumed: {lower: 900.0, upper: 1100.0}\n    velocity_gain: {lower: 0.5",
+    per_cable = "[" + ", ".join(["1000.0"] * 7 + ["1100.0"]) + "]"
+    text = (
+        STUDY.replace("  law: velocity\n", "  law: proportional\n")
+        .replace(
+            "    velocity_gain: {lower: 0.5",
+            "    stiffness_assumed: {lower: 900.0, upper: 1100.0}\n    velocity_gain: {lower: 0.5",
+        )
+        .replace("stiffness_assumed: 1000.0", f"stiffness_assumed: {per_cable}")
     )
     found = issues(write(tmp_path, text))
     gain = ("tune.variables.velocity_gain", line_of(text, "velocity_gain: {lower"))
     assert "velocity_gain needs 'velocity'" in found[gain]
     stiff = ("tune.variables.stiffness_assumed", line_of(text, "stiffness_assumed: {lower"))
-    assert "needs uncertainty.stiffness.kind 'fixed'" in found[stiff]
+    assert "differs per cable" in found[stiff]
+    text = STUDY.replace(
+        "  measurement_error:\n",
+        "  initial_pose_error: {distribution: uniform, position: 1.0e-3}\n  measurement_error:\n",
+    )
+    found = issues(write(tmp_path, text))
+    tau = ("tune.variables.tau_min", line_of(text, "tau_min: {lower"))
+    assert "start's tensions" in found[tau]
+
+
+def test_assumed_stiffness_is_a_variable_of_a_random_real_stiffness(tmp_path):
+    """The assumed stiffness is tuned apart from the real cables' nominal (any stiffness
+    model): the best config sets both, and builds a study whose real draws are the same."""
+    text = STUDY.replace(
+        "    velocity_gain: {lower: 0.5",
+        "    stiffness_assumed: {lower: 500.0, upper: 1500.0}\n    velocity_gain: {lower: 0.5",
+    )
+    path = write(tmp_path, text)
+    config = load_config(path, workspace=False)
+    data = best_config(config, yaml.safe_load(text), {"stiffness_assumed": 640.0})
+    assert data["uncertainty"]["stiffness_assumed"] == 640.0
+    assert data["uncertainty"]["stiffness_nominal"] == 1000.0
+    best = validate_data(data, str(tmp_path / "best_config.yaml"), workspace=False)
+    built = build(best)
+    np.testing.assert_array_equal(built.stiffness_assumed, np.full(8, 640.0))
+    np.testing.assert_array_equal(built.real_nominal, np.full(8, 1000.0))
 
 
 def test_tau_min_upper_bound_leaves_the_workspace(tmp_path):
@@ -182,3 +212,81 @@ def test_tune_command_and_report(tmp_path):
     text = (out / "report.md").read_text()
     for heading in ("Tuning", "Held-out comparison", "gradients of the mean", "Sobol indices"):
         assert heading in text
+
+
+def test_report_section_of_the_sensitivity(tmp_path):
+    """The tune report's sensitivity part: the Sobol table (one row per input and figure,
+    with the bootstrap half-widths) and its bar chart, the gradient table and its chart."""
+    from types import SimpleNamespace
+
+    import pandas as pd
+
+    from experiments._report import _Doc
+    from experiments._tune import report_tune
+
+    inputs = ["stiffness_1", "stiffness_2", "measurement_error"]
+    sobol = pd.DataFrame(
+        {
+            "input": inputs,
+            "figure": "max_tension_deviation_pct",
+            "S1": [0.0125, 0.0311, 0.8125],
+            "S1_conf": [0.01, 0.02, 0.05],
+            "ST": [0.0250, 0.0420, 0.9375],
+            "ST_conf": [0.01, 0.02, 0.06],
+            "variance": 4.0,
+            "dropped_base_rows": 0,
+        }
+    )
+    grads = pd.DataFrame(
+        {
+            "input": ["stiffness_1", "error_high"],
+            "figure": "max_tension_deviation_pct",
+            "mean": 114.0,
+            "derivative": [0.02, 360.0],
+            "ci_low": [0.01, 270.0],
+            "ci_high": [0.03, 450.0],
+            "input_value": [1000.0, 0.1],
+            "elasticity": [0.175, 0.316],
+            "per_pct": [0.2, 0.36],
+        }
+    )
+    manifest = {
+        "objective": "mean of max_tension_deviation_pct",
+        "temperature": 1.0,
+        "training": {"samples": 8, "seed": 0},
+        "steps": 3,
+        "best_step": 2,
+        "stop_reason": "step limit (2 steps)",
+        "initial": {"velocity_gain": 2.0},
+        "best": {"velocity_gain": 1.5},
+        "config": {"tune": {"variables": {"velocity_gain": {"lower": 0.5, "upper": 8.0}}}},
+    }
+    res = SimpleNamespace(
+        manifest=manifest, tables={"sobol": sobol, "sensitivity_gradients": grads}
+    )
+    doc = _Doc(tmp_path)
+    fig_dir = tmp_path / "figures"
+    fig_dir.mkdir()
+    report_tune(doc, res, fig_dir)
+    text = doc.markdown()
+    assert "Sobol indices of the uncertain inputs" in text
+    rows = [line for line in text.splitlines() if line.startswith("| measurement_error |")]
+    assert rows == [
+        "| measurement_error | max_tension_deviation_pct | 0.8125 | 0.05 | 0.9375 | 0.06 |"
+    ]
+    assert sum(line.startswith("| stiffness_") for line in text.splitlines()) == 3  # 2 + 1
+    for name in ("report_tune_sobol.png", "report_tune_gradients.png"):
+        assert (fig_dir / name).stat().st_size > 1000
+        assert f"figures/{name}" in text
+
+
+def test_stiffness_nominal_errors_name_the_field(tmp_path):
+    for value, message in (("[1000.0, 1000.0]", "2 values for 8 cables"), ("-5.0", "> 0")):
+        text = STUDY.replace(
+            "  stiffness_assumed: 1000.0\n",
+            f"  stiffness_assumed: 1000.0\n  stiffness_nominal: {value}\n",
+        )
+        found = issues(write(tmp_path, text))
+        key = ("uncertainty.stiffness_nominal", line_of(text, "stiffness_nominal:"))
+        assert key in found, found
+        assert message in found[key]
