@@ -649,7 +649,7 @@ def run_montecarlo(
                 rec = fetch([{k: v for k, v in o[3][1].items() if k != "counts"} for o in outs])
                 if record_sink is not None:  # ---- the record sink (streaming) ----
                     sunk = _record_batch(
-                        rec, robot, settings, stiff, n_samples, study, first=first_sample
+                        rec, robot, settings, stiff, n_samples, study, offset=first_sample
                     )
                     if sunk is not None:
                         n_sunk += len(sunk)
@@ -836,16 +836,16 @@ def _take_records(
 SINK_RECORDS = 16384
 
 
-def _record_batch(buf, robot, settings, stiff, n_samples, study, first=0):
+def _record_batch(buf, robot, settings, stiff, n_samples, study, offset=0):
     """The valid rows of one block's record buffer as a `certify.RecordBatch` (vectorised,
-    the same rows and order as `_take_records`); None if there is none. first: the global id
-    of the slice's first sample (the buffer's sample ids are global)."""
+    the same rows and order as `_take_records`); None if there is none. offset: the global
+    id of the slice's first sample (the buffer's sample ids are global)."""
     from certify import RecordBatch
 
     valid = np.asarray(buf["valid"])
     sample = np.asarray(buf["sample"])
     step_ = np.asarray(buf["step"])
-    keep = valid & (sample - first < n_samples)
+    keep = valid & (sample - offset < n_samples)
     if not keep.any():
         return None
     idx = np.flatnonzero(keep)
@@ -866,7 +866,7 @@ def _record_batch(buf, robot, settings, stiff, n_samples, study, first=0):
         step_index=steps,
         t0=steps * settings.dt2,
         dt=np.full(n, settings.dt2),
-        stiffness=np.asarray(stiff, dtype=float)[sid - first],
+        stiffness=np.asarray(stiff, dtype=float)[sid - offset],
         position_start=rec[0],
         rotation_start=rec[1],
         taut_start=rec[2].astype(bool),

@@ -32,26 +32,49 @@ def mean_ci(values, confidence: float = 0.95) -> tuple[float, float, float]:
 
 
 def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
-    """Exact binomial confidence interval for a proportion k / n."""
-    import mpmath
+    """Exact (Clopper-Pearson) binomial confidence interval for a proportion k / n.
 
+    The bounds solve P(Binom(n, lo) >= k) = alpha / 2 and P(Binom(n, hi) <= k) = alpha / 2
+    (the Beta quantiles of the textbook form), in closed form where k = 0 or k = n
+    (hi = 1 - (alpha / 2)^(1/n), lo = (alpha / 2)^(1/n)), else by bisection on the binomial
+    tail summed in float64 from log-pmfs (min(k, n - k) + 1 terms, by the symmetry k -> n - k):
+    fast for the hundreds of thousands of steps a certification counts (the incomplete beta
+    of mpmath took minutes there), to about 1e-12 relative."""
     alpha = 1.0 - confidence
+    k, n = int(k), int(n)
     if n <= 0:
         return math.nan, math.nan
-
-    def beta_ppf(q, a, b):  # bisection on the (monotone) regularised incomplete beta
-        lo_, hi_ = 0.0, 1.0
-        for _ in range(60):
-            mid = 0.5 * (lo_ + hi_)
-            if mpmath.betainc(a, b, 0, mid, regularized=True) < q:
-                lo_ = mid
-            else:
-                hi_ = mid
-        return 0.5 * (lo_ + hi_)
-
-    lo = 0.0 if k == 0 else beta_ppf(alpha / 2, k, n - k + 1)
-    hi = 1.0 if k == n else beta_ppf(1 - alpha / 2, k + 1, n - k)
+    if not 0 <= k <= n:
+        raise ValueError(f"clopper_pearson: need 0 <= k <= n, got k={k}, n={n}")
+    if 2 * k > n:  # the interval of the complementary proportion, reflected
+        lo_c, hi_c = clopper_pearson(n - k, n, confidence)
+        return 1.0 - hi_c, 1.0 - lo_c
+    lo = 0.0 if k == 0 else _binomial_root(n, k - 1, 1.0 - alpha / 2)
+    hi = 1.0 - (alpha / 2) ** (1.0 / n) if k == 0 else _binomial_root(n, k, alpha / 2)
     return lo, hi
+
+
+def _binomial_root(n: int, k: int, q: float) -> float:
+    """The p in (0, 1) where P(Binom(n, p) <= k) = q (the tail falls as p grows)."""
+    j = np.arange(k + 1, dtype=float)
+    # log C(n, j) by its recurrence log C(n, j) = log C(n, j - 1) + log((n - j + 1) / j)
+    log_c = np.concatenate([[0.0], np.cumsum(np.log((n - j[1:] + 1.0) / j[1:]))])
+
+    def cdf(p):
+        logpmf = log_c + j * math.log(p) + (n - j) * math.log1p(-p)
+        top = float(np.max(logpmf))
+        return math.exp(top) * float(np.sum(np.exp(logpmf - top)))
+
+    lo_, hi_ = 0.0, 1.0
+    for _ in range(200):
+        mid = 0.5 * (lo_ + hi_)
+        if mid <= lo_ or mid >= hi_:
+            break
+        if cdf(mid) > q:
+            lo_ = mid
+        else:
+            hi_ = mid
+    return 0.5 * (lo_ + hi_)
 
 
 def summarize(per_sample, confidence: float = 0.95):

@@ -239,6 +239,26 @@ def test_clopper_pearson_reference_values():
     assert abs(lo - 0.1870860) < 1e-6 and abs(hi - 0.8129140) < 1e-6
 
 
+def test_clopper_pearson_equals_the_beta_quantiles_up_to_certification_counts():
+    """The bounds are the Beta quantiles of the textbook form (scipy's, independent), also for
+    the hundreds of thousands of steps a certification counts, on both sides of n / 2."""
+    from scipy.stats import beta
+
+    for k, n in [
+        (1, 7),
+        (3, 50),
+        (7, 10),
+        (37, 5000),
+        (0, 480_000),
+        (7, 480_000),
+        (240_001, 480_000),
+    ]:
+        lo, hi = cj.clopper_pearson(k, n)
+        ref_lo = 0.0 if k == 0 else beta.ppf(0.025, k, n - k + 1)
+        ref_hi = 1.0 if k == n else beta.ppf(0.975, k + 1, n - k)
+        np.testing.assert_allclose([lo, hi], [ref_lo, ref_hi], rtol=1e-10, atol=0)
+
+
 def test_band_quantiles_equal_numpy_quantile():
     """The bands' sorted-row quantiles are np.quantile's values, bit for bit; where a sample is
     lost (NaN) they are the quantiles of the alive samples (np.nanquantile's), with the alive
