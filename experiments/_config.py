@@ -609,6 +609,24 @@ class Built:
     pose_error_model: Any = None
     stiffness_nominal: Any = None
 
+    def study(self, settings=None):
+        """The `cdpr_jax.Study` of these objects (`settings` replaces the ControllerSettings,
+        for a probe over a shorter duration)."""
+        import cdpr_jax
+
+        return cdpr_jax.Study(
+            self.robot,
+            self.trajectory,
+            self.settings if settings is None else settings,
+            self.stiffness_model,
+            self.error_model,
+            gains=self.gains,
+            thresholds=self.thresholds,
+            stiffness_assumed=self.stiffness_assumed,
+            initial_pose_error=self.pose_error_model,
+            stiffness_nominal=self.stiffness_nominal,
+        )
+
     @property
     def real_nominal(self):
         """(m,) N/m: the nominal of the real stiffness draws (stiffness_nominal, else the

@@ -251,18 +251,7 @@ def run_probe(config, built=None) -> dict[str, Any]:
         steps = math.ceil(mc.chunk_steps / ratio) * ratio
         settings = dataclasses.replace(b.settings, duration=steps * config.controller.dt2)
     n_probe = min(mc.samples, lay["block"] * n_dev)
-    study = cdpr_jax.Study(
-        b.robot,
-        b.trajectory,
-        settings,
-        b.stiffness_model,
-        b.error_model,
-        gains=b.gains,
-        thresholds=b.thresholds,
-        stiffness_assumed=b.stiffness_assumed,
-        initial_pose_error=b.pose_error_model,
-        stiffness_nominal=b.stiffness_nominal,
-    )
+    study = b.study(settings)
     res = cdpr_jax.run_montecarlo(
         study,
         n_probe,

@@ -333,18 +333,7 @@ def _compute_mc(
         f"device(s); setting up the start states and compiling the chunk program first "
         "(10-60 s on CPU) ..."
     )
-    study = cdpr_jax.Study(
-        b.robot,
-        b.trajectory,
-        b.settings,
-        b.stiffness_model,
-        b.error_model,
-        gains=b.gains,
-        thresholds=b.thresholds,
-        stiffness_assumed=b.stiffness_assumed,
-        initial_pose_error=b.pose_error_model,
-        stiffness_nominal=b.stiffness_nominal,
-    )
+    study = b.study()
     cc = config.certification
     sink = None
     if cc.enabled and cc.stream and certify_stream:

@@ -133,21 +133,6 @@ def _paired_change(before, after, measure, level, confidence=0.95, seed=0):
 # ------------------------------------------------------------------ the run
 
 
-def _study(cdpr_jax, b):
-    return cdpr_jax.Study(
-        b.robot,
-        b.trajectory,
-        b.settings,
-        b.stiffness_model,
-        b.error_model,
-        gains=b.gains,
-        thresholds=b.thresholds,
-        stiffness_assumed=b.stiffness_assumed,
-        initial_pose_error=b.pose_error_model,
-        stiffness_nominal=b.stiffness_nominal,
-    )
-
-
 def best_config(config: StudyConfig, raw: dict[str, Any], best: dict[str, float]) -> dict:
     """The study file's content with the tuned settings in place (controller gains, tau_min,
     velocity_limit; uncertainty.stiffness_assumed, with uncertainty.stiffness_nominal set to
@@ -228,7 +213,7 @@ def run_tune(
     folder = Path(folder)
     t = config.tune
     b = build(config)
-    study = _study(cdpr_jax, b)
+    study = b.study()
     variables = [
         cdpr_jax.Variable(name, v.lower, v.upper, v.initial, v.scale)
         for name, v in t.variables.items()
