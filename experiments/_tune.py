@@ -9,26 +9,18 @@ import copy
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 
 from ._config import build, robot_file
-from ._schema import StudyConfig
+from ._schema import FigureName, StudyConfig
 from ._store import manifest_base, write_json, write_table
 
 __all__ = ["check_tune", "run_tune", "report_tune", "risk_ci", "best_config"]
 
-FIGURES = (
-    "max_position_error_m",
-    "mean_position_error_m",
-    "max_orientation_error_rad",
-    "mean_orientation_error_rad",
-    "max_tension_deviation_N",
-    "mean_tension_deviation_N",
-    "max_tension_deviation_pct",
-    "mean_tension_deviation_pct",
-)
+# the figures a tuning objective or constraint may name: the schema's list
+FIGURES = get_args(FigureName)
 BOOTSTRAP = 2000
 
 

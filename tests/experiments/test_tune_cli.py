@@ -290,3 +290,13 @@ def test_stiffness_nominal_errors_name_the_field(tmp_path):
         key = ("uncertainty.stiffness_nominal", line_of(text, "stiffness_nominal:"))
         assert key in found, found
         assert message in found[key]
+
+
+def test_the_schema_names_the_optimisers_the_library_builds():
+    """The config schema's optimiser names (no JAX import there) are the library's."""
+    from typing import get_args
+
+    from cdpr_jax._tune import OPTIMISERS
+    from experiments._schema import OptimiserName
+
+    assert get_args(OptimiserName) == OPTIMISERS
