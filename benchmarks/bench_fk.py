@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import cdpr_jax as cj
-from cdpr_jax._numpy_step import terms
+from cdpr_jax.baseline.numpy_step import terms
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,7 +50,7 @@ def main():
             res, h, _ = terms(a, b, mg, l0i, k, p, rot)
             dx = np.linalg.solve(h, res[..., None])[..., 0]
             p = p + dx[:, :3]
-            from cdpr_jax._numpy_step import _expm
+            from cdpr_jax.baseline.numpy_step import _expm
 
             rot = _expm(dx[:, 3:]) @ rot
     print(

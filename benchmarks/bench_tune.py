@@ -52,16 +52,17 @@ def main() -> None:
     study = _study(cdpr_jax, build(config))
     t = config.tune
     names = tuple(t.variables)
-    x = np.array([cdpr_jax._tune.study_values(study)[n] for n in names])
+    x = np.array([cdpr_jax.design.tune.study_values(study)[n] for n in names])
     o = t.objective
     objective = cdpr_jax.Objective(o.figure, o.risk, o.level, o.temperature)
     constraints = [
         cdpr_jax.Constraint(c.figure, c.limit, c.risk, c.level, c.weight, c.temperature)
         for c in t.constraints
     ]
-    penalised = jax.jit(jax.grad(lambda f: cdpr_jax._tune._penalised(f, objective, constraints)[0]))
+    _penalised = cdpr_jax.design.tune._penalised
+    penalised = jax.jit(jax.grad(lambda f: _penalised(f, objective, constraints)[0]))
     params = cdpr_jax.draw_samples(study, args.samples, jax.random.key(0))
-    temps = cdpr_jax._objective.temperatures_for((objective, *(c.risk for c in constraints)))
+    temps = cdpr_jax.design.objective.temperatures_for((objective, *(c.risk for c in constraints)))
     ev = cdpr_jax.Evaluator(study, params, names, temps)
     steps = args.samples * study.settings.n_inner
     print(

@@ -40,8 +40,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import cdpr_jax as cj
-from cdpr_jax._trajectory import Circle
-from cdpr_jax._uncertainty import MeasurementErrorModel
+from cdpr_jax.control.trajectory import Circle
+from cdpr_jax.uncertainty.models import MeasurementErrorModel
 
 ROOT = Path(__file__).resolve().parents[1]
 CENTRE, RADIUS = (0.0, 0.0, 2.0), 1.0

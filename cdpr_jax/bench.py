@@ -7,7 +7,7 @@ between encoder and cable, the "velocity" law measured every inner period, K = 1
 equilibrium after a jump (tangent predictor, Newton, safeguarded extra iterations for the
 samples that missed, the rescue) before the period's own solve. It is timed over the first
 `headline_duration` s of that study at 1024 and 8192 samples, beside the same reading in
-NumPy (`cdpr_jax._numpy_step.run_full`: the same jump handling and solve path; only the rare
+NumPy (`cdpr_jax.baseline.numpy_step.run_full`: the same jump handling and solve path; only the rare
 rescue is simpler, and the sample-solves that reach it are counted on both sides), batched
 over the samples at 1024 and 8192 samples and one sample at a time (the per-sample loop).
 The figures of the headline ratio are taken in turn, `rounds` times each (JAX at each count,
@@ -189,7 +189,7 @@ def numpy_error_draws(model, n_samples, m, seed=0):
 
 
 def numpy_full_start(study, n_samples, seed=0, schedule=None):
-    """The start of the full NumPy step (`cdpr_jax._numpy_step.run_full`) of a `Study`: the
+    """The start of the full NumPy step (`cdpr_jax.baseline.numpy_step.run_full`) of a `Study`: the
     actuators at rest on the initial rest lengths, every sample's platform in the equilibrium
     of its own stiffness (by 10 NumPy Newton iterations from the desired first pose, else up
     to 60 safeguarded ones with a trust region of 5 cm) with the real rest lengths of its
@@ -200,9 +200,8 @@ def numpy_full_start(study, n_samples, seed=0, schedule=None):
     import jax
 
     import cdpr_jax as cj
-
-    from . import _numpy_fk
-    from ._numpy_step import FullState, full_settings, robot_arrays
+    from cdpr_jax.baseline import numpy_fk as _numpy_fk
+    from cdpr_jax.baseline.numpy_step import FullState, full_settings, robot_arrays
 
     settings, model = study.settings, study.error_model
     if schedule is None:
@@ -254,7 +253,7 @@ def _numpy_full_rate(study, schedule, n_samples, n_steps, batched, repeats=2):
     (sample-steps per s, sample-solves sent to the rescue in the best timing). `batched`
     False: one sample at a time (the per-sample loop). `study.settings` (and its `schedule`):
     at least `n_steps` inner periods long."""
-    from ._numpy_step import FullState, run_full
+    from cdpr_jax.baseline.numpy_step import FullState, run_full
 
     robot_np, schedule, cfg, state0, k, _ = numpy_full_start(study, n_samples, schedule=schedule)
     m = k.shape[1]
@@ -291,7 +290,7 @@ def _numpy_rate(robot, traj, n_samples, n_steps, batched, n_newton, repeats=2):
     """Best of `repeats` timings of the core NumPy step (`inner_step`: the same Newton
     iteration count as the JAX kernel, the P law with Kp = 100 1/s, U = 0.1 s, dt2 = 1 ms,
     no measurement error, no metrics or flags), sample-steps per s."""
-    from ._numpy_step import inner_step, robot_arrays
+    from cdpr_jax.baseline.numpy_step import inner_step, robot_arrays
 
     robot_np = robot_arrays(robot)
     state0, l0c, k = numpy_start(robot, traj, n_samples)
@@ -535,7 +534,7 @@ def _list(values):
 def main(json_output: bool = False) -> int:
     """Print the figures (`--json`: one JSON object). Run it before anything else computes with
     JAX in the process, so that the CPU is split into one XLA host device per core."""
-    from ._xla_flags import use_host_devices
+    from cdpr_jax._xla_flags import use_host_devices
 
     use_host_devices()
     fig = measure()

@@ -35,7 +35,7 @@ uncertainty:
     low: -0.01
     high: 0.1
     # The paper gives no unit for this range; "mm" is our default reading (see
-    # docs/reproduction.md and cdpr_jax/_uncertainty.py for the cm / m alternatives).
+    # docs/reproduction.md and cdpr_jax/uncertainty/models.py for the cm / m alternatives).
     unit: mm
     mode: fresh                 # a new error at each measurement (the paper does not say)
     location: feedback          # the loop reads l0m = l0 + e

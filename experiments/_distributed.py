@@ -181,7 +181,7 @@ def slice_plan(n_samples: int, devices_per_process: list[int], block: int | None
 
     Raises:
         LaunchError: fewer groups than processes (a process would have no sample)."""
-    from cdpr_jax._montecarlo import DEFAULT_BLOCK
+    from cdpr_jax.engine.montecarlo import DEFAULT_BLOCK
 
     total = sum(devices_per_process)
     per_device = min(block or DEFAULT_BLOCK, math.ceil(n_samples / total))
@@ -214,7 +214,7 @@ def distributed_montecarlo(study, n_samples: int, key, **kw):
     import pandas as pd
 
     import cdpr_jax
-    from cdpr_jax._montecarlo import MonteCarloResult
+    from cdpr_jax.engine.montecarlo import MonteCarloResult
 
     n_proc = jax.process_count()
     me = jax.process_index()

@@ -149,7 +149,7 @@ def _default_block() -> int:
     import sys
 
     if "cdpr_jax" in sys.modules:
-        from cdpr_jax import _montecarlo
+        from cdpr_jax.engine import montecarlo as _montecarlo
 
         return int(getattr(_montecarlo, "DEFAULT_BLOCK", DEFAULT_BLOCK))
     return DEFAULT_BLOCK

@@ -396,7 +396,7 @@ def _without_doubtful(doc: _Doc, ps, cols) -> None:
 def _chunk_records() -> int:
     """The engine's cap on the flagged steps recorded per device and time chunk."""
     try:
-        from cdpr_jax._montecarlo import CHUNK_RECORDS
+        from cdpr_jax.engine.montecarlo import CHUNK_RECORDS
     except ImportError:
         return 256
     return int(CHUNK_RECORDS)

@@ -1,4 +1,4 @@
-"""Statistics helpers for reports; the intervals themselves are `cdpr_jax._statistics`'s
+"""Statistics helpers for reports; the intervals themselves are `cdpr_jax.engine.statistics`'s
 (imported when called, so that `cdpr-mc validate` and `--help` do not import JAX)."""
 
 from __future__ import annotations
@@ -12,14 +12,14 @@ __all__ = ["mean_ci", "clopper_pearson", "describe"]
 
 def mean_ci(x, level: float = 0.95) -> tuple[float, float, float]:
     """Mean and its normal-approximation confidence interval (mean, lo, hi)."""
-    from cdpr_jax._statistics import mean_ci as _mean_ci
+    from cdpr_jax.engine.statistics import mean_ci as _mean_ci
 
     return _mean_ci(x, level)
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float, float]:
     """Proportion k / n and its exact (Clopper-Pearson) binomial interval (p, lo, hi)."""
-    from cdpr_jax._statistics import clopper_pearson as _clopper_pearson
+    from cdpr_jax.engine.statistics import clopper_pearson as _clopper_pearson
 
     if n <= 0:
         return math.nan, math.nan, math.nan

@@ -5,7 +5,8 @@ change when the code is reorganised.
 samples x 0.2 s, every flagged step certified) is run through the CLI; its per_sample table, its
 bands and its certification counts are compared with those stored beside the config.
 
-Integer, boolean and text columns and the counts must be equal; a new metric may add columns. Floating-point columns must agree to 1e-12
+Integer, boolean and text columns and the counts must be equal; a new metric may add
+columns. Floating-point columns must agree to 1e-12
 relative: on one machine the results are bit-identical from run to run, but another CPU can
 lower the same program with other vector widths or fused multiply-adds and change the last
 bits. 1e-12 is far below any physical difference (the figures are millimetres and newtons).
@@ -65,7 +66,9 @@ def _assert_frames_match(got: pd.DataFrame, want: pd.DataFrame, name: str) -> No
 
 def test_golden_run_is_unchanged(tmp_path):
     got = run_golden(tmp_path / "golden")
-    _assert_frames_match(got["per_sample"], pd.read_parquet(GOLDEN / "per_sample.parquet"), "per_sample")
+    _assert_frames_match(
+        got["per_sample"], pd.read_parquet(GOLDEN / "per_sample.parquet"), "per_sample"
+    )
     _assert_frames_match(got["bands"], pd.read_parquet(GOLDEN / "bands.parquet"), "bands")
     want = json.loads((GOLDEN / "certification.json").read_text())
     assert got["certification"] == want
@@ -79,7 +82,9 @@ def _regenerate() -> None:
         got = run_golden(Path(tmp) / "golden")
         got["per_sample"].to_parquet(GOLDEN / "per_sample.parquet")
         got["bands"].to_parquet(GOLDEN / "bands.parquet")
-        (GOLDEN / "certification.json").write_text(json.dumps(got["certification"], indent=1) + "\n")
+        (GOLDEN / "certification.json").write_text(
+            json.dumps(got["certification"], indent=1) + "\n"
+        )
         shutil.rmtree(tmp, ignore_errors=True)
     print(f"golden results written to {GOLDEN}", file=sys.stderr)
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cdpr_jax._actuator import (
+from cdpr_jax.control.actuator import (
     actuator_rest_length,
     actuator_step,
     actuator_velocity,
@@ -114,7 +114,7 @@ def test_make_actuator_params_broadcasts_and_validates():
 def test_x_plus_expm1_neg_against_multiprecision():
     import mpmath
 
-    from cdpr_jax._actuator import x_plus_expm1_neg
+    from cdpr_jax.control.actuator import x_plus_expm1_neg
 
     xs = np.array([0.0, 1e-12, 1e-6, 1e-3, 0.01, 0.3, 0.4999, 0.5, 0.7, 2.0, 50.0, 1e5])
     got = np.asarray(x_plus_expm1_neg(jnp.asarray(xs)))

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import cdpr_jax as cj
-from cdpr_jax._simulate import sample_params
-from cdpr_jax._step import init_state
+from cdpr_jax.engine.simulate import sample_params
+from cdpr_jax.engine.step import init_state
 from tests.cdpr_jax.test_montecarlo import CIRCLE, ROBOT
 
 SETTINGS = cj.ControllerSettings(duration=0.6, locate_events=False)
@@ -98,8 +98,8 @@ def test_batched_start_equals_the_damped_fk():
     start offsets (none for two samples), and one sample whose every other cable is 20 times
     softer than assumed (a cable goes slack on the way: the plain iterations miss and the
     sample takes the damped FK)."""
-    from cdpr_jax._newton_rows import newton_rows
-    from cdpr_jax._step import INIT_NEWTON, _start_conditions, init_batch
+    from cdpr_jax.engine.step import INIT_NEWTON, _start_conditions, init_batch
+    from cdpr_jax.physics.newton_rows import newton_rows
 
     schedule = cj.command_schedule(ROBOT, CIRCLE, SETTINGS)
     rng = np.random.default_rng(4)

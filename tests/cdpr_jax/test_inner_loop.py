@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cdpr_jax._actuator import actuator_rest_length, actuator_step
-from cdpr_jax._inner_loop import (
+from cdpr_jax.control.actuator import actuator_rest_length, actuator_step
+from cdpr_jax.control.laws import (
     INNER_LAWS,
     LAW_NAMES,
     InnerLoopParams,

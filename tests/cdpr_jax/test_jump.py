@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 import cdpr_jax as cj
-from cdpr_jax import _montecarlo as mc
-from cdpr_jax import _step
-from cdpr_jax._kinematics import Pose
-from cdpr_jax._schedule import command_schedule
+from cdpr_jax.control.schedule import command_schedule
+from cdpr_jax.engine import montecarlo as mc
+from cdpr_jax.engine import step as _step
+from cdpr_jax.physics.kinematics import Pose
 from experiments._config import build, load_config
 from tests.helpers import ROOT
 

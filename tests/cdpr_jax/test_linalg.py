@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cdpr_jax._linalg import spd_solve, sym_eig, sym_solve
+from cdpr_jax.physics.linalg import spd_solve, sym_eig, sym_solve
 
 
 def _spectra(rng, n, count):

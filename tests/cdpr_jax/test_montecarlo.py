@@ -147,7 +147,7 @@ def test_two_host_devices_give_the_same_numbers(base, tmp_path):
     np.testing.assert_array_equal(two, base.per_sample.drop(columns="loss_reason").to_numpy(float))
     # The sharded programs call no LAPACK kernel: batched LAPACK calls on CPU wait for XLA's
     # intra-op thread pool while every pool thread runs a device's program, a deadlock seen
-    # with 256 samples per device (see cdpr_jax._linalg.sym_eig). A hang cannot be tested
+    # with 256 samples per device (see cdpr_jax.physics.linalg.sym_eig). A hang cannot be tested
     # reliably; the absence of its cause can.
     programs = [*tmp_path.glob("*_run_chunk_*.mlir"), *tmp_path.glob("*_init_block_*.mlir")]
     assert len(programs) >= 2
@@ -263,7 +263,7 @@ def test_band_quantiles_equal_numpy_quantile():
     """The bands' sorted-row quantiles are np.quantile's values, bit for bit; where a sample is
     lost (NaN) they are the quantiles of the alive samples (np.nanquantile's), with the alive
     count, and the means are those of the alive samples."""
-    from cdpr_jax._montecarlo import QUANTILES, band_means, band_quantiles
+    from cdpr_jax.engine.montecarlo import QUANTILES, band_means, band_quantiles
 
     x = np.random.default_rng(0).normal(size=(5, 301, 9))
     x[2, 17, 4] = np.nan

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import cdpr_jax as cj
-from cdpr_jax._kinematics import Pose, rotation_from_vector
-from cdpr_jax._newton_rows import newton_rows
-from cdpr_jax._statics import apply_increment
-from cdpr_jax._step import _newton_fixed
+from cdpr_jax.engine.step import _newton_fixed
+from cdpr_jax.physics.kinematics import Pose, rotation_from_vector
+from cdpr_jax.physics.newton_rows import newton_rows
+from cdpr_jax.physics.statics import apply_increment
 from tests.helpers import ROBOTS
 
 ROBOT = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
@@ -113,7 +113,7 @@ def test_safeguarded_iteration(batch):
     it does not stall like the plain one (no step without a positive definite matrix) but
     moves the platform down, within the trust region, to lower energy; the lost sample stays
     lost; the reach is the distance from the origin."""
-    from cdpr_jax._newton_rows import FKSolution, _energy, safeguarded_rows
+    from cdpr_jax.physics.newton_rows import FKSolution, _energy, safeguarded_rows
 
     l0, k, pose = batch
     max_step, max_rot = 0.0125, 0.5

@@ -10,9 +10,9 @@ import pytest
 import yaml
 
 import cdpr_jax as cj
-from cdpr_jax import _numpy_fk, bench
-from cdpr_jax._metrics import finalize_metrics
-from cdpr_jax._numpy_step import (
+from cdpr_jax import bench
+from cdpr_jax.baseline import numpy_fk as _numpy_fk
+from cdpr_jax.baseline.numpy_step import (
     FullState,
     full_settings,
     full_step,
@@ -21,9 +21,10 @@ from cdpr_jax._numpy_step import (
     run_full,
     terms,
 )
-from cdpr_jax._simulate import _run, sample_params
-from cdpr_jax._step import SampleParams, _newton_fixed, init_state
-from cdpr_jax._uncertainty import measurement_error
+from cdpr_jax.engine.metrics import finalize_metrics
+from cdpr_jax.engine.simulate import _run, sample_params
+from cdpr_jax.engine.step import SampleParams, _newton_fixed, init_state
+from cdpr_jax.uncertainty.models import measurement_error
 from experiments._config import build, load_config
 from tests.cdpr_jax.test_montecarlo import CIRCLE, ROBOT, SETTINGS
 from tests.helpers import ROBOTS, ROOT

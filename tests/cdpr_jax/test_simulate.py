@@ -139,7 +139,7 @@ def test_measurement_keys_reproducible(slack_run):
 def test_orientation_error_is_the_rotation_angle(angle):
     # the metric's angle of rd^T r, from elementwise products only, against the angle of a
     # constructed relative rotation (any axis, any reference orientation)
-    from cdpr_jax._step import _angle_between
+    from cdpr_jax.engine.step import _angle_between
 
     rng = np.random.default_rng(3)
     axis = rng.normal(size=3)
@@ -157,9 +157,9 @@ def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
     with 1 Newton iteration and up to 3 extra, both end within the tolerance; the near sample's
     result is bit-identical alone and in the batch (the extra iterations ran for the far one
     only), and the far sample's equals that of 1 + j plain iterations for some j <= 3."""
-    from cdpr_jax._kinematics import Pose
-    from cdpr_jax._newton_rows import newton_rows
-    from cdpr_jax._step import _accepted, _more_iterations, _newton_fixed
+    from cdpr_jax.engine.step import _accepted, _more_iterations, _newton_fixed
+    from cdpr_jax.physics.kinematics import Pose
+    from cdpr_jax.physics.newton_rows import newton_rows
 
     settings = cj.ControllerSettings(newton_iterations=1, newton_extra_iterations=3)
     start = cj.make_pose([0.0, 0.0, 2.0])

@@ -6,7 +6,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import cdpr_jax as cj
-from cdpr_jax._statics import apply_increment
+from cdpr_jax.physics.statics import apply_increment
 from tests.helpers import ROBOTS, random_suspended_robot, reference_cases, robot_of_case, solve
 
 

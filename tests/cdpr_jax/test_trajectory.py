@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cdpr_jax._trajectory import (
+from cdpr_jax.control.trajectory import (
     TRAJECTORIES,
     Circle,
     Line,

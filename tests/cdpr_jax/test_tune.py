@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import cdpr_jax as cj
-from cdpr_jax import _objective as ob
-from cdpr_jax import _sensitivity as sens
-from cdpr_jax import _tune
+from cdpr_jax.design import objective as ob
+from cdpr_jax.design import sensitivity as sens
+from cdpr_jax.design import tune as _tune
 from tests.helpers import ROBOTS
 
 ROBOT = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
@@ -219,7 +219,7 @@ def test_risk_measures(rng):
 
 def test_draws_are_the_engines(key):
     """The tuner's samples are those of `run_montecarlo` for the same key."""
-    from cdpr_jax import _montecarlo
+    from cdpr_jax.engine import montecarlo as _montecarlo
 
     study = dataclasses.replace(
         STUDY, initial_pose_error=cj.InitialPoseErrorModel("uniform", 1e-3, 1e-3)

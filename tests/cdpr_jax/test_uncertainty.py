@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from cdpr_jax._uncertainty import (
+from cdpr_jax.uncertainty.models import (
     MeasurementErrorModel,
     StiffnessModel,
     measured_rest_length,

@@ -85,7 +85,7 @@ def test_stream_refuses_bad_options_and_late_batches(mixed):
 def test_engine_sink_batch_equals_its_records():
     """The sink's RecordBatch of one block's buffer holds the rows `_take_records` makes
     StepRecords of (valid rows of real samples, each (sample, step) once, in order)."""
-    from cdpr_jax._montecarlo import _record_batch, _take_records
+    from cdpr_jax.engine.montecarlo import _record_batch, _take_records
 
     src = certify.RecordBatch.load(DATA / "certify_case2_jumps.npz")
     n, m = len(src), src.n_cables
@@ -128,7 +128,7 @@ def test_engine_sink_batch_equals_its_records():
     stiff[src.sample_id] = src.stiffness
     model = SimpleNamespace(distribution="uniform", mode="fresh", location="encoder")
     study = SimpleNamespace(error_model=model)
-    import cdpr_jax._montecarlo as mc
+    import cdpr_jax.engine.montecarlo as mc
 
     jumps = mc.real_length_jumps(study.error_model)
     assert jumps

@@ -296,7 +296,7 @@ def test_the_schema_names_the_optimisers_the_library_builds():
     """The config schema's optimiser names (no JAX import there) are the library's."""
     from typing import get_args
 
-    from cdpr_jax._tune import OPTIMISERS
+    from cdpr_jax.design.tune import OPTIMISERS
     from experiments._schema import OptimiserName
 
     assert get_args(OptimiserName) == OPTIMISERS

@@ -5,12 +5,12 @@ Two versions, both batched over a leading sample axis (S may be 1 for the per-sa
 - `inner_step`, the core: the proportional law with l0m held per high-level period, the
   closed-form actuator, and the FK by a fixed number of Newton iterations with the analytic
   stiffness matrix, and nothing else.
-- `full_step` with `run_full`: the step the JAX engine (`_step.step`) times, written in
+- `full_step` with `run_full`: the step the JAX engine (`step.step`) times, written in
   NumPy, for the readings the benchmark runs: the proportional or velocity law, the
   measurement taken every inner or every high-level period, the error in the feedback path or
   between encoder and cable (a fresh error there makes the real rest lengths jump at every
   measurement: the jump solve with its tangent predictor comes first, then the solve of the
-  period), the closed-form actuator, the engine's FK solve path (`cdpr_jax._numpy_fk`:
+  period), the closed-form actuator, the engine's FK solve path (`cdpr_jax.baseline.numpy_fk`:
   predictor, Newton iterations, acceptance, safeguarded extra iterations; a simpler rescue,
   counted), the condition estimate, the event estimate and slack time, the flags, the errors
   against the desired trajectory, the metric accumulators, and per chunk the quantile bands,
@@ -23,10 +23,16 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import _numpy_fk as fk
-from ._montecarlo import band_means, band_quantiles
-from ._numpy_fk import RobotArrays, robot_arrays
-from ._step import CC_CHANGE, ILL_CONDITIONED, NEAR_SLACK, NOT_CONVERGED, real_length_jumps
+from cdpr_jax.baseline import numpy_fk as fk
+from cdpr_jax.baseline.numpy_fk import RobotArrays, robot_arrays
+from cdpr_jax.engine.montecarlo import band_means, band_quantiles
+from cdpr_jax.engine.step import (
+    CC_CHANGE,
+    ILL_CONDITIONED,
+    NEAR_SLACK,
+    NOT_CONVERGED,
+    real_length_jumps,
+)
 
 __all__ = [
     "RobotArrays",
@@ -151,7 +157,7 @@ def full_settings(settings, model, gains, thresholds) -> FullSettings:
 
 
 def _phi(x):
-    """x - 1 + exp(-x), as `_actuator.x_plus_expm1_neg` (the series under 0.5)."""
+    """x - 1 + exp(-x), as `actuator.x_plus_expm1_neg` (the series under 0.5)."""
     xs = np.minimum(x, 0.5)
     nested = np.ones_like(xs)
     for n in range(17, 2, -1):
@@ -378,7 +384,7 @@ def _init_accumulators(n, m):
 
 
 def _update_accumulators(acc, out):
-    """`cdpr_jax._metrics.update_metrics` in NumPy, in place."""
+    """`cdpr_jax.engine.metrics.update_metrics` in NumPy, in place."""
     pct, dev = out["tension_deviation_pct"], out["tension_deviation"]
     valid = ~np.isnan(pct)
     pct0 = np.where(np.isnan(dev), np.nan, np.where(valid, pct, 0.0))

@@ -5,7 +5,7 @@ The samples are drawn once (`draw_samples`) and kept for every iteration (common
 numbers): the objective is then a deterministic function of the settings, and its gradient
 that of the same function. Each iteration evaluates the per-sample figures and their
 Jacobian with respect to the settings by forward mode through the whole simulation
-(`cdpr_jax._objective`: the step's `while_loop`s rule reverse mode out), applies the risk
+(`cdpr_jax.design.objective`: the step's `while_loop`s rule reverse mode out), applies the risk
 measure and the constraint penalties to the smoothed figures, and takes one optax step in
 coordinates scaled to the bounds, followed by the projection on them. The exact figures of
 the same samples are recorded beside the smoothed ones; the best iterate is the one with the
@@ -25,8 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._montecarlo import real_stiffness_nominal
-from ._objective import (
+from cdpr_jax.control.schedule import WorkspaceError, command_schedule
+from cdpr_jax.design.objective import (
     CONTROL_VARIABLES,
     FIGURE_NAMES,
     Evaluator,
@@ -35,8 +35,8 @@ from ._objective import (
     risk,
     temperatures_for,
 )
-from ._schedule import WorkspaceError, command_schedule
-from ._simulate import default_gains
+from cdpr_jax.engine.montecarlo import real_stiffness_nominal
+from cdpr_jax.engine.simulate import default_gains
 
 __all__ = [
     "Variable",

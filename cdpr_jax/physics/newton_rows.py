@@ -1,8 +1,8 @@
 """The batch's fixed Newton iterations written on rows of samples: the fast form of
-`_step._newton_fixed` under `vmap`, for the engine's main path.
+`step._newton_fixed` under `vmap`, for the engine's main path.
 
-Same mathematics as `_statics.static_terms`, `_linalg.spd_factor` / `cholesky_solve` and
-`_statics.apply_increment` (tested against them), laid out for XLA's CPU code generator:
+Same mathematics as `statics.static_terms`, `linalg.spd_factor` / `cholesky_solve` and
+`statics.apply_increment` (tested against them), laid out for XLA's CPU code generator:
 
 - Every quantity is a row over the samples of the batch: a per-cable quantity is an (m, S)
   array, a component of the pose, of the residual or an entry of the stiffness matrix is an
@@ -30,9 +30,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._kinematics import Pose
-from ._robot import Robot
-from ._statics import StaticTerms
+from cdpr_jax.physics.kinematics import Pose
+from cdpr_jax.physics.robot import Robot
+from cdpr_jax.physics.statics import StaticTerms
 
 __all__ = ["FKSolution", "newton_rows", "safeguarded_rows"]
 
@@ -207,7 +207,7 @@ def newton_rows(
     origin=None,
     reach=None,
 ) -> FKSolution:
-    """`jax.vmap` of `_step._newton_fixed` over a batch, computed on rows of samples.
+    """`jax.vmap` of `step._newton_fixed` over a batch, computed on rows of samples.
 
     l0, stiffness: (S, m); pose: positions (S, 3), rotations (S, 3, 3); n_iter >= 1;
     increment (S, 6), optional: the iterations start from `pose` moved by it (as
@@ -292,7 +292,7 @@ _TRIALS = (1.0, 0.5, 0.25, 0.125)
 
 
 def _energy(robot: Robot, l0, stiffness, p, rot):
-    """Potential energy (S,) J at the poses (rows), as `_statics.potential_energy`."""
+    """Potential energy (S,) J at the poses (rows), as `statics.potential_energy`."""
     a_pts, b_pts = robot.exit_points, robot.platform_points
     b = [b_pts[:, j][:, None] for j in range(3)]
     lever = [
@@ -310,7 +310,7 @@ def safeguarded_rows(
     robot: Robot, l0, stiffness, sol: FKSolution, tol, max_step, max_rotation, origin
 ) -> FKSolution:
     """One safeguarded Newton iteration on rows from `sol` (the extra iterations of the
-    samples whose plain Newton iterations were not accepted, `_step._more_iterations`).
+    samples whose plain Newton iterations were not accepted, `step._more_iterations`).
 
     The Newton step of the stiffness matrix H; where H is not positive definite, of
     H + mu I with mu = trace(|H|) / 6 + |r| / max_step (so that it exists where H = 0, every

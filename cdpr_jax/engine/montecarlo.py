@@ -2,7 +2,7 @@
 
 Loop order: time chunks outside, cache-sized sample blocks inside. The state of every sample
 (a few dozen numbers) stays in memory; after each time chunk the engine folds the chunk into
-per-sample metric accumulators (`cdpr_jax._metrics`), per-time quantile bands across all
+per-sample metric accumulators (`cdpr_jax.engine.metrics`), per-time quantile bands across all
 samples, full-resolution traces of a few chosen samples, and a bounded buffer of flagged
 steps. Memory is O(samples x chunk), independent of the trajectory length.
 
@@ -26,13 +26,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._kinematics import Pose
-from ._metrics import finalize_metrics, init_metrics, update_metrics
-from ._robot import Robot
-from ._schedule import ControllerSettings, WorkspaceError, command_schedule
-from ._simulate import default_gains
-from ._statics import apply_increment
-from ._step import (
+from cdpr_jax.control.schedule import ControllerSettings, WorkspaceError, command_schedule
+from cdpr_jax.engine.metrics import finalize_metrics, init_metrics, update_metrics
+from cdpr_jax.engine.simulate import default_gains
+from cdpr_jax.engine.step import (
     LOSS_REASONS,
     FlagThresholds,
     SampleParams,
@@ -40,8 +37,11 @@ from ._step import (
     real_length_jumps,
     step,
 )
-from ._tension import optimal_tensions
-from ._uncertainty import (
+from cdpr_jax.physics.kinematics import Pose
+from cdpr_jax.physics.robot import Robot
+from cdpr_jax.physics.statics import apply_increment
+from cdpr_jax.physics.tension import optimal_tensions
+from cdpr_jax.uncertainty.models import (
     InitialPoseErrorModel,
     MeasurementErrorModel,
     StiffnessModel,
@@ -143,7 +143,7 @@ class MonteCarloResult:
     def summary(self, confidence: float = 0.95):
         """Mean, std, quantiles and a CI of the mean of every scalar metric; the probability
         that each cable goes slack with an exact (Clopper-Pearson) binomial interval."""
-        from ._statistics import summarize
+        from cdpr_jax.engine.statistics import summarize
 
         return summarize(self.per_sample, confidence)
 

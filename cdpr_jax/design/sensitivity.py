@@ -3,7 +3,7 @@ cable's real stiffness and to the bounds of the measurement error, and variance-
 indices of the uncertain inputs.
 
 Gradients: `gradient_sensitivity` differentiates the figures of fixed samples (common random
-numbers) by forward mode (`cdpr_jax._objective`) with respect to an offset (N/m) added to the
+numbers) by forward mode (`cdpr_jax.design.objective`) with respect to an offset (N/m) added to the
 real stiffness of one cable in every sample, and to the parameters of the measurement-error
 distribution (`low` and `high` of a uniform, `mean` and `std` of a normal, in its unit; with
 the keys fixed, a drawn error moves with them: e = low + (high - low) U). The derivative of a
@@ -28,10 +28,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import ndtr, ndtri
 
-from ._montecarlo import real_stiffness_nominal
-from ._objective import FIGURE_NAMES, Evaluator, draw_samples, temperatures_for
-from ._step import SampleParams
-from ._uncertainty import initial_pose_offset
+from cdpr_jax.design.objective import FIGURE_NAMES, Evaluator, draw_samples, temperatures_for
+from cdpr_jax.engine.montecarlo import real_stiffness_nominal
+from cdpr_jax.engine.step import SampleParams
+from cdpr_jax.uncertainty.models import initial_pose_offset
 
 __all__ = ["gradient_sensitivity", "sobol_inputs", "sobol_indices", "sobol_analyze"]
 
@@ -64,7 +64,7 @@ def gradient_sensitivity(
     """
     import pandas as pd
 
-    from ._statistics import mean_ci
+    from cdpr_jax.engine.statistics import mean_ci
 
     figures = FIGURE_NAMES if figures is None else tuple(figures)
     m = study.robot.n_cables

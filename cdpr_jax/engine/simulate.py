@@ -10,14 +10,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._kinematics import Pose
-from ._metrics import finalize_metrics, init_metrics, update_metrics
-from ._robot import Robot
-from ._schedule import CommandSchedule, ControllerSettings, WorkspaceError, command_schedule
-from ._statics import apply_increment
-from ._step import FlagThresholds, SampleParams, init_batch, step
-from ._tension import optimal_tensions
-from ._uncertainty import MeasurementErrorModel
+from cdpr_jax.control.schedule import (
+    CommandSchedule,
+    ControllerSettings,
+    WorkspaceError,
+    command_schedule,
+)
+from cdpr_jax.engine.metrics import finalize_metrics, init_metrics, update_metrics
+from cdpr_jax.engine.step import FlagThresholds, SampleParams, init_batch, step
+from cdpr_jax.physics.kinematics import Pose
+from cdpr_jax.physics.robot import Robot
+from cdpr_jax.physics.statics import apply_increment
+from cdpr_jax.physics.tension import optimal_tensions
+from cdpr_jax.uncertainty.models import MeasurementErrorModel
 
 __all__ = ["SimResult", "simulate", "default_gains", "sample_params"]
 
@@ -49,9 +54,10 @@ def sample_params(
 
 @dataclasses.dataclass(frozen=True)
 class SimResult:
-    """Result of `simulate`: metrics (dict, SI units, see `cdpr_jax._metrics`), the time series
-    (pandas DataFrame, one row per inner period end, t = dt2 .. duration), the configuration
-    changes (DataFrame: cable (1-based), time_s, direction), and the raw per-period outputs."""
+    """Result of `simulate`: metrics (dict, SI units, see `cdpr_jax.engine.metrics`), the time
+    series (pandas DataFrame, one row per inner period end, t = dt2 .. duration), the
+    configuration changes (DataFrame: cable (1-based), time_s, direction), and the raw per-period
+    outputs."""
 
     metrics: dict[str, Any]
     timeseries: Any

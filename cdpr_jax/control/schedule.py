@@ -16,9 +16,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._kinematics import Pose
-from ._robot import Robot
-from ._tension import optimal_tensions, rest_length_command
+from cdpr_jax.physics.kinematics import Pose
+from cdpr_jax.physics.robot import Robot
+from cdpr_jax.physics.tension import optimal_tensions, rest_length_command
 
 __all__ = ["ControllerSettings", "CommandSchedule", "command_schedule", "WorkspaceError"]
 

@@ -20,9 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._kinematics import Pose, cable_vectors, rotation_from_vector, skew
-from ._linalg import cholesky_solve, spd_factor, sym_eig, sym_solve
-from ._robot import Robot
+from cdpr_jax.physics.kinematics import Pose, cable_vectors, rotation_from_vector, skew
+from cdpr_jax.physics.linalg import cholesky_solve, spd_factor, sym_eig, sym_solve
+from cdpr_jax.physics.robot import Robot
 
 __all__ = [
     "Equilibrium",

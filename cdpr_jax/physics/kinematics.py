@@ -13,7 +13,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._robot import Robot
+from cdpr_jax.physics.robot import Robot
 
 __all__ = [
     "Pose",

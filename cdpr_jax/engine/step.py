@@ -16,23 +16,27 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._actuator import actuator_rest_length, actuator_velocity, clip_order
-from ._inner_loop import model_inversion_order
-from ._kinematics import Pose, cable_vectors
-from ._linalg import cholesky_solve, spd_factor
-from ._newton_rows import FKSolution, newton_rows, safeguarded_rows
-from ._robot import Robot
-from ._schedule import CommandSchedule, ControllerSettings
-from ._statics import (
+from cdpr_jax.control.actuator import actuator_rest_length, actuator_velocity, clip_order
+from cdpr_jax.control.laws import model_inversion_order
+from cdpr_jax.control.schedule import CommandSchedule, ControllerSettings
+from cdpr_jax.physics.kinematics import Pose, cable_vectors
+from cdpr_jax.physics.linalg import cholesky_solve, spd_factor
+from cdpr_jax.physics.newton_rows import FKSolution, newton_rows, safeguarded_rows
+from cdpr_jax.physics.robot import Robot
+from cdpr_jax.physics.statics import (
     MAX_ROTATION,
     apply_increment,
     default_max_translation,
     solve_equilibrium,
     static_terms,
 )
-from ._tension import optimal_tensions, rest_length_command
-from ._uncertainty import MeasurementErrorModel, measured_rest_length, measurement_error
-from ._uncertainty import real_rest_length as _real_rest_length
+from cdpr_jax.physics.tension import optimal_tensions, rest_length_command
+from cdpr_jax.uncertainty.models import (
+    MeasurementErrorModel,
+    measured_rest_length,
+    measurement_error,
+)
+from cdpr_jax.uncertainty.models import real_rest_length as _real_rest_length
 
 __all__ = [
     "SampleParams",
@@ -503,7 +507,7 @@ def _start_conditions(robot, schedule, params: SampleParams, model, settings, pe
     admissible = jnp.asarray(True)
     if perturbed:
         pose0 = apply_increment(pose0, params.initial_offset)
-        # no LAPACK kernel in the simulator's programs (see `cdpr_jax._tension`)
+        # no LAPACK kernel in the simulator's programs (see `cdpr_jax.physics.tension`)
         sol = optimal_tensions(robot, pose0, settings.tau_min, settings.tau_max, linalg="unrolled")
         l0_state = rest_length_command(robot, pose0, sol.tensions, schedule.stiffness_assumed)
         admissible = sol.feasible

@@ -1,7 +1,7 @@
 """The engine's FK solve path in NumPy, batched over samples: for the benchmark's baseline
-(`cdpr_jax._numpy_step`) only.
+(`cdpr_jax.baseline.numpy_step`) only.
 
-The same mathematics as `_newton_rows.newton_rows` / `safeguarded_rows` and `_step._solve_batch`:
+The same mathematics as `newton_rows.newton_rows` / `safeguarded_rows` and `step._solve_batch`:
 Newton iterations with the analytic stiffness matrix, its Cholesky factor (positive
 definiteness and the condition estimate from the factor's diagonal, no step where the matrix
 is not positive definite), the secant predictor, the jump's tangent predictor (the stiffness
@@ -23,7 +23,7 @@ matrix 5x slower with `matmul` on (S, 3, 8) arrays than on rows, 3-7x slower aga
 sample-first arrays; the solve path converts once at its entry and exit.
 
 Only the rare rescue is simpler than the engine's (see `solve`): the engine's damped FK
-(eigenvalue-modified Newton with backtracking, `_statics.solve_equilibrium`, then one Newton
+(eigenvalue-modified Newton with backtracking, `statics.solve_equilibrium`, then one Newton
 iteration) is replaced by up to DAMPED_ITERATIONS of the safeguarded iterations, from the
 previous pose, or along the same continuation path in the rest lengths after a jump. The
 baseline counts the samples that reach it (`Solve` callers get the mask), so that a figure
@@ -39,8 +39,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._statics import MAX_ROTATION
-from ._step import DAMPED_ITERATIONS, FOLD, NO_EQUILIBRIUM
+from cdpr_jax.engine.step import DAMPED_ITERATIONS, FOLD, NO_EQUILIBRIUM
+from cdpr_jax.physics.statics import MAX_ROTATION
 
 __all__ = ["RobotArrays", "Solve", "robot_arrays", "terms", "rotate", "equilibrium", "solve"]
 
@@ -95,7 +95,7 @@ def _cables(robot_np: RobotArrays, p, rot):
 def _terms(robot_np: RobotArrays, l0, k, p, rot, frozen=None, with_matrix=True):
     """Residual (6 rows), the symmetric stiffness matrix (6 x 6 rows, None unless
     with_matrix), cable lengths, tensions and configuration ((m, S) each) at the poses, the
-    formulas of `_newton_rows._terms`. l0, k: (m, S). `frozen` (m, S) bool: the
+    formulas of `newton_rows._terms`. l0, k: (m, S). `frozen` (m, S) bool: the
     configuration is that one, and the tensions K (rho - l0) of its taut cables keep their
     sign (the smooth system of that configuration)."""
     lever, d, rho = _cables(robot_np, p, rot)
@@ -147,7 +147,7 @@ def terms(robot_np: RobotArrays, l0, k, p, rot):
 
 def cholesky_step(h, r):
     """The Newton step x = H^-1 r by the Cholesky factor of H (6 x 6 rows, 6 rows), as
-    `_newton_rows._cholesky_step`: (x (6 rows), positive definite (S,), |diagonal of the
+    `newton_rows._cholesky_step`: (x (6 rows), positive definite (S,), |diagonal of the
     factor| (6 rows)). Where H is not positive definite, x is not meaningful."""
     n = 6
     factor = [[None] * n for _ in range(n)]
@@ -181,7 +181,7 @@ def cholesky_step(h, r):
 
 
 def _rotate(dtheta, rot):
-    """exp([dtheta]x) rot on rows (dtheta 3 rows, rot (3, 3, S)), as `_newton_rows._rotate`
+    """exp([dtheta]x) rot on rows (dtheta 3 rows, rot (3, 3, S)), as `newton_rows._rotate`
     (its series under 1e-6 rad)."""
     wx, wy, wz = dtheta
     theta2 = wx * wx + wy * wy + wz * wz
@@ -270,7 +270,7 @@ def newton(robot_np, l0, k, p, rot, n_iter, tol, increment=None, frozen=None, l0
     """`n_iter` (>= 1) Newton iterations on rows from the pose (p (3, S), rot (3, 3, S)),
     moved first by `increment` (6, S) if given (the secant predictor); with `frozen` and
     `l0_before` ((m, S) each) the first iteration is the jump's tangent predictor (see
-    `_newton_rows.newton_rows`). The reach is measured from p."""
+    `newton_rows.newton_rows`). The reach is measured from p."""
     origin = p
     reach = np.zeros(p.shape[1])
     if increment is not None:
@@ -293,7 +293,7 @@ _TRIALS = (1.0, 0.5, 0.25, 0.125)
 
 
 def _energy(robot_np, l0, k, p, rot):
-    """Potential energy (S,) J at the poses (rows), as `_newton_rows._energy`."""
+    """Potential energy (S,) J at the poses (rows), as `newton_rows._energy`."""
     _, _, rho = _cables(robot_np, p, rot)
     stretch = np.maximum(rho - l0, 0.0)
     return 0.5 * np.sum(k * stretch * stretch, axis=0) + robot_np.weight * p[2]
@@ -301,7 +301,7 @@ def _energy(robot_np, l0, k, p, rot):
 
 def safeguarded(robot_np, l0, k, sol: Solve, tol, max_step, max_rotation, origin) -> Solve:
     """One safeguarded Newton iteration on rows from `sol` (as
-    `_newton_rows.safeguarded_rows`): the Newton step, or where the matrix is not positive
+    `newton_rows.safeguarded_rows`): the Newton step, or where the matrix is not positive
     definite that of H + mu I; shortened to the trust region (max_step m, max_rotation rad);
     the first of the steps 1, 1/2, 1/4, 1/8 of it that decreases the energy enough (Armijo),
     else the one of least energy. The reach is measured from `origin` (3, S)."""
@@ -353,7 +353,7 @@ def accepted(sol: Solve, radius):
 
 
 def _more_iterations(robot_np, l0, k, sol, ok, p_prev, r_prev, n_extra, tol, radius):
-    """The engine's stage 2 (`_step._more_iterations`) in place: the samples not accepted get
+    """The engine's stage 2 (`step._more_iterations`) in place: the samples not accepted get
     up to `n_extra` safeguarded iterations, each stopping when accepted; one whose first
     iterations left the trust region starts them again from the previous pose."""
     (idx,) = np.nonzero(~ok & np.all(np.isfinite(p_prev), axis=0))
@@ -467,7 +467,7 @@ def solve(
     increment=None,
     jump_from=None,
 ):
-    """The engine's `_step._solve_batch` in NumPy: (Solve, loss reason (S,), found (S,) m,
+    """The engine's `step._solve_batch` in NumPy: (Solve, loss reason (S,), found (S,) m,
     rescued (S,) bool), sample-first arrays in and out (l0, k (S, m), p_prev (S, 3), r_prev
     (S, 3, 3), increment (S, 6)). `jump_from` = (l0_before, taut_before) (S, m) each: the rest
     lengths jumped from l0_before, whose equilibrium (with the cables taut_before taut) the

@@ -13,7 +13,7 @@ exact derivative of the computed figures, Newton iterations included, on the pie
 computation is smooth: the tests compare it with central finite differences of the same
 figures.
 
-Figures (the engine's definitions, `cdpr_jax._metrics`, over the end states of all inner
+Figures (the engine's definitions, `cdpr_jax.engine.metrics`, over the end states of all inner
 periods): `max_/mean_position_error_m`, `max_/mean_orientation_error_rad`,
 `max_/mean_tension_deviation_N`, `max_/mean_tension_deviation_pct` (cables with optimal
 tension 0 left out). A maximum is not differentiable where the period or cable attaining it
@@ -35,14 +35,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._kinematics import Pose, gravity_wrench, wrench_matrix
-from ._linalg import spd_solve
-from ._montecarlo import real_stiffness_nominal
-from ._schedule import CommandSchedule, _tensions, command_schedule
-from ._simulate import default_gains
-from ._step import SampleParams, init_batch, step
-from ._tension import rest_length_command
-from ._uncertainty import MeasurementErrorModel, initial_pose_offset, sample_stiffness
+from cdpr_jax.control.schedule import CommandSchedule, _tensions, command_schedule
+from cdpr_jax.engine.montecarlo import real_stiffness_nominal
+from cdpr_jax.engine.simulate import default_gains
+from cdpr_jax.engine.step import SampleParams, init_batch, step
+from cdpr_jax.physics.kinematics import Pose, gravity_wrench, wrench_matrix
+from cdpr_jax.physics.linalg import spd_solve
+from cdpr_jax.physics.tension import rest_length_command
+from cdpr_jax.uncertainty.models import MeasurementErrorModel, initial_pose_offset, sample_stiffness
 
 __all__ = [
     "FIGURES",

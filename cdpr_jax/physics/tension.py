@@ -11,7 +11,7 @@ is exact, so the minimiser is found to round-off. When the constraints admit no 
 dual is unbounded and `feasible` comes back False.
 
 Linear algebra (`linalg`): "lapack" (LAPACK's LU solves, and the polish of the free tensions
-by an SVD pseudo-inverse) or "unrolled" (the hand-written Cholesky of `cdpr_jax._linalg` for
+by an SVD pseudo-inverse) or "unrolled" (the hand-written Cholesky of `cdpr_jax.physics.linalg` for
 the Newton systems, and the polish by the normal equations W_F W_F^T y = r with one step of
 iterative refinement): no LAPACK kernel, for use inside the simulator's compiled programs
 (batched LAPACK kernels on CPU wait on XLA's intra-op thread pool, and two of them, an SVD
@@ -28,9 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._kinematics import Pose, gravity_wrench, inverse_kinematics, wrench_matrix
-from ._linalg import spd_solve
-from ._robot import Robot
+from cdpr_jax.physics.kinematics import Pose, gravity_wrench, inverse_kinematics, wrench_matrix
+from cdpr_jax.physics.linalg import spd_solve
+from cdpr_jax.physics.robot import Robot
 
 __all__ = ["TensionSolution", "optimal_tensions", "solve_tension_qp", "rest_length_command"]
 

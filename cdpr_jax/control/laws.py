@@ -31,7 +31,7 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
-from ._actuator import x_plus_expm1_neg
+from cdpr_jax.control.actuator import x_plus_expm1_neg
 
 LAW_NAMES = ("proportional", "velocity", "model_inversion")
 MEASURE_EVERY = ("inner", "outer")

@@ -1,0 +1,3 @@
+"""The controller: command schedule (high-level loop), inner-loop laws, actuator model,
+trajectories.
+"""

@@ -1,0 +1,1 @@
+"""Robust design: objectives, tuning with optax, sensitivity analysis."""

@@ -1,0 +1,3 @@
+"""Physics of the robot: geometry and kinematics, cable statics, the batched Newton
+forward kinematics, tension distribution.
+"""

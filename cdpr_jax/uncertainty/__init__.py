@@ -1,0 +1,1 @@
+"""Uncertainty sources: stiffness, measurement error, start-pose error."""
