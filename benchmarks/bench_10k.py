@@ -23,14 +23,14 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=10.0)
     args = ap.parse_args()
     robot, traj, errors = _case2()
-    settings = cj.ControllerSettings(duration=args.duration, locate_events=False)
+    settings = cj.ControllerSettings.build(duration=args.duration, locate_events=False)
     study = cj.Study(robot, traj, settings, cj.StiffnessModel("uniform_pct", fraction=0.05), errors)
     t0 = time.perf_counter()
     res = cj.run_montecarlo(study, args.samples, jax.random.key(0))
     wall = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB -> GiB
-    steps = args.samples * settings.n_inner
-    print(f"{args.samples} samples x {args.duration:g} s ({settings.n_inner} inner periods)")
+    steps = args.samples * settings.timing.n_inner
+    print(f"{args.samples} samples x {args.duration:g} s ({settings.timing.n_inner} inner periods)")
     print(f"  devices {len(jax.local_devices())}, block {res.timings['block_size']} per device")
     print(
         f"  wall {wall:.1f} s (compile {res.timings['compile_s']:.1f} s), "

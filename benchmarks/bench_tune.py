@@ -64,9 +64,9 @@ def main() -> None:
     params = cdpr_jax.draw_samples(study, args.samples, jax.random.key(0))
     temps = cdpr_jax.design.objective.temperatures_for((objective, *(c.risk for c in constraints)))
     ev = cdpr_jax.Evaluator(study, params, names, temps)
-    steps = args.samples * study.settings.n_inner
+    steps = args.samples * study.settings.timing.n_inner
     print(
-        f"{args.samples} samples x {study.settings.duration:g} s ({steps} sample-steps), "
+        f"{args.samples} samples x {study.settings.timing.duration:g} s ({steps} sample-steps), "
         f"variables {names}, devices {[str(d) for d in ev.devices]}, jax {jax.__version__}"
     )
 

@@ -93,7 +93,7 @@ class Setting:
         return f"{ctl}, l0m {self.measure_every}, {self.period:g} s {self.time_law}"
 
     def settings(self) -> cj.ControllerSettings:
-        return cj.ControllerSettings(
+        return cj.ControllerSettings.build(
             duration=self.period, law=self.law, measure_every=self.measure_every
         )
 

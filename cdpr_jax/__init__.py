@@ -23,7 +23,6 @@ from cdpr_jax.control.laws import InnerLoopParams as InnerLoopParams  # noqa: E4
 from cdpr_jax.control.laws import inner_order as inner_order  # noqa: E402
 from cdpr_jax.control.laws import model_inversion_order as model_inversion_order  # noqa: E402
 from cdpr_jax.control.schedule import CommandSchedule as CommandSchedule  # noqa: E402
-from cdpr_jax.control.schedule import ControllerSettings as ControllerSettings  # noqa: E402
 from cdpr_jax.control.schedule import WorkspaceError as WorkspaceError  # noqa: E402
 from cdpr_jax.control.schedule import command_schedule as command_schedule  # noqa: E402
 from cdpr_jax.control.trajectory import Circle as Circle  # noqa: E402
@@ -78,6 +77,11 @@ from cdpr_jax.physics.tension import TensionSolution as TensionSolution  # noqa:
 from cdpr_jax.physics.tension import optimal_tensions as optimal_tensions  # noqa: E402
 from cdpr_jax.physics.tension import rest_length_command as rest_length_command  # noqa: E402
 from cdpr_jax.physics.tension import solve_tension_qp as solve_tension_qp  # noqa: E402
+from cdpr_jax.settings import ActuatorOptions as ActuatorOptions  # noqa: E402
+from cdpr_jax.settings import ControlLaws as ControlLaws  # noqa: E402
+from cdpr_jax.settings import ControllerSettings as ControllerSettings  # noqa: E402
+from cdpr_jax.settings import SolverOptions as SolverOptions  # noqa: E402
+from cdpr_jax.settings import Timing as Timing  # noqa: E402
 from cdpr_jax.uncertainty.models import InitialPoseErrorModel as InitialPoseErrorModel  # noqa: E402
 from cdpr_jax.uncertainty.models import MeasurementErrorModel as MeasurementErrorModel  # noqa: E402
 from cdpr_jax.uncertainty.models import StiffnessModel as StiffnessModel  # noqa: E402

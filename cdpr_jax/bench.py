@@ -95,7 +95,7 @@ def main_job_study(duration: float | None = None):
     traj = cj.Circle(
         centre=(0.0, 0.0, 2.0), radius=1.0, period=60.0, time_law="quintic", revolutions=1.0
     )
-    settings = cj.ControllerSettings(
+    settings = cj.ControllerSettings.build(
         dt1=0.005,
         dt2=0.001,
         duration=3.0 if duration is None else duration,
@@ -130,7 +130,7 @@ def _earlier_study(duration: float):
     errors = cj.MeasurementErrorModel(
         distribution="uniform", low=-0.01, high=0.1, unit="mm", mode="fresh"
     )
-    settings = cj.ControllerSettings(duration=duration, locate_events=False)
+    settings = cj.ControllerSettings.build(duration=duration, locate_events=False)
     return cj.Study(
         _robot(), traj, settings, cj.StiffnessModel("uniform_pct", fraction=0.05), errors
     )
@@ -148,7 +148,7 @@ def numpy_start(robot, traj, n_samples, seed=0):
     the first high-level period. Returns (state, l0c, k) as NumPy arrays."""
     import cdpr_jax as cj
 
-    settings = cj.ControllerSettings(duration=0.01)
+    settings = cj.ControllerSettings.build(duration=0.01)
     schedule = cj.command_schedule(robot, traj, settings)
     l0 = np.asarray(schedule.initial_l0)
     start = cj.make_pose(schedule.desired_position[0], schedule.desired_rotation[0])
@@ -234,7 +234,7 @@ def numpy_full_start(study, n_samples, seed=0, schedule=None):
     l0_real = l0 - e0 if model.location == "encoder" else l0
     p = np.tile(schedule.desired_position[0], (n_samples, 1))
     rot = np.tile(schedule.desired_rotation[0], (n_samples, 1, 1))
-    eq = _numpy_fk.equilibrium(robot_np, l0_real, k, p, rot, settings.newton_tol)
+    eq = _numpy_fk.equilibrium(robot_np, l0_real, k, p, rot, settings.solver.newton_tol)
     if not eq.converged.all():
         raise RuntimeError("NumPy baseline: no start equilibrium for some sample")
     gains = cj.default_gains(settings) if study.gains is None else study.gains
@@ -329,7 +329,7 @@ def _run(study, n, seed, run_kw):
 
     t0 = time.perf_counter()
     res = cj.run_montecarlo(study, n, jax.random.key(seed), progress=False, **run_kw)
-    return n * study.settings.n_inner / (time.perf_counter() - t0), res
+    return n * study.settings.timing.n_inner / (time.perf_counter() - t0), res
 
 
 def _timed(study, n, run_kw) -> float:
@@ -338,13 +338,13 @@ def _timed(study, n, run_kw) -> float:
 
 def _describe(study, label):
     s, e = study.settings, study.error_model
-    law = "P law" if s.law == "proportional" else f"{s.law} law"
-    every = "every inner period" if s.measure_every == "inner" else "every high-level period"
+    law = "P law" if s.laws.law == "proportional" else f"{s.laws.law} law"
+    every = "every inner period" if s.laws.measure_every == "inner" else "every high-level period"
     where = "at the encoder" if e.location == "encoder" else "in the feedback path"
     return (
         f"{label}: l0 error U[{e.low:g}, {e.high:g}] {e.unit} {e.mode} {where}, {law} measured"
         f" {every}, K +-{100 * study.stiffness_model.fraction:g} %, the first "
-        f"{s.duration:g} s of the {study.trajectory.period:g} s circle"
+        f"{s.timing.duration:g} s of the {study.trajectory.period:g} s circle"
     )
 
 
@@ -387,9 +387,9 @@ def measure(
         if head_compile_s is None:
             head_compile_s = first.timings["compile_s"]
     ms = main.settings
-    np_steps = ms.n_inner if headline_numpy_steps is None else headline_numpy_steps
-    np_duration = math.ceil(np_steps / ms.ratio) * ms.dt1  # a multiple of dt1
-    main_np = dataclasses.replace(main, settings=dataclasses.replace(ms, duration=np_duration))
+    np_steps = ms.timing.n_inner if headline_numpy_steps is None else headline_numpy_steps
+    np_duration = math.ceil(np_steps / ms.timing.ratio) * ms.timing.dt1  # a multiple of dt1
+    main_np = dataclasses.replace(main, settings=ms.replace(duration=np_duration))
     main_schedule = _schedule(main_np)
     head_timings = {str(n): [] for n in headline_counts}
     head_np_timings = {str(n): [] for n in headline_counts}
@@ -431,13 +431,11 @@ def measure(
     if jump_samples:
         _run(jump_study, jump_samples, 0, run_kw)
         jump_rate = _timed(jump_study, jump_samples, run_kw)
-    n_newton = settings.newton_iterations
+    n_newton = settings.solver.newton_iterations
     full_steps = {n: max(20, numpy_sample_steps // n) for n in numpy_counts}
     np_study = dataclasses.replace(
         study,
-        settings=dataclasses.replace(
-            settings, duration=max(50, *full_steps.values()) * settings.dt2
-        ),
+        settings=settings.replace(duration=max(50, *full_steps.values()) * settings.timing.dt2),
     )
     np_schedule = _schedule(np_study)
     top_timings, numpy_timings = [], {str(n): [] for n in numpy_counts}
@@ -473,7 +471,7 @@ def measure(
             main, "the main job's reading (configs/study_case2_quick.yaml)"
         )
         + f", run as the main job ({_run_words()})",
-        "headline_steps_per_sample": main.settings.n_inner,
+        "headline_steps_per_sample": main.settings.timing.n_inner,
         "headline_sample_steps_per_s": head,
         "headline_timings": head_timings,
         "headline_numpy_steps_per_sample": np_steps,
@@ -489,7 +487,7 @@ def measure(
         "rounds": rounds,
         # further rows: the earlier headline's reading
         "case": _describe(study, "the earlier headline's reading (the real l0 never jumps)"),
-        "steps_per_sample": settings.n_inner,
+        "steps_per_sample": settings.timing.n_inner,
         "sample_steps_per_s": rates,
         "jump_reading": _describe(jump_study, "the same with the error at the encoder in cm"),
         "jump_reading_samples": jump_samples,

@@ -655,7 +655,7 @@ def build(config: StudyConfig) -> Built:
     import cdpr_jax
 
     c = config.controller
-    settings = cdpr_jax.ControllerSettings(
+    settings = cdpr_jax.ControllerSettings.build(
         dt1=c.dt1,
         dt2=c.dt2,
         duration=config.duration,

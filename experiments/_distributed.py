@@ -254,7 +254,7 @@ def distributed_montecarlo(study, n_samples: int, key, **kw):
         }
     )
     chunk = kw.get("chunk_steps", 500)
-    n_total = study.settings.n_inner
+    n_total = study.settings.timing.n_inner
     chunks = [min(chunk, n_total - s) for s in range(0, n_total, chunk)]
     traces = _merge_traces(parts, slices, trace_samples, n_samples, chunks)
     records = _merge_records(parts, chunk, capacity)

@@ -249,7 +249,7 @@ def run_probe(config, built=None) -> dict[str, Any]:
         settings, steps = b.settings, lay["steps"]
     else:
         steps = math.ceil(mc.chunk_steps / ratio) * ratio
-        settings = dataclasses.replace(b.settings, duration=steps * config.controller.dt2)
+        settings = b.settings.replace(duration=steps * config.controller.dt2)
     n_probe = min(mc.samples, lay["block"] * n_dev)
     study = b.study(settings)
     res = cdpr_jax.run_montecarlo(

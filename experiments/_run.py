@@ -147,7 +147,7 @@ def run_single(
     folder = Path(folder)
     b = build(config)
     status(
-        f"single run: {b.settings.n_inner} inner steps; compiling the step first "
+        f"single run: {b.settings.timing.n_inner} inner steps; compiling the step first "
         "(10-60 s on CPU) ..."
     )
     t0 = time.perf_counter()
@@ -186,7 +186,7 @@ def run_single(
         t_lost = float(res.timeseries["t_s"].to_numpy()[np.argmax(~np.isfinite(err))])
         raise AllSamplesLost(
             f"the run was lost at t = {t_lost:.6g} s (no equilibrium of the platform found, "
-            f"{lost} of {b.settings.n_inner} inner periods lost); nothing was written"
+            f"{lost} of {b.settings.timing.n_inner} inner periods lost); nothing was written"
         )
     if uncertain:
         status("the run without uncertainty ...")

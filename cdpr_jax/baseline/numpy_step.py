@@ -125,29 +125,29 @@ def full_settings(settings, model, gains, thresholds) -> FullSettings:
     """`FullSettings` from a `ControllerSettings`, a `MeasurementErrorModel`, the gains
     (Kp 1/s, kp) and `FlagThresholds`. ValueError for what the NumPy step does not do
     (the model-inversion law, event location by the secant)."""
-    if settings.law not in ("proportional", "velocity"):
+    if settings.laws.law not in ("proportional", "velocity"):
         raise ValueError(
-            f"law: the NumPy step runs 'proportional' or 'velocity', not {settings.law!r}"
+            f"law: the NumPy step runs 'proportional' or 'velocity', not {settings.laws.law!r}"
         )
-    if settings.locate_events:
+    if settings.solver.locate_events:
         raise ValueError("locate_events: the NumPy step interpolates the events (set it False)")
     return FullSettings(
-        settings.ratio,
-        settings.dt1,
-        settings.dt2,
-        settings.time_constant,
-        settings.law,
-        settings.measure_every,
-        settings.target,
+        settings.timing.ratio,
+        settings.timing.dt1,
+        settings.timing.dt2,
+        settings.actuator.time_constant,
+        settings.laws.law,
+        settings.laws.measure_every,
+        settings.laws.target,
         float(gains[0]),
         float(gains[1]),
-        settings.velocity_limit,
-        settings.substeps,
-        settings.newton_iterations,
-        settings.newton_extra_iterations,
-        settings.newton_tol,
-        settings.branch_radius,
-        settings.jump_pieces,
+        settings.actuator.velocity_limit,
+        settings.solver.substeps,
+        settings.solver.newton_iterations,
+        settings.solver.newton_extra_iterations,
+        settings.solver.newton_tol,
+        settings.solver.branch_radius,
+        settings.solver.jump_pieces,
         model.location,
         real_length_jumps(model),
         thresholds.near_slack_tension,

@@ -295,7 +295,7 @@ def _schedule_with(robot, base: CommandSchedule, targets: _Targets, active, sett
     if "stiffness_assumed" in values:
         k_assumed = jnp.broadcast_to(values["stiffness_assumed"], (m,))
     if "tau_min" in values:
-        lo, hi = values["tau_min"], jnp.asarray(float(settings.tau_max))
+        lo, hi = values["tau_min"], jnp.asarray(float(settings.laws.tau_max))
         lo_i, hi_i, lo_t, hi_t = active
 
         def tensions(p, r, a_lo, a_hi):
@@ -452,7 +452,7 @@ def _figures(
         st, out = step(robot, schedule, settings, model, thresholds, params, st, l)
         return (st, _update_acc(acc, out, temperatures)), None
 
-    (_, acc), _ = jax.lax.scan(body, (state, _init_acc(n)), jnp.arange(settings.n_inner))
+    (_, acc), _ = jax.lax.scan(body, (state, _init_acc(n)), jnp.arange(settings.timing.n_inner))
     return _finish(acc, temperatures, robot.n_cables)
 
 
@@ -517,7 +517,7 @@ class Evaluator:
         if len(set(self.names)) != len(self.names):
             raise ValueError(f"names: repeated variable in {self.names}")
         self.base = command_schedule(robot, study.trajectory, s, study.stiffness_assumed)
-        t_target = (np.arange(s.n_outer) + s.look_ahead) * s.dt1
+        t_target = (np.arange(s.timing.n_outer) + s.laws.look_ahead) * s.timing.dt1
         self.targets = _Targets(
             jnp.asarray(study.trajectory.position(t_target)),
             jnp.asarray(study.trajectory.rotation(t_target)),
@@ -556,7 +556,7 @@ class Evaluator:
             return ()
         s = self.study.settings
         tau_min = float(x[self.names.index("tau_min")])
-        return active_sets(self.study.robot, self.base, self.targets, tau_min, s.tau_max)
+        return active_sets(self.study.robot, self.base, self.targets, tau_min, s.laws.tau_max)
 
     def _run(self, x, jacobian: bool):
         fn = _program(jacobian, self.compiler_options, **self._static)

@@ -131,14 +131,14 @@ def study_values(study) -> dict[str, float]:
     """The study's value of every decision variable (NaN where it has none: a gain of the
     other law, an infinite velocity limit, a per-cable assumed stiffness)."""
     kp, kv = default_gains(study.settings) if study.gains is None else study.gains
-    law = study.settings.law
+    law = study.settings.laws.law
     k = study.robot.stiffness if study.stiffness_assumed is None else study.stiffness_assumed
     k = np.broadcast_to(np.asarray(k, float), (study.robot.n_cables,))
-    v = float(study.settings.velocity_limit)
+    v = float(study.settings.actuator.velocity_limit)
     return {
         "proportional_gain": float(kp) if law == "proportional" else math.nan,
         "velocity_gain": float(kv) if law == "velocity" else math.nan,
-        "tau_min": float(study.settings.tau_min),
+        "tau_min": float(study.settings.laws.tau_min),
         "stiffness_assumed": float(k[0]) if np.all(k == k[0]) else math.nan,
         "velocity_limit": v if math.isfinite(v) else math.nan,
     }
@@ -151,7 +151,7 @@ def check_variables(study, variables) -> None:
         raise ValueError("variables: at least one decision variable is needed")
     if len(set(names)) != len(names):
         raise ValueError(f"variables: repeated variable in {names}")
-    law = study.settings.law
+    law = study.settings.laws.law
     values = study_values(study)
     for v in variables:
         if v.name == "proportional_gain" and law != "proportional":
@@ -163,7 +163,7 @@ def check_variables(study, variables) -> None:
                 raise ValueError(
                     "stiffness_assumed: the study's assumed stiffness differs per cable"
                 )
-        if v.name == "tau_min" and not v.upper < study.settings.tau_max:
+        if v.name == "tau_min" and not v.upper < study.settings.laws.tau_max:
             raise ValueError(f"tau_min: upper bound {v.upper} N must be below tau_max")
         if v.name == "tau_min" and study.initial_pose_error.active:
             raise ValueError(
@@ -175,7 +175,7 @@ def check_variables(study, variables) -> None:
     tau = [v for v in variables if v.name == "tau_min"]
     if tau:
         # feasibility shrinks as tau_min rises: the upper bound is the one to check
-        settings = dataclasses.replace(study.settings, tau_min=float(tau[0].upper))
+        settings = study.settings.replace(tau_min=float(tau[0].upper))
         try:
             command_schedule(study.robot, study.trajectory, settings, study.stiffness_assumed)
         except WorkspaceError as exc:
@@ -201,7 +201,7 @@ def tuned_study(study, values: dict[str, float]):
         k_assumed = np.full(study.robot.n_cables, float(values["stiffness_assumed"]))
     return dataclasses.replace(
         study,
-        settings=dataclasses.replace(settings, **repl),
+        settings=settings.replace(**repl),
         gains=(kp, kv),
         stiffness_assumed=k_assumed,
         stiffness_nominal=k_real,

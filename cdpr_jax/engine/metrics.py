@@ -15,7 +15,7 @@ Definitions (over the end states of all inner periods, t = dt2 .. duration):
   at most one per cable and inner period, the first, is counted and located).
 - not_converged_steps, flagged_steps: periods whose FK missed its tolerance / were flagged.
 - lost_steps: periods whose pose is not finite: the FK found no equilibrium on the platform's
-  branch from the previous pose (see `ControllerSettings.branch_radius`), after which the run
+  branch from the previous pose (see `SolverOptions.branch_radius`), after which the run
   is lost and its maxima are NaN. A lost sample is reported, never averaged in silently:
   lost (bool), lost_at_s (end of the period where it was lost, nan: never), loss_reason
   ("no_equilibrium", "fold", "" when not lost) and loss_distance_m (distance from the last

@@ -343,8 +343,8 @@ def _check_start_poses(robot, schedule, settings, offsets, first=0) -> None:
             robot,
             schedule,
             offsets,
-            jnp.asarray(float(settings.tau_min)),
-            jnp.asarray(float(settings.tau_max)),
+            jnp.asarray(float(settings.laws.tau_min)),
+            jnp.asarray(float(settings.laws.tau_max)),
         )
     )
     if not ok.all():
@@ -562,7 +562,7 @@ def run_montecarlo(
         blocks.append(row)
     setup_s = time.perf_counter() - t0
 
-    n_total = settings.n_inner
+    n_total = settings.timing.n_inner
     chunks = [(s, min(chunk_steps, n_total - s)) for s in range(0, n_total, chunk_steps)]
     band_rows, trace_rows, records = [], [], []
     counts = np.zeros(5, np.int64)
@@ -670,7 +670,7 @@ def run_montecarlo(
         sig_all = np.concatenate(sig_all, axis=1)
         if band_gather is not None:
             sig_all = band_gather(sig_all)
-        t_steps = (l_start + np.arange(n_steps) + 1) * settings.dt2
+        t_steps = (l_start + np.arange(n_steps) + 1) * settings.timing.dt2
         t_band = t_steps[band_stride - 1 :: band_stride]
         if len(t_band):
             q, alive = band_quantiles(sig_all)  # (4, rows, 1 + m), (rows, 1 + m)
@@ -709,7 +709,7 @@ def run_montecarlo(
     run_s = time.perf_counter() - t_run
 
     per = {}
-    accs = [finalize_metrics(blk["acc"], settings.duration) for row in blocks for blk in row]
+    accs = [finalize_metrics(blk["acc"], settings.timing.duration) for row in blocks for blk in row]
     for k_ in accs[0]:
         per[k_] = np.concatenate([a[k_] for a in accs], axis=0)[:n_samples]
     stiff = stiff[:n_samples]
@@ -726,8 +726,8 @@ def run_montecarlo(
         cols[f"stiffness_{i + 1}_N_per_m"] = stiff[:, i]
     per_sample = pd.DataFrame(cols)
     opt = np.asarray(schedule.optimal_tension)
-    t_all = np.arange(settings.n_inner + 1) * settings.dt2
-    sel = (np.arange(settings.n_inner + 1) % band_stride) == 0
+    t_all = np.arange(settings.timing.n_inner + 1) * settings.timing.dt2
+    sel = (np.arange(settings.timing.n_inner + 1) % band_stride) == 0
     optimal = pd.DataFrame(
         {"t_s": t_all[sel], **{f"optimal_tension_{i + 1}_N": opt[sel, i] for i in range(m)}}
     )
@@ -784,7 +784,7 @@ def _take_records(
     flags = np.asarray(buf["flags"])
     rec = [np.asarray(x) for x in buf["rec"]]
     a, bpts = np.asarray(robot.exit_points), np.asarray(robot.platform_points)
-    u = np.full(robot.n_cables, settings.time_constant)
+    u = np.full(robot.n_cables, settings.actuator.time_constant)
     seen = set()
     for j in np.nonzero(valid)[0]:
         sid = int(sample[j])
@@ -797,8 +797,8 @@ def _take_records(
             record_cls(
                 sample_id=sid,
                 step_index=int(step_[j]),
-                t0=float(step_[j]) * settings.dt2,
-                dt=settings.dt2,
+                t0=float(step_[j]) * settings.timing.dt2,
+                dt=settings.timing.dt2,
                 exit_points=a,
                 platform_points=bpts,
                 mass=float(robot.mass),
@@ -864,8 +864,8 @@ def _record_batch(buf, robot, settings, stiff, n_samples, study, offset=0):
         gravity=float(robot.gravity),
         sample_id=sid,
         step_index=steps,
-        t0=steps * settings.dt2,
-        dt=np.full(n, settings.dt2),
+        t0=steps * settings.timing.dt2,
+        dt=np.full(n, settings.timing.dt2),
         stiffness=np.asarray(stiff, dtype=float)[sid - offset],
         position_start=rec[0],
         rotation_start=rec[1],
@@ -873,7 +873,7 @@ def _record_batch(buf, robot, settings, stiff, n_samples, study, offset=0):
         l0_start=rec[3],
         velocity_start=rec[4],
         order=rec[5],
-        time_constant=np.full((n, m), settings.time_constant),
+        time_constant=np.full((n, m), settings.actuator.time_constant),
         position_end=rec[6],
         rotation_end=rec[7],
         taut_end=rec[8].astype(bool),

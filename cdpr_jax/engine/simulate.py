@@ -33,7 +33,7 @@ def default_gains(settings: ControllerSettings) -> tuple[float, float]:
     A P loop on a first-order actuator lags a ramp by v / Kp; with Kp = 1 / (look_ahead dt1)
     that lag equals the look-ahead of the command, which cancels it.
     """
-    return 1.0 / (settings.look_ahead * settings.dt1), 1.0
+    return 1.0 / (settings.laws.look_ahead * settings.timing.dt1), 1.0
 
 
 def sample_params(
@@ -77,7 +77,7 @@ def _run(robot, schedule, params, settings, model, thresholds, perturbed):
         return (state, update_metrics(acc, out)), out
 
     (state, acc), outs = jax.lax.scan(
-        body, (state0, init_metrics(n, robot.n_cables)), jnp.arange(settings.n_inner)
+        body, (state0, init_metrics(n, robot.n_cables)), jnp.arange(settings.timing.n_inner)
     )
     return state0, admissible, acc, outs
 
@@ -127,7 +127,9 @@ def simulate(
             Pose(schedule.desired_position[0], schedule.desired_rotation[0]),
             params.initial_offset,
         )
-        if not bool(optimal_tensions(robot, start, settings.tau_min, settings.tau_max).feasible):
+        if not bool(
+            optimal_tensions(robot, start, settings.laws.tau_min, settings.laws.tau_max).feasible
+        ):
             raise WorkspaceError(
                 f"initial_offset: the start pose {np.round(np.asarray(initial_offset), 6)}"
                 " (offset from the trajectory's first pose) is outside the static workspace"
@@ -137,10 +139,10 @@ def simulate(
     _, _, acc, outs = _run(
         robot, schedule, params, settings, model, thresholds, initial_offset is not None
     )
-    metrics = {k: v[0].tolist() for k, v in finalize_metrics(acc, settings.duration).items()}
+    metrics = {k: v[0].tolist() for k, v in finalize_metrics(acc, settings.timing.duration).items()}
     outs = jax.tree_util.tree_map(lambda x: np.asarray(x[:, 0]), outs)
     m = robot.n_cables
-    t = (np.arange(settings.n_inner) + 1) * settings.dt2
+    t = (np.arange(settings.timing.n_inner) + 1) * settings.timing.dt2
     cols: dict[str, Any] = {"t_s": t}
     for i, ax in enumerate("xyz"):
         cols[f"{ax}_m"] = outs.position[:, i]

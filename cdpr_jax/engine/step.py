@@ -181,13 +181,13 @@ LOSS_REASONS = {NO_EQUILIBRIUM: "no_equilibrium", FOLD: "fold"}
 def _damped_max_step(settings: ControllerSettings) -> float:
     """m, the trust region of one damped iteration inside a period: a quarter of the branch
     radius, so that the energy descent follows the platform's own branch."""
-    return 0.25 * settings.branch_radius
+    return 0.25 * settings.solver.branch_radius
 
 
 def _damped(robot, l0, k, pose0: Pose, settings: ControllerSettings):
     """The damped, energy-decreasing FK from `pose0` (one sample), then one Newton iteration
     for the end residual and condition: (FKSolution-shaped tuple, stable)."""
-    tol = settings.newton_tol
+    tol = settings.solver.newton_tol
     eq = solve_equilibrium(
         robot,
         l0,
@@ -219,7 +219,7 @@ def _damped_group(robot, l0, k, pose0: Pose, settings: ControllerSettings):
 def _continuation(robot, l0_before, l0, k, pose0: Pose, settings: ControllerSettings):
     """The equilibrium after a jump of the rest lengths, followed as the model defines it (a
     group of samples, leading axis): the rest lengths move along the straight path
-    l0(lam) = l0_before + lam (l0 - l0_before), lam = 1/n .. 1 in n = `settings.jump_pieces`
+    l0(lam) = l0_before + lam (l0 - l0_before), lam = 1/n .. 1 in n = `settings.solver.jump_pieces`
     pieces, each solved by the damped FK from the equilibrium of the piece before (from
     `pose0`, the equilibrium before the jump, for the first). The path is lost where a piece
     finds no equilibrium or one farther than `branch_radius` from the pose it started from (a
@@ -228,8 +228,8 @@ def _continuation(robot, l0_before, l0, k, pose0: Pose, settings: ControllerSett
     Returns (FKSolution-shaped tuple at lam = 1, ok, found): ok, every piece converged to a
     stable equilibrium within `branch_radius` of its start; found, the distance from `pose0`
     of the last equilibrium found (nan: none)."""
-    n = settings.jump_pieces
-    radius = settings.branch_radius
+    n = settings.solver.jump_pieces
+    radius = settings.solver.branch_radius
 
     def piece(carry, lam):
         pose, ok, found = carry
@@ -286,12 +286,12 @@ def _solve_batch(
     not converged), with its reason and the distance of the nearest equilibrium found (nan:
     none). `rescued`: the samples that reached stage 3. A sample's result does not depend on
     the other samples of the batch."""
-    tol = settings.newton_tol
-    radius = settings.branch_radius
+    tol = settings.solver.newton_tol
+    radius = settings.solver.branch_radius
     previous = pose
     finite = jnp.all(jnp.isfinite(previous.position), axis=-1)
     if jump_from is None:
-        solved = newton_rows(robot, l0, k, pose, settings.newton_iterations, tol, increment)
+        solved = newton_rows(robot, l0, k, pose, settings.solver.newton_iterations, tol, increment)
     else:
         l0_before, taut_before = jump_from
         solved = newton_rows(
@@ -299,13 +299,13 @@ def _solve_batch(
             l0,
             k,
             pose,
-            1 + settings.newton_iterations,
+            1 + settings.solver.newton_iterations,
             tol,
             frozen=taut_before,
             l0_before=l0_before,
         )
     accepted = _accepted(solved, radius)
-    if settings.newton_extra_iterations > 0:
+    if settings.solver.newton_extra_iterations > 0:
         solved, accepted = jax.lax.cond(
             jnp.all(accepted | ~finite),
             lambda c: c,
@@ -368,13 +368,13 @@ def _slots(todo, group: int):
 @functools.partial(jax.jit, static_argnames=("settings",))
 def _more_iterations(robot, l0, k, solved, accepted, previous: Pose, settings):
     """Stage 2 of `_solve_batch`: the samples not accepted, gathered in groups of
-    EXTRA_GROUP, get up to `settings.newton_extra_iterations` more Newton iterations on rows,
+    EXTRA_GROUP, get up to `settings.solver.newton_extra_iterations` more Newton iterations on rows,
     one at a time, each sample stopping when accepted (the work follows the number of samples
     that missed, not the batch size). The iterations are safeguarded (`safeguarded_rows`: a
     trust region of `_damped_max_step`, energy backtracking; a full Newton step where it is
     good, which is the plain iteration); a sample whose first iterations left the trust
     region starts them again from the previous pose. Returns (solved, accepted)."""
-    tol, radius = settings.newton_tol, settings.branch_radius
+    tol, radius = settings.solver.newton_tol, settings.solver.branch_radius
     n = l0.shape[0]
     group = min(EXTRA_GROUP, n)
     finite = jnp.all(jnp.isfinite(previous.position), axis=-1)
@@ -404,7 +404,7 @@ def _more_iterations(robot, l0, k, solved, accepted, previous: Pose, settings):
 
         def missing(cs):
             _, sub_ok, i = cs
-            return (i < settings.newton_extra_iterations) & jnp.any(~sub_ok & ~empty)
+            return (i < settings.solver.newton_extra_iterations) & jnp.any(~sub_ok & ~empty)
 
         sub, sub_ok, _ = jax.lax.while_loop(
             missing, iterate, (sub, jnp.zeros(group, bool), jnp.asarray(0))
@@ -470,7 +470,7 @@ def _locate(robot, model, settings, params, state, order, u, error, s_a, s_b, po
     def fk_at(s):  # s (m,) per cable -> g (m,) cable i evaluated at s_i
         def one(si, i):
             l0_real = _rest_lengths(model, state, order, u, si, error)
-            n_iter = settings.newton_iterations + settings.newton_extra_iterations
+            n_iter = settings.solver.newton_iterations + settings.solver.newton_extra_iterations
             pose, _, _, _, _ = _newton_fixed(robot, l0_real, params.stiffness, pose_a, n_iter, 0.0)
             return _event_function(robot, pose, l0_real)[i]
 
@@ -508,7 +508,9 @@ def _start_conditions(robot, schedule, params: SampleParams, model, settings, pe
     if perturbed:
         pose0 = apply_increment(pose0, params.initial_offset)
         # no LAPACK kernel in the simulator's programs (see `cdpr_jax.physics.tension`)
-        sol = optimal_tensions(robot, pose0, settings.tau_min, settings.tau_max, linalg="unrolled")
+        sol = optimal_tensions(
+            robot, pose0, settings.laws.tau_min, settings.laws.tau_max, linalg="unrolled"
+        )
         l0_state = rest_length_command(robot, pose0, sol.tensions, schedule.stiffness_assumed)
         admissible = sol.feasible
     m = l0_state.shape[0]
@@ -545,7 +547,7 @@ def init_state(
         robot, schedule, params, model, settings, perturbed
     )
     eq = solve_equilibrium(
-        robot, l0_real, pose0, params.stiffness, tol=settings.newton_tol, rtol=0.0
+        robot, l0_real, pose0, params.stiffness, tol=settings.solver.newton_tol, rtol=0.0
     )
     state = _start_state(eq.position, eq.rotation, eq.taut, eq.lengths, l0_state, e0)
     return state, admissible
@@ -575,7 +577,7 @@ def init_batch(
     pose0, l0_state, e0, l0_real, admissible = jax.vmap(
         lambda p: _start_conditions(robot, schedule, p, model, settings, perturbed)
     )(params)
-    tol = settings.newton_tol
+    tol = settings.solver.newton_tol
     fk = newton_rows(robot, l0_real, params.stiffness, pose0, INIT_NEWTON, tol)
     pose, terms, conv = fk.pose, fk.terms, fk.converged
     reach = jax.vmap(lambda p: default_max_translation(robot, p))(pose0)
@@ -631,14 +633,14 @@ def step(
     l,
 ) -> tuple[SimState, StepOutput]:
     """Advance a batch of samples (leading axis) over inner period l: [l dt2, (l+1) dt2]."""
-    dt1, dt2, ratio = settings.dt1, settings.dt2, settings.ratio
+    dt1, dt2, ratio = settings.timing.dt1, settings.timing.dt2, settings.timing.ratio
     m = robot.n_cables
-    u = jnp.full((m,), settings.time_constant)
+    u = jnp.full((m,), settings.actuator.time_constant)
     k = l // ratio
     new_cmd = (l % ratio) == 0
     t = l * dt2
     l0c = schedule.l0c[k]
-    j = k if settings.measure_every == "outer" else l
+    j = k if settings.laws.measure_every == "outer" else l
 
     def draw(keys):
         return jax.vmap(lambda key: measurement_error(model, key, j, m))(keys)
@@ -648,23 +650,23 @@ def step(
     # measurement index j only), without a PRNG call per period.
     if model.distribution == "none" or model.mode == "bias":
         errors = state.error  # zero, or the bias drawn at t = 0
-    elif settings.measure_every == "outer":
+    elif settings.laws.measure_every == "outer":
         errors = jax.lax.cond(new_cmd, draw, lambda _: state.error, params.error_key)
     else:
         errors = draw(params.error_key)
 
     def controller(p: SampleParams, s: SimState, e):
         l0m_now = measured_rest_length(model, s.l0, e)
-        if settings.measure_every == "outer":
+        if settings.laws.measure_every == "outer":
             l0m = jnp.where(new_cmd, l0m_now, s.l0m_held)
             vm = jnp.where(new_cmd, s.velocity, s.vm_held)
             t_meas = k * dt1
         else:
             l0m, vm, t_meas = l0m_now, s.velocity, t
-        end = schedule.target_time[k] if settings.target == "target_time" else (k + 1) * dt1
-        if settings.law == "proportional":
+        end = schedule.target_time[k] if settings.laws.target == "target_time" else (k + 1) * dt1
+        if settings.laws.law == "proportional":
             order = p.proportional_gain * (l0c - l0m)
-        elif settings.law == "velocity":
+        elif settings.laws.law == "velocity":
             vc = (l0c - l0m) / (end - t_meas)
             order = vc + p.velocity_gain * (vc - vm)
         else:
@@ -674,7 +676,7 @@ def step(
 
     order, error, l0m, vm = jax.vmap(controller)(params, state, errors)
     k_real = params.stiffness
-    n_sub = settings.substeps
+    n_sub = settings.solver.substeps
     h = dt2 / n_sub
 
     pose = Pose(state.position, state.rotation)
@@ -735,7 +737,7 @@ def step(
         converged = converged & conv
         g = terms.lengths - l0_real  # the event function at the end of the sub-interval
         changed = terms.taut != taut_prev
-        if settings.locate_events:
+        if settings.solver.locate_events:
 
             def locate(args):
                 g_prev, g = args

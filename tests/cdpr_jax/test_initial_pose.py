@@ -10,7 +10,7 @@ from cdpr_jax.engine.simulate import sample_params
 from cdpr_jax.engine.step import init_state
 from tests.cdpr_jax.test_montecarlo import CIRCLE, ROBOT
 
-SETTINGS = cj.ControllerSettings(duration=0.6, locate_events=False)
+SETTINGS = cj.ControllerSettings.build(duration=0.6, locate_events=False)
 POSE_ERROR = cj.InitialPoseErrorModel("uniform", position=0.01, orientation=0.005)
 STUDY = cj.Study(ROBOT, CIRCLE, SETTINGS, initial_pose_error=POSE_ERROR)
 
@@ -127,5 +127,7 @@ def test_batched_start_equals_the_damped_fk():
     pose0, _, _, l0_real, _ = jax.vmap(
         lambda p: _start_conditions(ROBOT, schedule, p, model, SETTINGS, True)
     )(params)
-    conv = newton_rows(ROBOT, l0_real, jnp.asarray(k), pose0, INIT_NEWTON, SETTINGS.newton_tol)[3]
+    conv = newton_rows(
+        ROBOT, l0_real, jnp.asarray(k), pose0, INIT_NEWTON, SETTINGS.solver.newton_tol
+    )[3]
     assert not bool(conv[3]) and bool(np.delete(np.asarray(conv), 3).all())

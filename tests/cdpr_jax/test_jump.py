@@ -173,14 +173,14 @@ def test_a_real_loss_is_reported_with_when_why_and_how_far():
     have to fall far beyond `branch_radius`. The sample is lost at the end of that period
     (t = 2 dt2), with the reason, and never continued on a far branch."""
     errors = dataclasses.replace(ERRORS, low=0.5, high=1.5, unit="m")
-    settings = dataclasses.replace(SETTINGS, duration=0.01)
+    settings = SETTINGS.replace(duration=0.01)
     study = dataclasses.replace(STUDY, settings=settings, error_model=errors)
     r = cj.run_montecarlo(study, 4, jax.random.key(1), chunk_steps=10, progress=False)
     p = r.per_sample
     assert p.lost.all()
-    np.testing.assert_allclose(p.lost_at_s, 2 * settings.dt2, rtol=1e-12)
+    np.testing.assert_allclose(p.lost_at_s, 2 * settings.timing.dt2, rtol=1e-12)
     assert set(p.loss_reason) <= {"fold", "no_equilibrium"}
     folds = p[p.loss_reason == "fold"]
-    assert (folds.loss_distance_m > settings.branch_radius).all()
+    assert (folds.loss_distance_m > settings.solver.branch_radius).all()
     assert p.max_position_error_m.isna().all()  # its figures are not silently finite
     assert (r.bands.n_alive == 0).all() or (r.bands.groupby("t_s").n_alive.max().iloc[-1] == 0)

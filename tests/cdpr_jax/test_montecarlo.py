@@ -1,6 +1,5 @@
 """The batched Monte-Carlo engine: equality with simulate, invariances, flags and records."""
 
-import dataclasses
 import json
 import os
 import subprocess
@@ -16,7 +15,7 @@ from tests.helpers import ROBOTS, ROOT, solve
 
 ROBOT = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
 CIRCLE = cj.Circle(centre=(0.0, 0.0, 2.0), radius=1.0, period=10.0, time_law="quintic")
-SETTINGS = cj.ControllerSettings(duration=0.1, locate_events=False)
+SETTINGS = cj.ControllerSettings.build(duration=0.1, locate_events=False)
 ERRORS = cj.MeasurementErrorModel(
     distribution="uniform", low=-2.0, high=2.0, unit="mm", mode="bias"
 )
@@ -200,7 +199,7 @@ def test_memory_does_not_grow_with_the_trajectory():
     times longer needs the same temporaries and outputs; only the (sample-independent) command
     schedule among the arguments grows with the duration."""
     longer = cj.Study(
-        ROBOT, CIRCLE, dataclasses.replace(SETTINGS, duration=0.3), STUDY.stiffness_model, ERRORS
+        ROBOT, CIRCLE, SETTINGS.replace(duration=0.3), STUDY.stiffness_model, ERRORS
     )
     runs = [
         cj.run_montecarlo(s, 16, jax.random.key(0), chunk_steps=50, block_size=16, progress=False)
@@ -214,7 +213,9 @@ def test_memory_does_not_grow_with_the_trajectory():
     schedules = [cj.command_schedule(ROBOT, CIRCLE, s.settings) for s in (STUDY, longer)]
     sizes = [sum(x.nbytes for x in sch) for sch in schedules]
     assert 0 < long_mem["arguments"] - short_mem["arguments"] <= sizes[1] - sizes[0]
-    assert runs[1].per_sample.shape[0] == 16 and len(runs[1].traces) == longer.settings.n_inner
+    assert (
+        runs[1].per_sample.shape[0] == 16 and len(runs[1].traces) == longer.settings.timing.n_inner
+    )
 
 
 def test_standard_error_falls_like_inverse_sqrt_n(base):

@@ -1,6 +1,5 @@
 """The NumPy baseline of the benchmark computes the same step as the JAX engine."""
 
-import dataclasses
 from types import SimpleNamespace
 
 import jax
@@ -118,13 +117,13 @@ def test_the_full_numpy_step_equals_the_engine_step():
         jax.vmap(
             jax.vmap(lambda key, j: measurement_error(errors, key, j, 8), (0, None)), (None, 0)
         )
-    )(jnp.stack(keys), jnp.arange(SETTINGS.n_inner // cfg.ratio))
+    )(jnp.stack(keys), jnp.arange(SETTINGS.timing.n_inner // cfg.ratio))
 
     def draw(j):
         return np.asarray(draws[j])
 
     state = state0
-    for l in range(SETTINGS.n_inner):
+    for l in range(SETTINGS.timing.n_inner):
         state, out = full_step(robot_np, schedule, cfg, state, k, l, draw(l // cfg.ratio))
         for s, ref in enumerate(refs):
             np.testing.assert_allclose(out["position"][s], ref.outputs.position[l], atol=1e-12)
@@ -132,8 +131,10 @@ def test_the_full_numpy_step_equals_the_engine_step():
             np.testing.assert_allclose(out["tensions"][s], ref.outputs.tensions[l], atol=1e-8)
             assert out["flags"][s] == ref.outputs.flags[l]
             assert out["converged"][s] == ref.outputs.converged[l]
-    run = run_full(robot_np, schedule, cfg, state0, k, SETTINGS.n_inner, draw, chunk_steps=50)
-    acc, n = run.accumulators, SETTINGS.n_inner
+    run = run_full(
+        robot_np, schedule, cfg, state0, k, SETTINGS.timing.n_inner, draw, chunk_steps=50
+    )
+    acc, n = run.accumulators, SETTINGS.timing.n_inner
     for s, ref in enumerate(refs):
         mt = ref.metrics
         np.testing.assert_allclose(acc["max_pos"][s], mt["max_position_error_m"], rtol=1e-9)
@@ -188,7 +189,7 @@ def jump_reading():
     draws = np.asarray(
         jax.vmap(
             jax.vmap(lambda key, j: measurement_error(model, key, j, m), (0, None)), (None, 0)
-        )(keys, jnp.arange(settings.n_inner))
+        )(keys, jnp.arange(settings.timing.n_inner))
     )
     cfg = full_settings(settings, model, study.gains, study.thresholds)
     robot_np, schedule = robot_arrays(study.robot), _schedule_np(sched)
@@ -202,7 +203,7 @@ def jump_reading():
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(_numpy_fk, "_more_iterations", counted)
-        for l in range(settings.n_inner):
+        for l in range(settings.timing.n_inner):
             state, out = full_step(robot_np, schedule, cfg, state, k, l, draws[l])
             steps.append(out)
     run = run_full(
@@ -211,13 +212,13 @@ def jump_reading():
         cfg,
         _numpy_state(state0),
         k,
-        settings.n_inner,
+        settings.timing.n_inner,
         lambda j: draws[j],
         chunk_steps=25,
         band_stride=10,
         trace_samples=tuple(range(n)),
     )
-    metrics = finalize_metrics(acc, settings.duration)
+    metrics = finalize_metrics(acc, settings.timing.duration)
     return SimpleNamespace(
         study=study,
         cfg=cfg,
@@ -285,7 +286,7 @@ def test_the_numpy_jump_reading_metrics_equal_the_engine(jump_reading):
     """The run metrics, bands and traces of `run_full` equal the engine's accumulators."""
     j = jump_reading
     study, outs, run, mt = j.study, j.outs, j.run, j.metrics
-    acc, n = run.accumulators, study.settings.n_inner
+    acc, n = run.accumulators, study.settings.timing.n_inner
     m = study.robot.n_cables
     close = dict(rtol=0, atol=POSE_TOL)
     np.testing.assert_allclose(acc["max_pos"], mt["max_position_error_m"], **close)
@@ -299,7 +300,7 @@ def test_the_numpy_jump_reading_metrics_equal_the_engine(jump_reading):
         acc["max_dev_cable"], mt["max_tension_deviation_per_cable_N"], **tclose
     )
     np.testing.assert_allclose(
-        acc["slack_time"] / study.settings.duration, mt["slack_fraction"], rtol=0, atol=1e-12
+        acc["slack_time"] / study.settings.timing.duration, mt["slack_fraction"], rtol=0, atol=1e-12
     )
     np.testing.assert_array_equal(acc["changes"], mt["configuration_changes_per_cable"])
     np.testing.assert_array_equal(acc["flagged"], mt["flagged_steps"])
@@ -380,7 +381,7 @@ def test_main_job_values_equal_the_shipped_config():
         "record_capacity": mc.record_capacity,
         "band_stride": mc.band_stride,
     }
-    assert dataclasses.replace(study.settings, duration=0.5) == bench.main_job_study(0.5).settings
+    assert study.settings.replace(duration=0.5) == bench.main_job_study(0.5).settings
 
 
 def test_bench_figures_have_the_documented_keys():

@@ -19,7 +19,7 @@ SLACKEN = cj.MeasurementErrorModel(
 
 @pytest.fixture(scope="module")
 def slack_run():
-    settings = cj.ControllerSettings(duration=0.3)
+    settings = cj.ControllerSettings.build(duration=0.3)
     return cj.simulate(ROBOT, CIRCLE, settings, error_model=SLACKEN), settings
 
 
@@ -33,7 +33,7 @@ def test_events_are_located_to_1e9_s(slack_run):
         s0 = outs.start
         real0 = outs.l0_start[l]
         v0, order = s0.velocity[l], outs.order[l]
-        u = np.full(8, settings.time_constant)
+        u = np.full(8, settings.actuator.time_constant)
 
         def g(s, l=l, c=c, real0=real0, v0=v0, order=order):
             l0 = real0 + order * s + (v0 - order) * u * (1 - np.exp(-s / u))
@@ -42,7 +42,7 @@ def test_events_are_located_to_1e9_s(slack_run):
             assert bool(eq.converged)
             return float(eq.lengths[c] - l0[c])
 
-        a, b = 0.0, settings.dt2
+        a, b = 0.0, settings.timing.dt2
         ga = g(a)
         for _ in range(45):  # bisection to ~3e-17 s
             mid = 0.5 * (a + b)
@@ -51,7 +51,7 @@ def test_events_are_located_to_1e9_s(slack_run):
                 a, ga = mid, gm
             else:
                 b = mid
-        t_true = l * settings.dt2 + 0.5 * (a + b)
+        t_true = l * settings.timing.dt2 + 0.5 * (a + b)
         assert abs(ev["time_s"] - t_true) < 1e-9, (ev, t_true)
 
 
@@ -62,7 +62,7 @@ def test_slack_metrics_are_consistent(slack_run):
     for c in range(8):
         frac = res.metrics["slack_fraction"][c]
         steps_slack = (~ts[f"taut_{c + 1}"]).mean()
-        assert abs(frac - steps_slack) <= 2 * settings.dt2 / settings.duration * (
+        assert abs(frac - steps_slack) <= 2 * settings.timing.dt2 / settings.timing.duration * (
             1 + res.metrics["configuration_changes_per_cable"][c]
         )
     assert (ts.filter(like="tension_").filter(regex="^tension").to_numpy() >= 0).all()
@@ -71,8 +71,8 @@ def test_slack_metrics_are_consistent(slack_run):
 
 
 def test_substeps_do_not_change_results_without_events():
-    base = cj.ControllerSettings(duration=0.05, locate_events=False)
-    sub = cj.ControllerSettings(duration=0.05, locate_events=False, substeps=3)
+    base = cj.ControllerSettings.build(duration=0.05, locate_events=False)
+    sub = cj.ControllerSettings.build(duration=0.05, locate_events=False, substeps=3)
     a = cj.simulate(ROBOT, CIRCLE, base).timeseries
     b = cj.simulate(ROBOT, CIRCLE, sub).timeseries
     np.testing.assert_allclose(a[["x_m", "y_m", "z_m"]], b[["x_m", "y_m", "z_m"]], atol=1e-12)
@@ -86,7 +86,7 @@ def test_tracking_error_converges_with_the_control_periods():
     line = cj.Line(start=(0.0, 0.0, 2.0), end=(0.2, 0.1, 2.1), duration=0.4, time_law="quintic")
     errs, dts = [], [0.02, 0.01, 0.005]
     for dt1 in dts:
-        s = cj.ControllerSettings(
+        s = cj.ControllerSettings.build(
             dt1=dt1,
             dt2=dt1 / 5,
             duration=0.4,
@@ -115,18 +115,20 @@ def test_tracking_error_converges_with_the_control_periods():
 )
 def test_bad_settings_name_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
-        cj.ControllerSettings(**kwargs)
+        cj.ControllerSettings.build(**kwargs)
 
 
 def test_trajectory_outside_workspace_is_refused():
     far = cj.Line(start=(0.0, 0.0, 2.0), end=(30.0, 0.0, 2.0), duration=0.05)
     with pytest.raises(cj.WorkspaceError, match="outside the static workspace"):
-        cj.command_schedule(ROBOT, far, cj.ControllerSettings(duration=0.05))
+        cj.command_schedule(ROBOT, far, cj.ControllerSettings.build(duration=0.05))
 
 
 def test_bad_stiffness_is_refused():
     with pytest.raises(ValueError, match="stiffness"):
-        cj.simulate(ROBOT, CIRCLE, cj.ControllerSettings(duration=0.05), stiffness=-np.ones(8))
+        cj.simulate(
+            ROBOT, CIRCLE, cj.ControllerSettings.build(duration=0.05), stiffness=-np.ones(8)
+        )
 
 
 def test_measurement_keys_reproducible(slack_run):
@@ -161,20 +163,20 @@ def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
     from cdpr_jax.physics.kinematics import Pose
     from cdpr_jax.physics.newton_rows import newton_rows
 
-    settings = cj.ControllerSettings(newton_iterations=1, newton_extra_iterations=3)
+    settings = cj.ControllerSettings.build(newton_iterations=1, newton_extra_iterations=3)
     start = cj.make_pose([0.0, 0.0, 2.0])
     l0 = cj.inverse_kinematics(ROBOT, start) - 0.4e-3
     k = ROBOT.stiffness
     eq = cj.solve_equilibrium(ROBOT, l0, start)
     near = cj.make_pose(np.asarray(eq.position) + 1e-7, eq.rotation)
     far = cj.make_pose(np.asarray(eq.position) + np.array([2e-4, -1e-4, 3e-4]), eq.rotation)
-    assert not bool(_newton_fixed(ROBOT, l0, k, far, 1, settings.newton_tol)[3])
+    assert not bool(_newton_fixed(ROBOT, l0, k, far, 1, settings.solver.newton_tol)[3])
 
     @jax.jit
     def solve_batch(a, b, p):  # the fixed iteration, then the extra ones (before any rescue)
-        tol = settings.newton_tol
+        tol = settings.solver.newton_tol
         fixed = newton_rows(ROBOT, a, b, p, 1, tol)
-        accepted = _accepted(fixed, settings.branch_radius)
+        accepted = _accepted(fixed, settings.solver.branch_radius)
         return _more_iterations(ROBOT, a, b, fixed, accepted, p, settings)[0]
 
     def batch(*poses):
@@ -185,14 +187,15 @@ def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
     pose2, _, rnorm2, conv2, _, _ = batch(near, far)
     pose1, _, rnorm1, conv1, _, _ = batch(near)
     assert bool(conv2.all()) and bool(conv1.all())
-    assert float(rnorm2.max()) <= settings.newton_tol
+    assert float(rnorm2.max()) <= settings.solver.newton_tol
     np.testing.assert_array_equal(pose2.position[0], pose1.position[0])
     np.testing.assert_array_equal(pose2.rotation[0], pose1.rotation[0])
     assert float(rnorm2[0]) == float(rnorm1[0])
     one = Pose(far.position[None], far.rotation[None])
     ends = jax.jit(
         lambda p: [
-            newton_rows(ROBOT, l0[None], k[None], p, n, settings.newton_tol)[0] for n in (2, 3, 4)
+            newton_rows(ROBOT, l0[None], k[None], p, n, settings.solver.newton_tol)[0]
+            for n in (2, 3, 4)
         ]
     )(one)
     gaps = [float(np.max(np.abs(e.position[0] - pose2.position[1]))) for e in ends]
@@ -205,7 +208,7 @@ def test_velocity_limit_of_the_schedule_bounds_the_orders():
     tunable): a schedule with a limit gives orders within it, attained, where the same
     settings without one order faster."""
     line = cj.Line(start=(0.0, 0.0, 2.0), end=(0.05, 0.02, 2.01), duration=0.2, time_law="constant")
-    settings = cj.ControllerSettings(
+    settings = cj.ControllerSettings.build(
         duration=0.02, law="velocity", measure_every="inner", locate_events=False
     )
     base = cj.command_schedule(ROBOT, line, settings)

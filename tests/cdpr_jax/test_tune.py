@@ -22,7 +22,7 @@ LINE = cj.Line(start=(0.0, 0.0, 2.0), end=(0.05, 0.02, 2.01), duration=0.2, time
 # two Newton iterations per solve: the residual is at round-off after them, so that the
 # computed figures are smooth functions of the settings (no tolerance-driven extra
 # iterations switching on and off between two nearby settings)
-SETTINGS = cj.ControllerSettings(
+SETTINGS = cj.ControllerSettings.build(
     duration=0.1,
     law="velocity",
     measure_every="inner",
@@ -71,7 +71,7 @@ SMOOTH_NAMES = NAMES[:3]
 # (the cost of the test is the compile). Over 20 periods the orientation figures moved with
 # the gain by too little for the central differences (2e-3 off).
 TINY_STUDY = dataclasses.replace(
-    SMOOTH_STUDY, settings=dataclasses.replace(SETTINGS, newton_extra_iterations=0)
+    SMOOTH_STUDY, settings=SETTINGS.replace(newton_extra_iterations=0)
 )
 
 
@@ -137,7 +137,7 @@ def _check_smooth(evaluator, x, names, steps=STEPS):
     # the smooth setting: no configuration change, no sample lost
     assert counts.sum() == 0
     # a smoothed maximum lies between the maximum and the maximum plus T log(terms)
-    n_inner = evaluator.study.settings.n_inner
+    n_inner = evaluator.study.settings.timing.n_inner
     for f, signal in (("max_position_error_m", 0), ("max_tension_deviation_pct", 3)):
         t = ob.temperatures_for(())[signal]
         terms = n_inner * (ROBOT.n_cables if signal >= 2 else 1)
@@ -452,7 +452,7 @@ def test_tune_lowers_the_objective_and_the_heldout_check_runs():
     assert h["objective_exact"].iloc[res.best_step] < h["objective_exact"].iloc[0]
     tuned = cj.tuned_study(STUDY, res.best)
     assert tuned.gains[1] == res.best["velocity_gain"]
-    assert tuned.settings.tau_min == res.best["tau_min"]
+    assert tuned.settings.laws.tau_min == res.best["tau_min"]
 
 
 @pytest.mark.slow
