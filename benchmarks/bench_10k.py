@@ -24,7 +24,9 @@ def main() -> None:
     args = ap.parse_args()
     robot, traj, errors = _case2()
     settings = cj.ControllerSettings.build(duration=args.duration, locate_events=False)
-    study = cj.Study(robot, traj, settings, cj.StiffnessModel("uniform_pct", fraction=0.05), errors)
+    study = cj.Study(
+        robot, traj, settings, cj.stiffness_model("uniform_pct", fraction=0.05), errors
+    )
     t0 = time.perf_counter()
     res = cj.run_montecarlo(study, args.samples, jax.random.key(0))
     wall = time.perf_counter() - t0

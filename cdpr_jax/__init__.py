@@ -84,7 +84,14 @@ from cdpr_jax.settings import SolverOptions as SolverOptions  # noqa: E402
 from cdpr_jax.settings import Timing as Timing  # noqa: E402
 from cdpr_jax.uncertainty.models import InitialPoseErrorModel as InitialPoseErrorModel  # noqa: E402
 from cdpr_jax.uncertainty.models import MeasurementErrorModel as MeasurementErrorModel  # noqa: E402
-from cdpr_jax.uncertainty.models import StiffnessModel as StiffnessModel  # noqa: E402
 from cdpr_jax.uncertainty.models import initial_pose_offset as initial_pose_offset  # noqa: E402
 from cdpr_jax.uncertainty.models import measurement_error as measurement_error  # noqa: E402
-from cdpr_jax.uncertainty.models import sample_stiffness as sample_stiffness  # noqa: E402
+from cdpr_jax.uncertainty.stiffness import STIFFNESS_KINDS as STIFFNESS_KINDS  # noqa: E402
+from cdpr_jax.uncertainty.stiffness import FixedStiffness as FixedStiffness  # noqa: E402
+from cdpr_jax.uncertainty.stiffness import LogNormalStiffness as LogNormalStiffness  # noqa: E402
+from cdpr_jax.uncertainty.stiffness import NominalStiffness as NominalStiffness  # noqa: E402
+from cdpr_jax.uncertainty.stiffness import NormalStiffness as NormalStiffness  # noqa: E402
+from cdpr_jax.uncertainty.stiffness import StiffnessModel as StiffnessModel  # noqa: E402
+from cdpr_jax.uncertainty.stiffness import UniformStiffness as UniformStiffness  # noqa: E402
+from cdpr_jax.uncertainty.stiffness import sample_stiffness as sample_stiffness  # noqa: E402
+from cdpr_jax.uncertainty.stiffness import stiffness_model as stiffness_model  # noqa: E402

@@ -111,7 +111,7 @@ def main_job_study(duration: float | None = None):
         _robot(),
         traj,
         settings,
-        cj.StiffnessModel("uniform_pct", fraction=0.1),
+        cj.stiffness_model("uniform_pct", fraction=0.1),
         cj.MeasurementErrorModel(
             "uniform", low=-0.01, high=0.1, unit="cm", mode="fresh", location="encoder"
         ),
@@ -132,7 +132,7 @@ def _earlier_study(duration: float):
     )
     settings = cj.ControllerSettings.build(duration=duration, locate_events=False)
     return cj.Study(
-        _robot(), traj, settings, cj.StiffnessModel("uniform_pct", fraction=0.05), errors
+        _robot(), traj, settings, cj.stiffness_model("uniform_pct", fraction=0.05), errors
     )
 
 

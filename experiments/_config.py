@@ -682,12 +682,11 @@ def build(config: StudyConfig) -> Built:
     )
     u = config.uncertainty
     s = u.stiffness
-    stiffness_model = cdpr_jax.StiffnessModel(
-        s.kind,
-        values=None if s.values is None else tuple(s.values),
-        fraction=s.fraction,
-        sigma_log=s.sigma_log,
-    )
+    # the parameters the config gives (each kind takes only its own)
+    given = s.model_dump(exclude_unset=True, exclude={"kind"})
+    if given.get("values") is not None:
+        given["values"] = tuple(given["values"])
+    stiffness_model = cdpr_jax.stiffness_model(s.kind, **given)
     e = u.measurement_error
     error_model = cdpr_jax.MeasurementErrorModel(
         e.distribution,

@@ -42,7 +42,8 @@ from cdpr_jax.engine.step import SampleParams, init_batch, step
 from cdpr_jax.physics.kinematics import Pose, gravity_wrench, wrench_matrix
 from cdpr_jax.physics.linalg import spd_solve
 from cdpr_jax.physics.tension import rest_length_command
-from cdpr_jax.uncertainty.models import MeasurementErrorModel, initial_pose_offset, sample_stiffness
+from cdpr_jax.uncertainty.models import MeasurementErrorModel, initial_pose_offset
+from cdpr_jax.uncertainty.stiffness import sample_stiffness
 
 __all__ = [
     "FIGURES",

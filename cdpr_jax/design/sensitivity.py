@@ -26,7 +26,6 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.special import ndtr, ndtri
 
 from cdpr_jax.design.objective import FIGURE_NAMES, Evaluator, draw_samples, temperatures_for
 from cdpr_jax.engine.montecarlo import real_stiffness_nominal
@@ -103,32 +102,12 @@ def gradient_sensitivity(
     return pd.DataFrame(rows)
 
 
-def _stiffness_from_unit(model, nominal, u):
-    """Real stiffness (S, m) from uniforms u (S, m) by the inverse CDF of the model."""
-    if model.kind == "uniform_pct":
-        return nominal * (1.0 + model.fraction * (2.0 * u - 1.0))
-    if model.kind == "normal":
-        a = ndtr(-1.0 / model.fraction)  # the normal is truncated at K = 0
-        return nominal * (1.0 + model.fraction * ndtri(a + u * (1.0 - a)))
-    if model.kind == "lognormal":
-        return nominal * jnp.exp(model.sigma_log * ndtri(u))
-    raise ValueError(f"stiffness kind {model.kind!r} is not random")
-
-
-def _random_stiffness(model) -> bool:
-    return (
-        (model.kind == "uniform_pct" and model.fraction > 0)
-        or (model.kind == "normal" and model.fraction > 0)
-        or (model.kind == "lognormal" and model.sigma_log > 0)
-    )
-
-
 def sobol_inputs(study) -> list[str]:
     """The uncertain inputs of the study, in the order of `sobol_indices`' columns:
     stiffness_1 .. stiffness_m (a random stiffness model), measurement_error (an error
     distribution), initial_pose (an active start-pose model)."""
     names = []
-    if _random_stiffness(study.stiffness_model):
+    if study.stiffness_model.random:
         names += [f"stiffness_{i + 1}" for i in range(study.robot.n_cables)]
     if study.error_model.distribution != "none":
         names.append("measurement_error")
@@ -147,8 +126,8 @@ def _params_from_unit(study, u, key) -> SampleParams:
     m = study.robot.n_cables
     if "stiffness_1" in col:
         nominal = real_stiffness_nominal(study)
-        stiffness = _stiffness_from_unit(
-            study.stiffness_model, jnp.asarray(nominal)[None, :], jnp.asarray(u[:, :m])
+        stiffness = study.stiffness_model.from_unit(
+            jnp.asarray(u[:, :m]), jnp.asarray(nominal)[None, :]
         )
     else:
         stiffness = jnp.broadcast_to(base.stiffness, (n, m))

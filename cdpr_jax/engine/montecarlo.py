@@ -44,10 +44,9 @@ from cdpr_jax.physics.tension import optimal_tensions
 from cdpr_jax.uncertainty.models import (
     InitialPoseErrorModel,
     MeasurementErrorModel,
-    StiffnessModel,
     initial_pose_offset,
-    sample_stiffness,
 )
+from cdpr_jax.uncertainty.stiffness import NominalStiffness, StiffnessModel, sample_stiffness
 
 __all__ = ["Study", "MonteCarloResult", "run_montecarlo", "sample_keys"]
 
@@ -102,7 +101,7 @@ class Study:
     robot: Robot
     trajectory: Any
     settings: ControllerSettings = ControllerSettings()
-    stiffness_model: StiffnessModel = StiffnessModel()
+    stiffness_model: StiffnessModel = NominalStiffness()
     error_model: MeasurementErrorModel = MeasurementErrorModel()
     gains: tuple[float, float] | None = None
     thresholds: FlagThresholds = FlagThresholds()

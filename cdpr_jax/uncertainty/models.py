@@ -1,20 +1,8 @@
-"""Uncertainty models of a Monte-Carlo sample: real cable stiffness and rest-length error.
+"""Uncertainty models of a Monte-Carlo sample: rest-length error and start-pose error (the
+real cable stiffness: `cdpr_jax.uncertainty.stiffness`).
 
 Sampling uses explicit ``jax.random`` keys and float64; the model objects are frozen,
 validated dataclasses (static configuration), the sampled values are ``jax.Array``.
-
-Stiffness (:class:`StiffnessModel`, kinds :data:`STIFFNESS_KINDS`), per cable, from the
-controller's nominal ``K`` (N/m):
-
-- ``"nominal"``: ``K = K_nominal``.
-- ``"fixed"``: ``K = values`` (the paper's case 2: 1050, 900, 950, 1020, 1010, 1000, 1040, 980).
-- ``"uniform_pct"``: ``K = K_nominal (1 + U(-p, p))``, ``p = fraction`` in [0, 1) (0.05: +-5 %).
-- ``"normal"``: mean ``K_nominal``, standard deviation ``fraction K_nominal``, conditioned on
-  ``K > 0`` (a normal truncated at 0, identical in law to rejecting and resampling the
-  non-positive draws; drawn with ``jax.random.truncated_normal``, so no loop).
-- ``"lognormal"``: ``K = K_nominal exp(sigma_log N(0, 1))`` (median ``K_nominal``).
-
-All kinds give ``K > 0``.
 
 Rest-length measurement error (:class:`MeasurementErrorModel`) ``e`` (m), per cable:
 ``distribution`` ``"none"`` / ``"uniform"`` on ``[low, high]`` / ``"normal"`` (``mean``,
@@ -47,11 +35,9 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
-STIFFNESS_KINDS = ("nominal", "fixed", "uniform_pct", "normal", "lognormal")
 ERROR_DISTRIBUTIONS = ("none", "uniform", "normal")
 UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 ERROR_MODES = ("fresh", "bias")
@@ -68,90 +54,6 @@ def _finite(name: str, value: Any) -> float:
     if not math.isfinite(x):
         raise ValueError(f"{name}: must be finite, got {value}")
     return x
-
-
-@dataclasses.dataclass(frozen=True)
-class StiffnessModel:
-    """How the real stiffness of each cable is drawn (see the module docstring).
-
-    Attributes:
-        kind: one of :data:`STIFFNESS_KINDS`.
-        values: ``(m,)`` N/m, the real stiffnesses for ``"fixed"`` (all > 0); else ``None``.
-        fraction: ``p`` of ``"uniform_pct"`` (in [0, 1)) or the relative standard deviation of
-            ``"normal"`` (>= 0).
-        sigma_log: standard deviation of ``log K`` for ``"lognormal"`` (>= 0).
-    """
-
-    kind: str = "nominal"
-    values: tuple[float, ...] | None = None
-    fraction: float = 0.0
-    sigma_log: float = 0.0
-
-    def __post_init__(self) -> None:
-        _check_choice("kind", self.kind, STIFFNESS_KINDS)
-        if self.kind == "fixed":
-            if self.values is None:
-                raise ValueError("values: required for stiffness kind 'fixed'")
-            vals = np.asarray(self.values, dtype=np.float64)
-            if vals.ndim != 1 or vals.size == 0:
-                raise ValueError(f"values: expected a 1-d list of stiffnesses, got {vals.shape}")
-            if not np.all(np.isfinite(vals)) or np.any(vals <= 0.0):
-                raise ValueError(f"values: stiffnesses must be finite and > 0, got {vals.tolist()}")
-            object.__setattr__(self, "values", tuple(float(v) for v in vals))
-        elif self.values is not None:
-            raise ValueError(f"values: only used by kind 'fixed', not {self.kind!r}")
-        fraction = _finite("fraction", self.fraction)
-        if fraction < 0.0 or (self.kind == "uniform_pct" and fraction >= 1.0):
-            raise ValueError(
-                f"fraction: must be >= 0 (and < 1 for 'uniform_pct', so that K > 0), got {fraction}"
-            )
-        sigma_log = _finite("sigma_log", self.sigma_log)
-        if sigma_log < 0.0:
-            raise ValueError(f"sigma_log: must be >= 0, got {sigma_log}")
-        object.__setattr__(self, "fraction", fraction)
-        object.__setattr__(self, "sigma_log", sigma_log)
-
-
-def sample_stiffness(model: StiffnessModel, key: Array, nominal: ArrayLike) -> Array:
-    """Draw the real stiffness of every cable for one sample.
-
-    Args:
-        model: the stiffness model (static).
-        key: a ``jax.random`` key (one per sample; vmap over split keys for a batch).
-        nominal: ``(m,)`` N/m, the stiffness the controller assumes (> 0).
-
-    Returns:
-        ``(m,)`` N/m float64, all > 0.
-
-    Raises:
-        ValueError: for ``"fixed"`` when ``len(values) != m`` (a static shape check).
-
-    >>> import jax
-    >>> model = StiffnessModel("uniform_pct", fraction=0.05)
-    >>> sample_stiffness(model, jax.random.key(0), jnp.full(8, 1000.0)).shape
-    (8,)
-    """
-    nominal = jnp.asarray(nominal, dtype=jnp.float64)
-    if nominal.ndim != 1:
-        raise ValueError(f"nominal: expected shape (m,), got {nominal.shape}")
-    (m,) = nominal.shape
-    if model.kind == "nominal":
-        return nominal
-    if model.kind == "fixed":
-        if len(model.values) != m:
-            raise ValueError(f"values: {len(model.values)} stiffnesses given for {m} cables")
-        return jnp.asarray(model.values, dtype=jnp.float64)
-    if model.kind == "uniform_pct":
-        u = jax.random.uniform(key, (m,), jnp.float64, -model.fraction, model.fraction)
-        return nominal * (1.0 + u)
-    if model.kind == "normal":
-        if model.fraction == 0.0:
-            return nominal
-        lower = -1.0 / model.fraction  # K > 0 in standard units
-        z = jax.random.truncated_normal(key, lower, jnp.inf, (m,), jnp.float64)
-        return nominal * (1.0 + model.fraction * z)
-    z = jax.random.normal(key, (m,), jnp.float64)  # "lognormal"
-    return nominal * jnp.exp(model.sigma_log * z)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,7 +19,7 @@ SETTINGS = cj.ControllerSettings.build(duration=0.1, locate_events=False)
 ERRORS = cj.MeasurementErrorModel(
     distribution="uniform", low=-2.0, high=2.0, unit="mm", mode="bias"
 )
-STUDY = cj.Study(ROBOT, CIRCLE, SETTINGS, cj.StiffnessModel("uniform_pct", fraction=0.05), ERRORS)
+STUDY = cj.Study(ROBOT, CIRCLE, SETTINGS, cj.stiffness_model("uniform_pct", fraction=0.05), ERRORS)
 SCALARS = [
     "max_position_error_m",
     "mean_position_error_m",
@@ -198,9 +198,7 @@ def test_memory_does_not_grow_with_the_trajectory():
     """A compiled chunk holds the per-sample state and one chunk of signals: a trajectory three
     times longer needs the same temporaries and outputs; only the (sample-independent) command
     schedule among the arguments grows with the duration."""
-    longer = cj.Study(
-        ROBOT, CIRCLE, SETTINGS.replace(duration=0.3), STUDY.stiffness_model, ERRORS
-    )
+    longer = cj.Study(ROBOT, CIRCLE, SETTINGS.replace(duration=0.3), STUDY.stiffness_model, ERRORS)
     runs = [
         cj.run_montecarlo(s, 16, jax.random.key(0), chunk_steps=50, block_size=16, progress=False)
         for s in (STUDY, longer)

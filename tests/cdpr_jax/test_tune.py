@@ -38,7 +38,7 @@ STUDY = cj.Study(
     ROBOT,
     LINE,
     SETTINGS,
-    cj.StiffnessModel("uniform_pct", fraction=0.05),
+    cj.stiffness_model("uniform_pct", fraction=0.05),
     ERRORS,
     gains=(100.0, 2.0),
     stiffness_assumed=1000.0,
@@ -70,9 +70,7 @@ SMOOTH_NAMES = NAMES[:3]
 # iterations (never needed here: the two iterations reach round-off), a stage less to compile
 # (the cost of the test is the compile). Over 20 periods the orientation figures moved with
 # the gain by too little for the central differences (2e-3 off).
-TINY_STUDY = dataclasses.replace(
-    SMOOTH_STUDY, settings=SETTINGS.replace(newton_extra_iterations=0)
-)
+TINY_STUDY = dataclasses.replace(SMOOTH_STUDY, settings=SETTINGS.replace(newton_extra_iterations=0))
 
 
 @pytest.fixture(scope="module")
@@ -404,13 +402,13 @@ def test_stiffness_inverse_cdf():
 
     u = np.linspace(0.01, 0.99, 7)[:, None]
     k0 = 1000.0
-    got = sens._stiffness_from_unit(cj.StiffnessModel("uniform_pct", fraction=0.1), k0, u)
+    got = cj.stiffness_model("uniform_pct", fraction=0.1).from_unit(u, k0)
     np.testing.assert_allclose(got, stats.uniform(900.0, 200.0).ppf(u), rtol=1e-14)
     f = 0.6  # a spread at which the truncation at K = 0 matters
-    got = sens._stiffness_from_unit(cj.StiffnessModel("normal", fraction=f), k0, u)
+    got = cj.stiffness_model("normal", fraction=f).from_unit(u, k0)
     ref = stats.truncnorm(-1 / f, np.inf, loc=k0, scale=f * k0).ppf(u)
     np.testing.assert_allclose(got, ref, rtol=1e-10)
-    got = sens._stiffness_from_unit(cj.StiffnessModel("lognormal", sigma_log=0.2), k0, u)
+    got = cj.stiffness_model("lognormal", sigma_log=0.2).from_unit(u, k0)
     np.testing.assert_allclose(got, stats.lognorm(0.2, scale=k0).ppf(u), rtol=1e-12)
     assert sens.sobol_inputs(STUDY) == [f"stiffness_{i + 1}" for i in range(8)] + [
         "measurement_error"

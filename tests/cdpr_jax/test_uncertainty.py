@@ -10,12 +10,11 @@ from scipy import stats
 
 from cdpr_jax.uncertainty.models import (
     MeasurementErrorModel,
-    StiffnessModel,
     measured_rest_length,
     measurement_error,
     real_rest_length,
-    sample_stiffness,
 )
+from cdpr_jax.uncertainty.stiffness import sample_stiffness, stiffness_model
 
 N = 20_000  # samples; bounds below are 5 standard errors (false failure ~ 1e-6 per check)
 M = 4
@@ -43,19 +42,19 @@ def _check_mean_std(x, mean, std, name):
 
 
 def test_nominal_and_fixed(key):
-    nominal = sample_stiffness(StiffnessModel(), key, NOMINAL)
+    nominal = sample_stiffness(stiffness_model(), key, NOMINAL)
     np.testing.assert_array_equal(nominal, NOMINAL)
     paper = (1050, 900, 950, 1020, 1010, 1000, 1040, 980)
-    k = sample_stiffness(StiffnessModel("fixed", values=paper), key, jnp.full(8, 1000.0))
+    k = sample_stiffness(stiffness_model("fixed", values=paper), key, jnp.full(8, 1000.0))
     assert k.dtype == jnp.float64
     np.testing.assert_array_equal(k, paper)
     with pytest.raises(ValueError, match="values"):
-        sample_stiffness(StiffnessModel("fixed", values=paper), key, NOMINAL)
+        sample_stiffness(stiffness_model("fixed", values=paper), key, NOMINAL)
 
 
 def test_uniform_pct_moments_and_bounds(key):
     p = 0.1
-    k = _draw(StiffnessModel("uniform_pct", fraction=p), key)
+    k = _draw(stiffness_model("uniform_pct", fraction=p), key)
     rel = k / np.asarray(NOMINAL)[None, :] - 1.0
     assert np.all(np.abs(rel) <= p)
     _check_mean_std(rel, 0.0, p / np.sqrt(3.0), "uniform_pct")
@@ -63,13 +62,13 @@ def test_uniform_pct_moments_and_bounds(key):
 
 def test_normal_moments(key):
     f = 0.05  # truncation at K = 0 is 20 sigma away: moments of the plain normal
-    k = _draw(StiffnessModel("normal", fraction=f), key)
+    k = _draw(stiffness_model("normal", fraction=f), key)
     _check_mean_std(k, np.asarray(NOMINAL), f * np.asarray(NOMINAL), "normal")
 
 
 def test_normal_is_positive_and_truncated_at_zero(key):
     f = 0.8  # a plain normal would give ~11 % non-positive draws
-    k = _draw(StiffnessModel("normal", fraction=f), key)
+    k = _draw(stiffness_model("normal", fraction=f), key)
     assert np.all(k > 0.0)
     lower = -1.0 / f
     mean = stats.truncnorm.mean(lower, np.inf)
@@ -80,7 +79,7 @@ def test_normal_is_positive_and_truncated_at_zero(key):
 
 def test_lognormal_median_and_log_moments(key):
     s = 0.2
-    k = _draw(StiffnessModel("lognormal", sigma_log=s), key)
+    k = _draw(stiffness_model("lognormal", sigma_log=s), key)
     assert np.all(k > 0.0)
     log_rel = np.log(k / np.asarray(NOMINAL)[None, :])
     _check_mean_std(log_rel, 0.0, s, "lognormal")
@@ -90,7 +89,7 @@ def test_lognormal_median_and_log_moments(key):
 
 
 def test_stiffness_is_reproducible_and_key_dependent(key):
-    model = StiffnessModel("uniform_pct", fraction=0.05)
+    model = stiffness_model("uniform_pct", fraction=0.05)
     a = sample_stiffness(model, key, NOMINAL)
     np.testing.assert_array_equal(a, sample_stiffness(model, key, NOMINAL))
     assert not np.allclose(a, sample_stiffness(model, jax.random.key(1), NOMINAL))
@@ -112,7 +111,7 @@ def test_stiffness_is_reproducible_and_key_dependent(key):
 )
 def test_stiffness_model_validation(kwargs, name):
     with pytest.raises(ValueError, match=name):
-        StiffnessModel(**kwargs)
+        stiffness_model(**kwargs)
 
 
 def test_measurement_uniform_moments_and_unit(key):
