@@ -426,7 +426,7 @@ def test_bench_figures_have_the_documented_keys():
     assert fig["jump_reading_sample_steps_per_s"] is None  # not run here
     assert set(fig["sample_steps_per_s"]) == {"4"}
     assert all(v > 0 for v in fig["sample_steps_per_s"].values())
-    assert fig["numpy_newton_iterations"] == cj.ControllerSettings().newton_iterations
+    assert fig["numpy_newton_iterations"] == cj.ControllerSettings().solver.newton_iterations
     assert fig["ratio_vs_numpy_batched"] == fig["sample_steps_per_s"]["4"] / max(
         fig["numpy_batched_by_samples"].values()
     )
