@@ -22,7 +22,6 @@ from ._schema import REQUIRED, SECTIONS, StudyConfig
 
 __all__ = ["ConfigError", "ConfigIssue", "Built", "load_config", "validate_data", "build"]
 
-ROBOTS_DIR = Path(__file__).resolve().parents[1] / "configs" / "robots"
 WORKSPACE_WAYPOINTS = 50
 _TOP_KEYS = (*SECTIONS, "name", "description", "seed")
 _ADAPTERS = {name: TypeAdapter(model) for name, model in SECTIONS.items()}
@@ -351,16 +350,22 @@ def _cpu_devices() -> int:
 
 
 def robot_file(config: StudyConfig) -> Path | None:
-    """The robot file: a path (relative to the study file) or a name under configs/robots/."""
+    """The robot file: a path (relative to the study file, else to the working folder), else
+    the name of a shipped robot (`experiments._shipped`)."""
+    from ._shipped import robot_path
+
     name = config.robot.file
     if name is None:
         return None
     base = Path(config.source).parent if config.source else Path.cwd()
-    candidates = [base / name, Path(name), ROBOTS_DIR / name, ROBOTS_DIR / f"{name}.yaml"]
-    for p in candidates:
+    for p in (base / name, Path(name)):
         if p.is_file():
             return p.resolve()
-    raise ValueError(f"robot file {name!r} not found (looked in {base} and {ROBOTS_DIR})")
+    try:
+        return robot_path(name)
+    except FileNotFoundError as exc:
+        looked = ", ".join(dict.fromkeys(str(p) for p in (base / name, Path(name).resolve())))
+        raise ValueError(f"robot file {name!r} not found: no file {looked}; {exc}") from None
 
 
 def robot_of(config: StudyConfig):

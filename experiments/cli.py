@@ -58,9 +58,34 @@ def _raw(config: Path):
     return yaml.safe_load(config.read_text())
 
 
+def _find_study(config: Path) -> Path:
+    """The study file as given if it exists, else the shipped config of that name (said on
+    stderr, `cdpr-mc configs` lists them); FileNotFoundError naming the shipped ones."""
+    if config.exists():
+        return config
+    from ._shipped import config_path
+
+    try:
+        path = config_path(str(config))
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(f"{config}: no such file, and {exc}") from None
+    _status(f"{config}: the shipped config {path}")
+    return path
+
+
+def _study(config: Path) -> Path:
+    """`_find_study`, exit 2 if there is none."""
+    try:
+        return _find_study(config)
+    except FileNotFoundError as exc:
+        _fail(str(exc), EXIT_USAGE)
+
+
 @app.command()
 def validate(
-    configs: Annotated[list[Path], typer.Argument(help="study YAML files")],
+    configs: Annotated[
+        list[Path], typer.Argument(help="study YAML files or names of shipped configs")
+    ],
     workspace: Annotated[
         bool, typer.Option(help="check the trajectory against the static workspace (JAX)")
     ] = True,
@@ -69,7 +94,13 @@ def validate(
     from ._config import ConfigError, load_config
 
     bad = 0
-    for path in configs:
+    for given in configs:
+        try:
+            path = _find_study(given)
+        except FileNotFoundError as exc:
+            bad += 1
+            typer.echo(str(exc), err=True)
+            continue
         try:
             load_config(path, workspace=workspace)
             typer.echo(f"{path}: ok")
@@ -85,7 +116,7 @@ def validate(
 
 @app.command()
 def run(
-    config: Annotated[Path, typer.Argument(help="study YAML file")],
+    config: Annotated[Path, typer.Argument(help="study YAML file (or a shipped config's name)")],
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="result folder (a new one)")
     ] = None,
@@ -123,6 +154,7 @@ def run(
 
     if out is None and not dry_run:
         _fail("Missing option '--out' / '-o' (the result folder).", EXIT_USAGE)
+    config = _study(config)
     try:
         launch = launch_from_options(
             coordinator, num_processes, process_id, distributed=distributed
@@ -313,7 +345,9 @@ def _dry_run(cfg, out: Path | None, force: bool) -> None:
 
 @app.command()
 def sweep(
-    config: Annotated[Path, typer.Argument(help="study YAML file with a sweep block")],
+    config: Annotated[
+        Path, typer.Argument(help="study YAML file with a sweep block (or a shipped config's name)")
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="sweep root folder")],
     progress: Annotated[bool, typer.Option(help="show progress bars")] = True,
     recompute: Annotated[
@@ -335,6 +369,7 @@ def sweep(
 
     if retries < 0:
         _fail(f"--retries: must be >= 0, got {retries}", EXIT_USAGE)
+    config = _study(config)
     _check_cluster(cluster)
     cfg = _load(config)
     if cfg.sweep is None:
@@ -373,7 +408,9 @@ def sweep(
 
 @app.command()
 def tune(
-    config: Annotated[Path, typer.Argument(help="study YAML file with a tune block")],
+    config: Annotated[
+        Path, typer.Argument(help="study YAML file with a tune block (or a shipped config's name)")
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="result folder")],
     force: Annotated[bool, typer.Option(help="replace an existing result folder")] = False,
     progress: Annotated[bool, typer.Option(help="show progress bars")] = True,
@@ -383,6 +420,7 @@ def tune(
     from ._run import run_into
     from ._tune import run_tune
 
+    config = _study(config)
     cfg = _load(config)
     if cfg.tune is None:
         _fail(f"{config}: has no tune block", EXIT_USAGE)
@@ -484,6 +522,30 @@ def report(folder: Annotated[Path, typer.Argument(help="result folder or sweep r
             f"report failed ({folder} is left as it was): {type(exc).__name__}: {exc}", EXIT_RUNTIME
         )
     typer.echo(f"wrote {md} and {page}")
+
+
+@app.command()
+def configs() -> None:
+    """List the shipped study configs (`cdpr-mc run NAME`, `sweep NAME`, `tune NAME`) and the
+    shipped robots (`robot: NAME` in a study config), with the folder they are read from."""
+    import yaml
+
+    from . import _shipped as shipped
+
+    def fields(path: Path) -> dict:
+        data = yaml.safe_load(path.read_text())
+        return data if isinstance(data, dict) else {}
+
+    names, robots = shipped.shipped_configs(), shipped.shipped_robots()
+    width = max(map(len, [*names, *robots]), default=0)
+    typer.echo(f"shipped study configs ({shipped.shipped_root()}):")
+    for name in names:
+        data = fields(shipped.config_path(name))
+        command = "sweep" if "sweep" in data else "tune" if "tune" in data else "run"
+        typer.echo(f"  {name:<{width}}  cdpr-mc {command:<5}  {data.get('description', '')}")
+    typer.echo(f"shipped robots ({shipped.shipped_root() / shipped.ROBOTS}):")
+    for name in robots:
+        typer.echo(f"  {name:<{width}}  {fields(shipped.robot_path(name)).get('name', '')}")
 
 
 @app.command()
