@@ -173,14 +173,14 @@ def _main_job(samples: int, jobs: int, keep: str | None = None) -> None:
     from cdpr_jax._xla_flags import use_host_devices
     from experiments import load_config
     from experiments._run import run_into, run_study
+    from experiments._shipped import config_path
     from experiments.cli import _compilation_cache
 
     # as `cdpr-mc run` does: one XLA host device per core, the compilation cache
     use_host_devices()
     _compilation_cache()
 
-    cfg_path = Path(__file__).resolve().parents[1] / "configs" / "study_case2_quick.yaml"
-    raw = yaml.safe_load(cfg_path.read_text())
+    raw = yaml.safe_load(config_path("study_case2_quick").read_text())
     raw["montecarlo"]["samples"] = samples
     raw["certification"] = {"enabled": True, "stream": True, "n_jobs": jobs}
     with tempfile.TemporaryDirectory() as tmp:
@@ -188,7 +188,7 @@ def _main_job(samples: int, jobs: int, keep: str | None = None) -> None:
             tmp = keep
             Path(tmp).mkdir(parents=True, exist_ok=True)
         cfg = Path(tmp) / "main_job.yaml"
-        cfg.write_text(yaml.safe_dump({**raw, "robot": str(_robot_file(raw["robot"]))}))
+        cfg.write_text(yaml.safe_dump(raw))  # its robot is a shipped name: found from anywhere
         config = load_config(cfg, workspace=False)
         out = Path(tmp) / "out"
         t = time.perf_counter()
@@ -211,13 +211,6 @@ def _main_job(samples: int, jobs: int, keep: str | None = None) -> None:
           f"{cert['seconds_after_simulation']:.1f} s; summed per step "
           f"{cert['worker_seconds']:.1f} s = {per:.0f} us per step "
           f"({cert['n_jobs']} workers)")  # fmt: skip
-
-
-def _robot_file(name: str) -> Path:
-    p = Path(name)
-    if p.suffix in (".yaml", ".yml") and p.is_file():
-        return p.resolve()
-    return Path(__file__).resolve().parents[1] / "configs" / "robots" / f"{name}.yaml"
 
 
 def _records_file(path: str, jobs: int) -> None:
