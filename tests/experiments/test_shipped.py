@@ -108,8 +108,8 @@ def test_the_commands_take_a_shipped_config_by_name(tmp_path, monkeypatch):
     assert ko.exit_code == 2
     assert "study_case2_quik: no such file, and no shipped config" in ko.output
     assert ", ".join(_shipped.shipped_configs()) in ko.output
-    for command in (["run", "nope", "--out", "o"], ["sweep", "nope", "--out", "o"]):
-        result = runner.invoke(app, command)
+    for command in ("run", "sweep", "tune"):
+        result = runner.invoke(app, [command, "nope", "--out", "o"])
         assert result.exit_code == 2 and "no shipped config 'nope'" in result.output, command
     assert not list(tmp_path.iterdir())  # nothing written
 
