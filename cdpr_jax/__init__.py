@@ -1,90 +1,121 @@
 """cdpr-jax: batched simulation of cable-driven parallel robots under discrete-time control.
 
-float64 is switched on at import: the physics needs it. YNNPACK fusions are turned off on
-CPU unless XLA_FLAGS says otherwise (see `cdpr_jax._xla_flags`).
+The public names load on first use (PEP 562): ``import cdpr_jax`` imports no JAX, so that
+``cdpr_jax.settings`` and the other JAX-free parts serve tools that never simulate. The
+first name that needs JAX imports it through `cdpr_jax._jax`, which switches float64 on
+(the physics needs it) and turns YNNPACK fusions off on CPU unless XLA_FLAGS says otherwise
+(see `cdpr_jax._xla_flags`), before any JAX array of cdpr_jax exists.
 """
 
-from cdpr_jax._cache import use_compilation_cache as use_compilation_cache
-from cdpr_jax._xla_flags import disable_ynn_fusions as _disable_ynn_fusions
-from cdpr_jax._xla_flags import use_host_devices as use_host_devices
+from __future__ import annotations
 
-_disable_ynn_fusions()
+import importlib
 
-import jax as _jax  # noqa: E402
+# public name -> the module that defines it (one name a line)
+_EXPORTS = {
+    "use_compilation_cache": "cdpr_jax._cache",
+    "use_host_devices": "cdpr_jax._xla_flags",
+    "ActuatorParams": "cdpr_jax.control.actuator",
+    "actuator_rest_length": "cdpr_jax.control.actuator",
+    "actuator_step": "cdpr_jax.control.actuator",
+    "actuator_velocity": "cdpr_jax.control.actuator",
+    "clip_order": "cdpr_jax.control.actuator",
+    "InnerLoopParams": "cdpr_jax.control.laws",
+    "inner_order": "cdpr_jax.control.laws",
+    "model_inversion_order": "cdpr_jax.control.laws",
+    "CommandSchedule": "cdpr_jax.control.schedule",
+    "WorkspaceError": "cdpr_jax.control.schedule",
+    "command_schedule": "cdpr_jax.control.schedule",
+    "Circle": "cdpr_jax.control.trajectory",
+    "Line": "cdpr_jax.control.trajectory",
+    "ViaPoints": "cdpr_jax.control.trajectory",
+    "make_trajectory": "cdpr_jax.control.trajectory",
+    "FIGURES": "cdpr_jax.design.objective",
+    "Constraint": "cdpr_jax.design.objective",
+    "Evaluator": "cdpr_jax.design.objective",
+    "Objective": "cdpr_jax.design.objective",
+    "draw_samples": "cdpr_jax.design.objective",
+    "risk": "cdpr_jax.design.objective",
+    "gradient_sensitivity": "cdpr_jax.design.sensitivity",
+    "sobol_indices": "cdpr_jax.design.sensitivity",
+    "sobol_inputs": "cdpr_jax.design.sensitivity",
+    "TuneResult": "cdpr_jax.design.tune",
+    "Variable": "cdpr_jax.design.tune",
+    "tune": "cdpr_jax.design.tune",
+    "tuned_study": "cdpr_jax.design.tune",
+    "MonteCarloResult": "cdpr_jax.engine.montecarlo",
+    "Study": "cdpr_jax.engine.montecarlo",
+    "run_montecarlo": "cdpr_jax.engine.montecarlo",
+    "SimResult": "cdpr_jax.engine.simulate",
+    "default_gains": "cdpr_jax.engine.simulate",
+    "simulate": "cdpr_jax.engine.simulate",
+    "clopper_pearson": "cdpr_jax.engine.statistics",
+    "mean_ci": "cdpr_jax.engine.statistics",
+    "summarize": "cdpr_jax.engine.statistics",
+    "FlagThresholds": "cdpr_jax.engine.step",
+    "SampleParams": "cdpr_jax.engine.step",
+    "SimState": "cdpr_jax.engine.step",
+    "Pose": "cdpr_jax.physics.kinematics",
+    "attachment_points": "cdpr_jax.physics.kinematics",
+    "gravity_wrench": "cdpr_jax.physics.kinematics",
+    "inverse_kinematics": "cdpr_jax.physics.kinematics",
+    "make_pose": "cdpr_jax.physics.kinematics",
+    "rotation_from_vector": "cdpr_jax.physics.kinematics",
+    "rotation_to_vector": "cdpr_jax.physics.kinematics",
+    "unit_vectors": "cdpr_jax.physics.kinematics",
+    "wrench_matrix": "cdpr_jax.physics.kinematics",
+    "Robot": "cdpr_jax.physics.robot",
+    "RobotFileError": "cdpr_jax.physics.robot",
+    "load_robot": "cdpr_jax.physics.robot",
+    "robot_from_dict": "cdpr_jax.physics.robot",
+    "Equilibrium": "cdpr_jax.physics.statics",
+    "potential_energy": "cdpr_jax.physics.statics",
+    "residual": "cdpr_jax.physics.statics",
+    "solve_equilibrium": "cdpr_jax.physics.statics",
+    "static_terms": "cdpr_jax.physics.statics",
+    "stiffness_matrix": "cdpr_jax.physics.statics",
+    "TensionSolution": "cdpr_jax.physics.tension",
+    "optimal_tensions": "cdpr_jax.physics.tension",
+    "rest_length_command": "cdpr_jax.physics.tension",
+    "solve_tension_qp": "cdpr_jax.physics.tension",
+    "ActuatorOptions": "cdpr_jax.settings",
+    "ControlLaws": "cdpr_jax.settings",
+    "ControllerSettings": "cdpr_jax.settings",
+    "SolverOptions": "cdpr_jax.settings",
+    "Timing": "cdpr_jax.settings",
+    "InitialPoseErrorModel": "cdpr_jax.uncertainty.models",
+    "MeasurementErrorModel": "cdpr_jax.uncertainty.models",
+    "StiffnessModel": "cdpr_jax.uncertainty.models",
+    "initial_pose_offset": "cdpr_jax.uncertainty.models",
+    "measurement_error": "cdpr_jax.uncertainty.models",
+    "sample_stiffness": "cdpr_jax.uncertainty.models",
+}
+# the subpackages and modules reachable as attributes (``cdpr_jax.engine.montecarlo``)
+_SUBMODULES = (
+    "baseline",
+    "bench",
+    "control",
+    "design",
+    "engine",
+    "physics",
+    "settings",
+    "uncertainty",
+)
 
-_jax.config.update("jax_enable_x64", True)
+__all__ = sorted(_EXPORTS)
 
-from cdpr_jax.control.actuator import ActuatorParams as ActuatorParams  # noqa: E402
-from cdpr_jax.control.actuator import actuator_rest_length as actuator_rest_length  # noqa: E402
-from cdpr_jax.control.actuator import actuator_step as actuator_step  # noqa: E402
-from cdpr_jax.control.actuator import actuator_velocity as actuator_velocity  # noqa: E402
-from cdpr_jax.control.actuator import clip_order as clip_order  # noqa: E402
-from cdpr_jax.control.laws import InnerLoopParams as InnerLoopParams  # noqa: E402
-from cdpr_jax.control.laws import inner_order as inner_order  # noqa: E402
-from cdpr_jax.control.laws import model_inversion_order as model_inversion_order  # noqa: E402
-from cdpr_jax.control.schedule import CommandSchedule as CommandSchedule  # noqa: E402
-from cdpr_jax.control.schedule import WorkspaceError as WorkspaceError  # noqa: E402
-from cdpr_jax.control.schedule import command_schedule as command_schedule  # noqa: E402
-from cdpr_jax.control.trajectory import Circle as Circle  # noqa: E402
-from cdpr_jax.control.trajectory import Line as Line  # noqa: E402
-from cdpr_jax.control.trajectory import ViaPoints as ViaPoints  # noqa: E402
-from cdpr_jax.control.trajectory import make_trajectory as make_trajectory  # noqa: E402
-from cdpr_jax.design.objective import FIGURES as FIGURES  # noqa: E402
-from cdpr_jax.design.objective import Constraint as Constraint  # noqa: E402
-from cdpr_jax.design.objective import Evaluator as Evaluator  # noqa: E402
-from cdpr_jax.design.objective import Objective as Objective  # noqa: E402
-from cdpr_jax.design.objective import draw_samples as draw_samples  # noqa: E402
-from cdpr_jax.design.objective import risk as risk  # noqa: E402
-from cdpr_jax.design.sensitivity import gradient_sensitivity as gradient_sensitivity  # noqa: E402
-from cdpr_jax.design.sensitivity import sobol_indices as sobol_indices  # noqa: E402
-from cdpr_jax.design.sensitivity import sobol_inputs as sobol_inputs  # noqa: E402
-from cdpr_jax.design.tune import TuneResult as TuneResult  # noqa: E402
-from cdpr_jax.design.tune import Variable as Variable  # noqa: E402
-from cdpr_jax.design.tune import tune as tune  # noqa: E402
-from cdpr_jax.design.tune import tuned_study as tuned_study  # noqa: E402
-from cdpr_jax.engine.montecarlo import MonteCarloResult as MonteCarloResult  # noqa: E402
-from cdpr_jax.engine.montecarlo import Study as Study  # noqa: E402
-from cdpr_jax.engine.montecarlo import run_montecarlo as run_montecarlo  # noqa: E402
-from cdpr_jax.engine.simulate import SimResult as SimResult  # noqa: E402
-from cdpr_jax.engine.simulate import default_gains as default_gains  # noqa: E402
-from cdpr_jax.engine.simulate import simulate as simulate  # noqa: E402
-from cdpr_jax.engine.statistics import clopper_pearson as clopper_pearson  # noqa: E402
-from cdpr_jax.engine.statistics import mean_ci as mean_ci  # noqa: E402
-from cdpr_jax.engine.statistics import summarize as summarize  # noqa: E402
-from cdpr_jax.engine.step import FlagThresholds as FlagThresholds  # noqa: E402
-from cdpr_jax.engine.step import SampleParams as SampleParams  # noqa: E402
-from cdpr_jax.engine.step import SimState as SimState  # noqa: E402
-from cdpr_jax.physics.kinematics import Pose as Pose  # noqa: E402
-from cdpr_jax.physics.kinematics import attachment_points as attachment_points  # noqa: E402
-from cdpr_jax.physics.kinematics import gravity_wrench as gravity_wrench  # noqa: E402
-from cdpr_jax.physics.kinematics import inverse_kinematics as inverse_kinematics  # noqa: E402
-from cdpr_jax.physics.kinematics import make_pose as make_pose  # noqa: E402
-from cdpr_jax.physics.kinematics import rotation_from_vector as rotation_from_vector  # noqa: E402
-from cdpr_jax.physics.kinematics import rotation_to_vector as rotation_to_vector  # noqa: E402
-from cdpr_jax.physics.kinematics import unit_vectors as unit_vectors  # noqa: E402
-from cdpr_jax.physics.kinematics import wrench_matrix as wrench_matrix  # noqa: E402
-from cdpr_jax.physics.robot import Robot as Robot  # noqa: E402
-from cdpr_jax.physics.robot import RobotFileError as RobotFileError  # noqa: E402
-from cdpr_jax.physics.robot import load_robot as load_robot  # noqa: E402
-from cdpr_jax.physics.robot import robot_from_dict as robot_from_dict  # noqa: E402
-from cdpr_jax.physics.statics import Equilibrium as Equilibrium  # noqa: E402
-from cdpr_jax.physics.statics import potential_energy as potential_energy  # noqa: E402
-from cdpr_jax.physics.statics import residual as residual  # noqa: E402
-from cdpr_jax.physics.statics import solve_equilibrium as solve_equilibrium  # noqa: E402
-from cdpr_jax.physics.statics import static_terms as static_terms  # noqa: E402
-from cdpr_jax.physics.statics import stiffness_matrix as stiffness_matrix  # noqa: E402
-from cdpr_jax.physics.tension import TensionSolution as TensionSolution  # noqa: E402
-from cdpr_jax.physics.tension import optimal_tensions as optimal_tensions  # noqa: E402
-from cdpr_jax.physics.tension import rest_length_command as rest_length_command  # noqa: E402
-from cdpr_jax.physics.tension import solve_tension_qp as solve_tension_qp  # noqa: E402
-from cdpr_jax.settings import ActuatorOptions as ActuatorOptions  # noqa: E402
-from cdpr_jax.settings import ControlLaws as ControlLaws  # noqa: E402
-from cdpr_jax.settings import ControllerSettings as ControllerSettings  # noqa: E402
-from cdpr_jax.settings import SolverOptions as SolverOptions  # noqa: E402
-from cdpr_jax.settings import Timing as Timing  # noqa: E402
-from cdpr_jax.uncertainty.models import InitialPoseErrorModel as InitialPoseErrorModel  # noqa: E402
-from cdpr_jax.uncertainty.models import MeasurementErrorModel as MeasurementErrorModel  # noqa: E402
-from cdpr_jax.uncertainty.models import StiffnessModel as StiffnessModel  # noqa: E402
-from cdpr_jax.uncertainty.models import initial_pose_offset as initial_pose_offset  # noqa: E402
-from cdpr_jax.uncertainty.models import measurement_error as measurement_error  # noqa: E402
-from cdpr_jax.uncertainty.models import sample_stiffness as sample_stiffness  # noqa: E402
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is not None:
+        value = getattr(importlib.import_module(module), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f"{__name__}.{name}")
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value  # the next access finds it without this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS, *_SUBMODULES})

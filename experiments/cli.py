@@ -15,6 +15,8 @@ from typing import Annotated
 
 import typer
 
+from cdpr_jax._xla_flags import disable_ynn_fusions, use_host_devices
+
 app = typer.Typer(
     name="cdpr-mc",
     help="Monte-Carlo uncertainty studies of cable-driven parallel robots (cdpr-jax).",
@@ -499,15 +501,10 @@ def bench(json_output: Annotated[bool, typer.Option("--json", help="JSON output"
 
 def _cpu_flags() -> None:
     """Before JAX starts: one XLA host device per core (the Monte-Carlo engine shards its
-    samples over them) and no YNNPACK fusions; the measurements behind both are in
-    cdpr_jax/_xla_flags.py (not imported here: it would import JAX and slow --help down)."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    if "--xla_force_host_platform_device_count" not in flags:
-        flags += f" --xla_force_host_platform_device_count={max(1, cores or 1)}"
-    if "--xla_cpu_experimental_ynn_fusion_type" not in flags:
-        flags += " --xla_cpu_experimental_ynn_fusion_type="
-    os.environ["XLA_FLAGS"] = flags.strip()
+    samples over them) and no YNNPACK fusions (the measurements behind both are in
+    `cdpr_jax._xla_flags`, which imports no JAX)."""
+    use_host_devices()
+    disable_ynn_fusions()
 
 
 def _compilation_cache() -> None:

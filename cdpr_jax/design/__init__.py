@@ -1,1 +1,3 @@
 """Robust design: objectives, tuning with optax, sensitivity analysis."""
+
+import cdpr_jax._jax  # noqa: F401  (float64 and the XLA flags before any JAX array)
