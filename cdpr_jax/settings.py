@@ -5,12 +5,20 @@ They are hashable Python values, never traced: the engine compiles one program p
 `ControllerSettings.build(**options)` takes the options by name, whatever their group (the
 form of the `controller:` section of a study config), and `settings.replace(**options)`
 changes some of them.
+
+Each option's admissible values are declared once, in its field's metadata (`option`):
+``gt`` / ``ge`` (a lower bound), ``allow_inf`` (a float that may be +inf: "no bound"; the
+others must be finite) and ``choices`` (the names a string may take). The groups check
+them on construction (`check_options`), and the study schema of `experiments` builds its
+``controller:`` fields from them, so that an option added here is an option of the YAML.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import typing
 
 __all__ = [
     "ActuatorOptions",
@@ -18,6 +26,8 @@ __all__ = [
     "ControllerSettings",
     "SolverOptions",
     "Timing",
+    "check_options",
+    "option",
 ]
 
 LAW_NAMES = ("proportional", "velocity", "model_inversion")
@@ -25,16 +35,47 @@ MEASURE_EVERY = ("outer", "inner")
 TARGETS = ("target_time", "next_command")
 
 
-def _positive(group, *names: str) -> None:
-    for name in names:
-        v = float(getattr(group, name))
-        if not v > 0 or math.isnan(v):
-            raise ValueError(f"{name}: must be positive, got {v}")
+def option(
+    default,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    allow_inf: bool = False,
+    choices: tuple[str, ...] | None = None,
+):
+    """A settings field with its admissible values in its metadata (see the module doc)."""
+    meta = {"gt": gt, "ge": ge, "allow_inf": allow_inf, "choices": choices}
+    return dataclasses.field(
+        default=default, metadata={k: v for k, v in meta.items() if v is not None}
+    )
 
 
-def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name}: unknown value {value!r}; choose one of {allowed}")
+@functools.cache
+def _hints(cls) -> dict:
+    return typing.get_type_hints(cls)
+
+
+def check_options(group) -> None:
+    """Check every field of a settings group against its metadata (`option`); raise
+    ValueError naming the field."""
+    hints = _hints(type(group))
+    for f in dataclasses.fields(group):
+        meta, value, kind = f.metadata, getattr(group, f.name), hints[f.name]
+        if "choices" in meta and value not in meta["choices"]:
+            raise ValueError(f"{f.name}: unknown value {value!r}; choose one of {meta['choices']}")
+        if kind is int:
+            low = meta.get("ge", meta.get("gt", -math.inf))
+            if isinstance(value, bool) or int(value) != value or int(value) < low:
+                raise ValueError(f"{f.name}: must be an integer >= {low}, got {value!r}")
+        elif kind is float:
+            v = float(value)
+            if math.isnan(v) or (math.isinf(v) and not meta.get("allow_inf", False)):
+                raise ValueError(f"{f.name}: must be a finite number, got {v}")
+            if "gt" in meta and not v > meta["gt"]:
+                word = "positive" if meta["gt"] == 0 else f"> {meta['gt']}"
+                raise ValueError(f"{f.name}: must be {word}, got {v}")
+            if "ge" in meta and not v >= meta["ge"]:
+                raise ValueError(f"{f.name}: must be >= {meta['ge']}, got {v}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,12 +87,12 @@ class Timing:
         duration: s, simulated time (a multiple of dt1).
     """
 
-    dt1: float = 0.005
-    dt2: float = 0.001
-    duration: float = 10.0
+    dt1: float = option(0.005, gt=0)
+    dt2: float = option(0.001, gt=0)
+    duration: float = option(10.0, gt=0)
 
     def __post_init__(self) -> None:
-        _positive(self, "dt1", "dt2", "duration")
+        check_options(self)
         ratio = self.dt1 / self.dt2
         if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
             raise ValueError(f"dt1: must be a multiple of dt2, got dt1={self.dt1}, dt2={self.dt2}")
@@ -92,19 +133,15 @@ class ControlLaws:
             ((k + look_ahead) dt1) or "next_command" ((k + 1) dt1).
     """
 
-    look_ahead: int = 2
-    tau_min: float = 0.0
-    tau_max: float = math.inf
-    law: str = "proportional"
-    measure_every: str = "outer"
-    target: str = "target_time"
+    look_ahead: int = option(2, ge=1)
+    tau_min: float = option(0.0, ge=0)
+    tau_max: float = option(math.inf, gt=0, allow_inf=True)
+    law: str = option("proportional", choices=LAW_NAMES)
+    measure_every: str = option("outer", choices=MEASURE_EVERY)
+    target: str = option("target_time", choices=TARGETS)
 
     def __post_init__(self) -> None:
-        _choice("law", self.law, LAW_NAMES)
-        _choice("measure_every", self.measure_every, MEASURE_EVERY)
-        _choice("target", self.target, TARGETS)
-        if isinstance(self.look_ahead, bool) or int(self.look_ahead) < 1:
-            raise ValueError(f"look_ahead: must be >= 1 high-level period, got {self.look_ahead}")
+        check_options(self)
         if not (0 <= self.tau_min < self.tau_max):
             raise ValueError(
                 f"tau_min/tau_max: need 0 <= tau_min < tau_max, got {self.tau_min}, {self.tau_max}"
@@ -120,11 +157,11 @@ class ActuatorOptions:
         velocity_limit: m/s, bound on |order| (inf: none).
     """
 
-    time_constant: float = 0.1
-    velocity_limit: float = math.inf
+    time_constant: float = option(0.1, gt=0)
+    velocity_limit: float = option(math.inf, gt=0, allow_inf=True)
 
     def __post_init__(self) -> None:
-        _positive(self, "time_constant", "velocity_limit")
+        check_options(self)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,25 +198,16 @@ class SolverOptions:
             equal pieces, each solved by the damped FK from the piece before (>= 1).
     """
 
-    substeps: int = 1
-    newton_iterations: int = 1
-    newton_extra_iterations: int = 10
-    newton_tol: float = 1e-9
+    substeps: int = option(1, ge=1)
+    newton_iterations: int = option(1, ge=1)
+    newton_extra_iterations: int = option(10, ge=0)
+    newton_tol: float = option(1e-9, gt=0)
     locate_events: bool = True
-    branch_radius: float = 0.05
-    jump_pieces: int = 4
+    branch_radius: float = option(0.05, gt=0)
+    jump_pieces: int = option(4, ge=1)
 
     def __post_init__(self) -> None:
-        _positive(self, "newton_tol", "branch_radius")
-        for name, low in (
-            ("substeps", 1),
-            ("newton_iterations", 1),
-            ("newton_extra_iterations", 0),
-            ("jump_pieces", 1),
-        ):
-            v = getattr(self, name)
-            if isinstance(v, bool) or int(v) != v or int(v) < low:
-                raise ValueError(f"{name}: must be an integer >= {low}, got {v!r}")
+        check_options(self)
 
 
 _GROUPS = {

@@ -10,8 +10,10 @@ from ._config import build as build
 from ._config import load_config as load_config
 from ._estimate import Estimate as Estimate
 from ._estimate import ResourceError as ResourceError
-from ._estimate import estimate as estimate
 from ._lock import LockedError as LockedError
+from ._points import SweepPoint as SweepPoint
+from ._points import expand_sweep as expand_sweep
+from ._probe import estimate as estimate
 from ._report import make_report as make_report
 from ._run import AllSamplesLost as AllSamplesLost
 from ._run import certify_folder as certify_folder
@@ -21,6 +23,4 @@ from ._schema import StudyConfig as StudyConfig
 from ._store import Results as Results
 from ._store import load as load
 from ._sweep import StaleSweepError as StaleSweepError
-from ._sweep import SweepPoint as SweepPoint
-from ._sweep import expand_sweep as expand_sweep
 from ._sweep import run_sweep as run_sweep

@@ -12,12 +12,21 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 from pydantic import TypeAdapter, ValidationError
 
+import cdpr_jax  # its names load on first use: JAX only when a check or `build` needs it
+from cdpr_jax.settings import OPTIONS, ControllerSettings
+
+from ._estimate import extrapolate, gib
+from ._points import apply_overrides, expand_sweep, known_path
+from ._robotcheck import check_robot
 from ._schema import REQUIRED, SECTIONS, StudyConfig
 
 __all__ = ["ConfigError", "ConfigIssue", "Built", "load_config", "validate_data", "build"]
@@ -222,8 +231,6 @@ def validate_data(
         seed=seed,
         source=file,
     )
-    from ._robotcheck import check_robot
-
     n_before = len(issues.items)
     robot = check_robot(config, file, lines, issues.add_at, parse_yaml)
     robot_ok = robot is not None and len(issues.items) == n_before
@@ -233,12 +240,10 @@ def validate_data(
     if clean and workspace:
         _workspace_check(config, issues, robot)
     if not issues.items and config.tune is not None:
-        from ._tune import check_tune
+        from ._tune import check_tune  # deferred: _tune imports this module
 
         check_tune(config, issues, workspace=workspace)
     if not issues.items and config.sweep is not None:
-        from ._sweep import check_sweep
-
         check_sweep(config, data, issues, workspace=workspace)
     if issues.items:
         raise ConfigError(issues.items, file)
@@ -265,6 +270,29 @@ def load_config(path: str | Path, *, workspace: bool = True) -> StudyConfig:
     return validate_data(data, file, lines, workspace=workspace, issues_before=issues)
 
 
+def check_sweep(config: StudyConfig, raw: dict[str, Any], issues, *, workspace: bool) -> None:
+    """Validate every point of the sweep (errors name the sweep entry and its line)."""
+    sweep = config.sweep
+    for block_name, block in (("grid", sweep.grid), ("zip", sweep.zip)):
+        for path in block:
+            if not known_path(path):
+                issues.add(("sweep", block_name, path), f"unknown field path {path!r}")
+    if issues.items:
+        return
+    where = {p: ("sweep", "grid", p) for p in sweep.grid} | {
+        p: ("sweep", "zip", p) for p in sweep.zip
+    }
+    for point in expand_sweep(sweep.grid, sweep.zip):
+        data = apply_overrides(raw, point.overrides)
+        try:
+            validate_data(data, config.source or "<sweep>", workspace=workspace)
+        except ConfigError as exc:
+            for issue in exc.issues:
+                hit = next((p for p in point.overrides if issue.path.startswith(p)), None)
+                loc = where[hit] if hit else tuple(issue.path.split("."))
+                issues.add(loc, f"sweep point {point.name}: {issue.path}: {issue.message}")
+
+
 def _multiple(a: float, b: float) -> bool:
     r = a / b
     return round(r) >= 1 and abs(r - round(r)) <= 1e-9 * max(r, 1.0)
@@ -282,6 +310,8 @@ def _physical_checks(config: StudyConfig, issues: _Issues, invalid: set[str], ro
         issues.add(loc, f"duration {config.duration:g} s is not a multiple of dt1 = {c.dt1:g} s")
     elif not c.tau_min < c.tau_max:
         issues.add(("controller", "tau_max"), f"tau_max must exceed tau_min = {c.tau_min:g} N")
+    else:
+        _settings_check(config, issues)
     mc = config.montecarlo
     if mc is not None and mc.chunk_steps % mc.band_stride:
         issues.add(
@@ -319,18 +349,30 @@ def _physical_checks(config: StudyConfig, issues: _Issues, invalid: set[str], ro
         _memory_check(config, m, issues)
 
 
+def _settings_check(config: StudyConfig, issues: _Issues) -> None:
+    """The checks of `cdpr_jax.ControllerSettings` itself (every group checks its options on
+    construction), reported at the option the message names."""
+    try:
+        ControllerSettings.build(**{**config.controller.options(), "duration": config.duration})
+    except (ValueError, TypeError) as exc:
+        msg = str(exc)
+        name, _, rest = msg.partition(": ")
+        if name in OPTIONS:
+            issues.add(("controller", name), rest)
+        else:
+            issues.add(("controller",), msg)
+
+
 def _memory_check(config: StudyConfig, m: int, issues: _Issues) -> None:
     """Refuse a Monte-Carlo study whose memory estimate (from its config alone, see
     `experiments._estimate`) exceeds this machine's memory."""
-    from ._estimate import _gib, extrapolate
-
     est = extrapolate(config, m, _cpu_devices(), None)
     if est.total_bytes > est.machine_bytes:
         issues.add(
             ("montecarlo", "samples"),
-            f"the study needs about {_gib(est.total_bytes)} of memory, more than this "
-            f"machine's {_gib(est.machine_bytes)} ({est.samples} samples; the band rows of a "
-            f"chunk alone take {_gib(est.memory['band_rows_of_a_chunk'])}: fewer samples, a "
+            f"the study needs about {gib(est.total_bytes)} of memory, more than this "
+            f"machine's {gib(est.machine_bytes)} ({est.samples} samples; the band rows of a "
+            f"chunk alone take {gib(est.memory['band_rows_of_a_chunk'])}: fewer samples, a "
             "smaller chunk_steps or a larger band_stride need less)",
         )
 
@@ -338,11 +380,8 @@ def _memory_check(config: StudyConfig, m: int, issues: _Issues) -> None:
 def _cpu_devices() -> int:
     """The devices a run will use: JAX's when it is already started, else one per core
     (what `cdpr-mc` asks XLA for)."""
-    import os
-    import sys
-
     if "jax" in sys.modules:
-        import jax
+        import jax  # only when a run has imported it already
 
         return len(jax.local_devices())
     if hasattr(os, "sched_getaffinity"):
@@ -376,22 +415,6 @@ def robot_of(config: StudyConfig):
 
 # The start of at most this many samples is checked by `validate` (the run checks them all).
 VALIDATE_MAX_STARTS = 100_000
-_SETTINGS_FIELDS = (
-    "dt1",
-    "dt2",
-    "duration",
-    "look_ahead",
-    "law",
-    "measure_every",
-    "target",
-    "time_constant",
-    "velocity_limit",
-    "tau_min",
-    "tau_max",
-    "substeps",
-    "newton",
-    "branch_radius",
-)
 
 
 def _workspace_check(config: StudyConfig, issues: _Issues, robot_info=None) -> None:
@@ -400,10 +423,7 @@ def _workspace_check(config: StudyConfig, issues: _Issues, robot_info=None) -> N
     computes them), the cables' wrench matrix has full rank at the start pose, and every
     start pose (the first pose of the trajectory moved by each sample's offset) has
     admissible tensions and a stable equilibrium of the rest lengths commanded there."""
-    import jax
-    import numpy as np
-
-    import cdpr_jax
+    import jax  # deferred: validate --no-workspace imports no JAX
 
     try:
         robot = robot_of(config)
@@ -419,7 +439,7 @@ def _workspace_check(config: StudyConfig, issues: _Issues, robot_info=None) -> N
         b = build(config)
     except (ValueError, TypeError) as exc:
         msg = str(exc)
-        block = "controller" if msg.startswith(_SETTINGS_FIELDS) else "uncertainty"
+        block = "controller" if msg.startswith(tuple(OPTIONS)) else "uncertainty"
         issues.add((block,), msg)
         return
     c = config.controller
@@ -450,10 +470,7 @@ def _start_offsets(config: StudyConfig, model):
     """The start-pose offsets (n, 6) the run will draw (the first VALIDATE_MAX_STARTS
     samples of a Monte-Carlo study; none without a start error), and the number of samples
     of the study."""
-    import jax
-    import numpy as np
-
-    import cdpr_jax
+    import jax  # deferred: JAX
 
     if not model.active:
         return np.zeros((0, 6)), 0
@@ -484,10 +501,8 @@ def _start_fn():
     the commanded rest lengths, smallest / largest singular value of the wrench matrix."""
     fn = _START_FN.get("fn")
     if fn is None:
-        import jax
+        import jax  # deferred: JAX
         import jax.numpy as jnp
-
-        import cdpr_jax
 
         def one(rob, p0, r0, off, lo, hi, k):
             pose = cdpr_jax.Pose(p0 + off[:3], cdpr_jax.rotation_from_vector(off[3:]) @ r0)
@@ -503,8 +518,6 @@ def _start_fn():
 
 
 def _start_check(config: StudyConfig, b, schedule, issues: _Issues, robot_info) -> None:
-    import numpy as np
-
     offsets, n_samples = _start_offsets(config, b.pose_error_model)
     k = len(offsets)
     # row 0: the trajectory's first pose itself; then the samples' start poses
@@ -586,7 +599,7 @@ def _feasibility(robot, positions, rotations, tau_min, tau_max, jax, cdpr_jax):
 
         fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, None, None)))
         _FEASIBLE_FN["fn"] = fn
-    import jax.numpy as jnp
+    import jax.numpy as jnp  # deferred: JAX
 
     return fn(robot, jnp.asarray(positions), jnp.asarray(rotations), tau_min, tau_max)
 
@@ -612,8 +625,6 @@ class Built:
     def study(self, settings=None):
         """The `cdpr_jax.Study` of these objects (`settings` replaces the ControllerSettings,
         for a probe over a shorter duration)."""
-        import cdpr_jax
-
         return cdpr_jax.Study(
             self.robot,
             self.trajectory,
@@ -631,8 +642,6 @@ class Built:
     def real_nominal(self):
         """(m,) N/m: the nominal of the real stiffness draws (stiffness_nominal, else the
         assumed stiffness, else the robot's)."""
-        import numpy as np
-
         m = self.robot.n_cables
         for k in (self.stiffness_nominal, self.stiffness_assumed, self.robot.stiffness):
             if k is not None:
@@ -640,8 +649,6 @@ class Built:
 
 
 def trajectory_of(config: StudyConfig):
-    import cdpr_jax
-
     params = config.trajectory.model_dump(exclude={"kind"}, exclude_none=True)
     return cdpr_jax.make_trajectory(config.trajectory.kind, **params)
 
@@ -650,31 +657,8 @@ def build(config: StudyConfig) -> Built:
     """The cdpr_jax objects of a validated study: robot, trajectory, ControllerSettings,
     StiffnessModel, MeasurementErrorModel, FlagThresholds, gains (Kp, kp), assumed stiffness
     (``None``: the robot's), InitialPoseErrorModel."""
-    import numpy as np
-
-    import cdpr_jax
-
     c = config.controller
-    settings = cdpr_jax.ControllerSettings.build(
-        dt1=c.dt1,
-        dt2=c.dt2,
-        duration=config.duration,
-        look_ahead=c.look_ahead,
-        law=c.law,
-        measure_every=c.measure_every,
-        target=c.target,
-        time_constant=c.time_constant,
-        velocity_limit=c.velocity_limit,
-        tau_min=c.tau_min,
-        tau_max=c.tau_max,
-        substeps=c.substeps,
-        newton_iterations=c.newton_iterations,
-        newton_extra_iterations=c.newton_extra_iterations,
-        newton_tol=c.newton_tol,
-        locate_events=c.locate_events,
-        branch_radius=c.branch_radius,
-        jump_pieces=c.jump_pieces,
-    )
+    settings = ControllerSettings.build(**{**c.options(), "duration": config.duration})
     kp0, kv0 = cdpr_jax.default_gains(settings)
     gains = (
         float(kp0 if c.proportional_gain is None else c.proportional_gain),
@@ -683,26 +667,12 @@ def build(config: StudyConfig) -> Built:
     u = config.uncertainty
     s = u.stiffness
     stiffness_model = cdpr_jax.StiffnessModel(
-        s.kind,
-        values=None if s.values is None else tuple(s.values),
-        fraction=s.fraction,
-        sigma_log=s.sigma_log,
+        **{**s.model_dump(), "values": None if s.values is None else tuple(s.values)}
     )
     e = u.measurement_error
-    error_model = cdpr_jax.MeasurementErrorModel(
-        e.distribution,
-        low=e.low,
-        high=e.high,
-        mean=e.mean,
-        std=e.std,
-        unit=e.unit or "m",
-        mode=e.mode,
-        location=e.location,
-    )
-    pe = u.initial_pose_error
-    pose_error_model = cdpr_jax.InitialPoseErrorModel(pe.distribution, pe.position, pe.orientation)
-    f = config.flags
-    thresholds = cdpr_jax.FlagThresholds(f.near_slack_tension, f.near_slack_gap, f.condition)
+    error_model = cdpr_jax.MeasurementErrorModel(**{**e.model_dump(), "unit": e.unit or "m"})
+    pose_error_model = cdpr_jax.InitialPoseErrorModel(**u.initial_pose_error.model_dump())
+    thresholds = cdpr_jax.FlagThresholds(**config.flags.model_dump())
     robot = robot_of(config)
     assumed = None
     if u.stiffness_assumed is not None:
@@ -722,26 +692,3 @@ def build(config: StudyConfig) -> Built:
         pose_error_model,
         real_nominal,
     )
-
-
-def resolved_dict(config: StudyConfig) -> dict[str, Any]:
-    """The config as resolved (defaults filled, robot file absolute), JSON-safe."""
-    data = config.model_dump(mode="python", exclude={"source"})
-    path = robot_file(config)
-    if path is not None:
-        data["robot"]["file"] = str(path)
-    data["controller"]["duration"] = config.duration
-    return json_safe(data)
-
-
-def json_safe(obj: Any) -> Any:
-    """Non-finite floats as the strings 'inf', '-inf', 'nan'; tuples as lists."""
-    if isinstance(obj, dict):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return str(obj)
-    if hasattr(obj, "item") and not isinstance(obj, str | bytes):
-        return json_safe(obj.item())
-    return obj

@@ -1,6 +1,6 @@
 """How much memory and time a Monte-Carlo study will take, before it runs.
 
-`estimate` extrapolates from two sources:
+`estimate` (in `experiments._probe`, which runs the probe) extrapolates from two sources:
 
 - the sizes that do not depend on the engine's internals, computed from the config: the
   band rows of one time chunk gathered on the host for every sample
@@ -23,10 +23,20 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Estimate", "ResourceError", "estimate", "check_memory", "machine_memory"]
+__all__ = [
+    "Estimate",
+    "ResourceError",
+    "check_memory",
+    "extrapolate",
+    "gib",
+    "layout",
+    "machine_memory",
+    "schedule_bytes",
+]
 
 # Without a probe: state, metric accumulators and sample parameters of one sample on the
 # devices, bytes, as A + B x cables (the arguments of one chunk per sample, measured on
@@ -47,7 +57,7 @@ class ResourceError(Exception):
     """The study would not fit in this machine's memory (the message holds the estimate)."""
 
 
-def _gib(x: float) -> str:
+def gib(x: float) -> str:
     return f"{x / 2**30:.3g} GiB" if x >= 2**30 else f"{x / 2**20:.3g} MiB"
 
 
@@ -120,9 +130,9 @@ class Estimate:
             f"study: {self.samples} samples x {self.steps} inner steps "
             f"({self.samples * self.steps:.3g} sample-steps), {self.cables} cables, on "
             f"{self.devices} device(s) in {self.blocks} block(s) of {self.block} per device",
-            f"memory: about {_gib(self.total_bytes)} at the peak ("
-            + ", ".join(f"{k.replace('_', ' ')} {_gib(v)}" for k, v in self.memory.items() if v)
-            + f"); this machine: {_gib(self.machine_bytes)}, {_gib(self.available_bytes)} free",
+            f"memory: about {gib(self.total_bytes)} at the peak ("
+            + ", ".join(f"{k.replace('_', ' ')} {gib(v)}" for k, v in self.memory.items() if v)
+            + f"); this machine: {gib(self.machine_bytes)}, {gib(self.available_bytes)} free",
         ]
         if self.seconds is not None:
             parts = ", ".join(f"{k} {_duration(v)}" for k, v in self.seconds.items())
@@ -144,18 +154,13 @@ class Estimate:
 
 
 def _default_block() -> int:
-    """The engine's samples per device in one block (read only when cdpr_jax is already
+    """The engine's samples per device in one block (read only when the engine is already
     imported: `validate --no-workspace` does not import JAX)."""
-    import sys
-
-    if "cdpr_jax" in sys.modules:
-        from cdpr_jax.engine import montecarlo as _montecarlo
-
-        return int(getattr(_montecarlo, "DEFAULT_BLOCK", DEFAULT_BLOCK))
-    return DEFAULT_BLOCK
+    montecarlo = sys.modules.get("cdpr_jax.engine.montecarlo")
+    return int(getattr(montecarlo, "DEFAULT_BLOCK", DEFAULT_BLOCK))
 
 
-def _layout(config, n_devices: int) -> dict[str, int]:
+def layout(config, n_devices: int) -> dict[str, int]:
     mc = config.montecarlo
     block_default = _default_block()
     per_device = min(block_default, math.ceil(mc.samples / n_devices))
@@ -165,7 +170,7 @@ def _layout(config, n_devices: int) -> dict[str, int]:
     return {"block": per_device, "blocks": blocks, "steps": steps, "ratio": round(dt1 / dt2)}
 
 
-def _schedule_bytes(steps: int, ratio: int, m: int, n_devices: int) -> int:
+def schedule_bytes(steps: int, ratio: int, m: int, n_devices: int) -> int:
     # desired positions and rotations and optimal tensions at every inner instant, commands
     # and target times at every high-level period; one copy per device
     return 8 * n_devices * ((steps + 1) * (12 + m) + (steps // max(ratio, 1)) * (m + 1))
@@ -189,10 +194,10 @@ def _host_bytes(config, m: int, steps: int) -> dict[str, int]:
 def extrapolate(config, cables: int, n_devices: int, probe: dict[str, Any] | None) -> Estimate:
     """The estimate of a study from its config and, when given, a probe's figures
     (`run_probe`)."""
-    lay = _layout(config, n_devices)
+    lay = layout(config, n_devices)
     m, steps, samples = cables, lay["steps"], config.montecarlo.samples
     memory = {"this_process_now": _rss()}
-    schedule = _schedule_bytes(steps, lay["ratio"], m, n_devices)
+    schedule = schedule_bytes(steps, lay["ratio"], m, n_devices)
     if probe is not None:
         cm = probe["chunk_memory_bytes"]
         args = max(cm.get("arguments", 0) - probe["schedule_bytes"], 0)
@@ -229,71 +234,12 @@ def extrapolate(config, cables: int, n_devices: int, probe: dict[str, Any] | Non
     )
 
 
-def run_probe(config, built=None) -> dict[str, Any]:
-    """A short timed run of the study through ``cdpr_jax.run_montecarlo``: one block of the
-    study's per-device size over one time chunk (the whole study when it is short), no
-    progress bar. Returns its figures (samples, steps, compile_s, setup_s, run_s,
-    sample_steps_per_s, chunk_memory_bytes, schedule_bytes)."""
-    import jax
-
-    import cdpr_jax
-
-    from ._config import build
-
-    b = built or build(config)
-    mc = config.montecarlo
-    n_dev = len(jax.local_devices())
-    lay = _layout(config, n_dev)
-    ratio = lay["ratio"]
-    if lay["steps"] <= WHOLE_STUDY_CHUNKS * mc.chunk_steps:
-        settings, steps = b.settings, lay["steps"]
-    else:
-        steps = math.ceil(mc.chunk_steps / ratio) * ratio
-        settings = b.settings.replace(duration=steps * config.controller.dt2)
-    n_probe = min(mc.samples, lay["block"] * n_dev)
-    study = b.study(settings)
-    res = cdpr_jax.run_montecarlo(
-        study,
-        n_probe,
-        jax.random.key(mc.seed),
-        chunk_steps=min(mc.chunk_steps, steps),
-        trace_samples=tuple(i for i in mc.trace_samples if i < n_probe),
-        record_capacity=mc.record_capacity,
-        band_stride=mc.band_stride,
-        progress=False,
-    )
-    t = dict(res.timings)
-    return {
-        "samples": n_probe,
-        "steps": steps,
-        "compile_s": float(t.get("compile_s", 0.0)),
-        "setup_s": float(t.get("setup_s", 0.0)),
-        "run_s": float(t.get("run_s", 0.0)),
-        "sample_steps_per_s": float(t.get("sample_steps_per_s", 0.0)),
-        "chunk_memory_bytes": dict(t.get("chunk_memory_bytes", {})),
-        "schedule_bytes": _schedule_bytes(steps, ratio, b.robot.n_cables, n_dev),
-    }
-
-
-def estimate(config, *, probe: bool = True, built=None) -> Estimate:
-    """The memory and time estimate of a Monte-Carlo study (see the module docstring);
-    ``probe=False``: memory only, from the config (no compilation)."""
-    import jax
-
-    from ._config import build
-
-    b = built or build(config)
-    n_dev = len(jax.local_devices())
-    figures = run_probe(config, b) if probe else None
-    return extrapolate(config, b.robot.n_cables, n_dev, figures)
-
-
 def check_memory(est: Estimate) -> None:
     """Raise ResourceError when the estimate exceeds the machine's memory."""
     if est.total_bytes > est.machine_bytes:
         raise ResourceError(
-            f"refused: the study needs about {_gib(est.total_bytes)} of memory, more than this "
-            f"machine's {_gib(est.machine_bytes)}; fewer samples, a smaller chunk_steps or a "
+            f"refused: the study needs about {gib(est.total_bytes)} of memory, more than this "
+            f"machine's {gib(est.machine_bytes)}; fewer samples, a smaller chunk_steps or a "
             "larger band_stride need less (the band rows of a chunk are gathered for every "
             "sample)\n  " + "\n  ".join(est.lines())
         )

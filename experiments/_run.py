@@ -11,15 +11,33 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ._config import build, resolved_dict
-from ._safety import FolderError, check_output_path, check_replaceable, is_complete_result
-from ._schema import StudyConfig
+import numpy as np
+from pydantic import ValidationError
+
+import cdpr_jax  # its names load on first use: JAX only when a run starts
+import certify
+
+from ._config import build
+from ._estimate import PROBE_ABOVE_SAMPLE_STEPS, check_memory
+from ._figures import figure_position_error, figure_tension
+from ._lock import folder_lock
+from ._probe import estimate
+from ._safety import (
+    FolderError,
+    check_output_path,
+    check_replaceable,
+    is_complete_result,
+    read_complete,
+)
+from ._schema import CertificationConfig, StudyConfig
+from ._stats import clopper_pearson
 from ._store import (
     manifest_base,
     publish_folder,
     read_json,
     read_jsonl,
     read_table,
+    resolved_dict,
     update_folder,
     write_json,
     write_jsonl,
@@ -97,8 +115,6 @@ def run_into(
     Raises FileExistsError or FolderError (see `check_target`), LockedError when another
     process writes into ``out``.
     """
-    from ._lock import folder_lock
-
     out = check_target(out, force)
     with folder_lock(out, "the result folder", echo=echo):
         check_target(out, force)
@@ -136,12 +152,7 @@ def run_single(
 ) -> dict[str, Any]:
     """``cdpr_jax.simulate`` of the study, and of its nominal case (no stiffness or
     measurement error) for the comparison of figure 1."""
-    import jax
-    import numpy as np
-
-    import cdpr_jax
-
-    from ._figures import figure_position_error, figure_tension
+    import jax  # deferred: JAX
 
     status = status or (lambda s: None)
     folder = Path(folder)
@@ -224,8 +235,6 @@ def run_single(
 
 
 def _run_montecarlo():
-    import cdpr_jax
-
     fn = getattr(cdpr_jax, "run_montecarlo", None)
     if fn is None or not hasattr(cdpr_jax, "Study"):
         raise RuntimeError(
@@ -309,9 +318,7 @@ def _compute_mc(
     ``certify_stream``; not with a stand-in ``engine`` or a Dask ``cluster``, whose
     certification runs after the run on the kept records): (result, wall, estimate,
     stream result or None, sink or None)."""
-    import jax
-
-    from ._estimate import PROBE_ABOVE_SAMPLE_STEPS, check_memory, estimate
+    import jax  # deferred: JAX
 
     status = status or (lambda s: None)
     cdpr_jax, run_montecarlo = _run_montecarlo()
@@ -382,8 +389,6 @@ def _write_nominal(cdpr_jax, b, folder: Path) -> None:
     """The same trajectory without uncertainty (the real stiffness at its nominal, no
     measurement error): the reference line of the paper's figure 1 next to the Monte-Carlo
     bands."""
-    import numpy as np
-
     k = b.robot.stiffness if b.stiffness_assumed is None else b.stiffness_assumed
     k = np.broadcast_to(np.asarray(k, dtype=float), (b.robot.n_cables,))
     nominal = cdpr_jax.simulate(
@@ -431,8 +436,6 @@ def lost_mask(per_sample):
 
     From the ``lost`` column when the engine gives it, else from ``lost_steps``, else from a
     non-finite maximum position error."""
-    import numpy as np
-
     n = len(per_sample)
     if "lost" in per_sample:
         return per_sample["lost"].to_numpy(dtype=bool)
@@ -446,8 +449,6 @@ def lost_mask(per_sample):
 def lost_samples(per_sample) -> dict[str, Any]:
     """How many samples were lost, and why: samples, lost, alive, reasons (reason -> count,
     from ``loss_reason``), first_lost_at_s (from ``lost_at_s``; None when unknown)."""
-    import numpy as np
-
     lost = lost_mask(per_sample)
     n, k = len(per_sample), int(lost.sum())
     reasons: dict[str, int] = {}
@@ -515,8 +516,6 @@ def certify_folder(
         FolderError: not a complete Monte-Carlo result of this tool. LockedError: another
             process writes into it.
     """
-    from ._lock import folder_lock
-
     folder = Path(folder)
     _check_result(folder, "certify", kinds=("montecarlo",))
     warn = echo or _stderr
@@ -537,8 +536,6 @@ def _check_result(folder: Path, verb: str, kinds: tuple[str, ...]) -> None:
             "finished"
         )
         raise FolderError(f"{folder}: not a complete result folder of cdpr-mc ({why})")
-    from ._safety import read_complete
-
     missing = [f for f in read_complete(folder).get("files", []) if not (folder / f).is_file()]
     if missing:
         more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
@@ -563,13 +560,7 @@ def _certify_into(
 ) -> dict[str, Any]:
     """The certification of a Monte-Carlo folder, written into that folder (see
     `certify_folder`); everything is read before anything is written."""
-    import numpy as np
-    import pandas as pd
-    from pydantic import ValidationError
-
-    import certify
-
-    from ._schema import CertificationConfig
+    import pandas as pd  # deferred: pandas is slow to import
 
     folder = Path(folder)
     manifest = read_json(folder / "manifest.json")
@@ -633,7 +624,7 @@ def _certify_into(
         batch = certify.RecordBatch.from_records(chosen)
         opts = _certify_options(cc)
         if cluster is not None:
-            from ._cluster import certify_on_cluster, n_workers
+            from ._cluster import certify_on_cluster, n_workers  # deferred: Dask
 
             jobs = n_workers(cluster)
             chunk = opts.pop("chunk_size")
@@ -684,12 +675,6 @@ def _summary(status, flags, sample_id, gaps, *, flagged, mode, extra) -> dict[st
     fraction with its exact interval, and the samples with a refuted / undecided step;
     all_verified: every flagged step was verified (those of samples lost before the step,
     records_lost, have nothing to verify)."""
-    import numpy as np
-
-    import certify
-
-    from ._stats import clopper_pearson
-
     status = np.asarray(status, dtype=np.int8)
     n = int(status.size)
     counts = {name: int(np.sum(status == i)) for i, name in enumerate(certify.STATUS_NAMES)}
@@ -721,8 +706,7 @@ def _write_certification(folder, config, manifest, per_sample, table, summary) -
     """certificates.parquet, the per-sample counts (steps_certified / _refuted / _undecided,
     unreliable: a refuted step, doubtful: a refuted or undecided step), certification.json
     and the manifest's copy of the summary (without the sample lists)."""
-    import numpy as np
-    import pandas as pd
+    import pandas as pd  # deferred: pandas is slow to import
 
     status = table["status"].to_numpy() if "status" in table else np.zeros(0, dtype=object)
     sids = table["sample_id"].to_numpy() if "sample_id" in table else np.zeros(0)
@@ -752,8 +736,6 @@ class _StreamSink:
     `certify.StreamCertifier`."""
 
     def __init__(self, cc, seed: int, warn: Callable[[str], None] = _stderr):
-        import certify
-
         cpus = cpu_count()
         if cc.n_jobs > cpus:
             warn(
@@ -771,8 +753,6 @@ class _StreamSink:
         self.lost = 0
 
     def __call__(self, batch) -> None:
-        import numpy as np
-
         fin = np.all(np.isfinite(batch.position_start), axis=1)
         self.lost += int(np.sum(~fin))
         if np.any(fin):
@@ -784,7 +764,7 @@ class _StreamSink:
 
 def _write_stream_certification(folder: Path, config, stream, sink, *, wall_s: float):
     """The certification of a streamed run, written into its (new) folder."""
-    import pandas as pd
+    import pandas as pd  # deferred: pandas is slow to import
 
     manifest = read_json(folder / "manifest.json")
     per_sample = read_table(folder / "per_sample.parquet")

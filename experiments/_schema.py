@@ -2,17 +2,23 @@
 
 Every model forbids unknown keys. Units are SI (m, s, N, N/m, kg) except the measurement
 error, which is given in its stated ``unit``. See ``docs/experiments.md`` for every field.
-These models hold structure and per-field checks only; cross-field physical checks (dt1 a
+The ``controller:`` fields are those of ``cdpr_jax.settings`` (built from its dataclasses:
+an option added there is an option here). These models hold structure and per-field checks
+only; cross-field physical checks (dt1 a
 multiple of dt2, the trajectory inside the workspace, ...) live in ``experiments._config``
 so that they can name the offending field and line.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import typing
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
+
+from cdpr_jax.settings import OPTIONS, ControllerSettings  # imports no JAX
 
 # Every number is finite unless it says otherwise (PosFloatOrInf: +inf means "no bound").
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -163,33 +169,58 @@ TrajectoryConfig = Annotated[
 ]
 
 
-class ControllerConfig(_Model):
-    """``cdpr_jax.ControllerSettings`` plus the inner-loop gains (SI units).
+def _option_type(kind: type, meta: Any) -> Any:
+    """The pydantic type of a settings option from its metadata (`cdpr_jax.settings.option`)."""
+    if "choices" in meta:
+        return Literal[meta["choices"]]
+    if kind is float:
+        bounds = {k: meta[k] for k in ("gt", "ge") if k in meta}
+        return Annotated[float, Field(allow_inf_nan=meta.get("allow_inf", False), **bounds)]
+    if kind is int:
+        return Annotated[int, Field(**{k: meta[k] for k in ("gt", "ge") if k in meta})]
+    return kind
+
+
+# Options whose default in a study differs from the library's: the trajectory's duration.
+_STUDY_DEFAULTS: dict[str, Any] = {"duration": None}
+
+
+def _option_fields() -> dict[str, Any]:
+    """One schema field per option of `cdpr_jax.ControllerSettings`, every group's in order:
+    type, bounds and default from the settings dataclasses."""
+    out: dict[str, Any] = {}
+    for group in dataclasses.fields(ControllerSettings):
+        cls = typing.get_type_hints(ControllerSettings)[group.name]
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            kind = _option_type(hints[f.name], f.metadata)
+            if f.name in _STUDY_DEFAULTS:
+                out[f.name] = (kind | None, _STUDY_DEFAULTS[f.name])
+            else:
+                out[f.name] = (kind, f.default)
+    return out
+
+
+class _ControllerBase(_Model):
+    def options(self) -> dict[str, Any]:
+        """The `cdpr_jax.ControllerSettings` options (``duration`` None: the trajectory's)."""
+        return {name: getattr(self, name) for name in OPTIONS}
+
+
+ControllerConfig = create_model(
+    "ControllerConfig",
+    __base__=_ControllerBase,
+    __module__=__name__,
+    __doc__="""``cdpr_jax.ControllerSettings`` (every option of its groups, flat, with the
+    settings' defaults and bounds) plus the inner-loop gains (SI units).
 
     ``duration`` defaults to the trajectory's; gains default to ``cdpr_jax.default_gains``
     (Kp = 1 / (look_ahead dt1) 1/s, kp = 1).
-    """
-
-    dt1: PosFloat = 0.005
-    dt2: PosFloat = 0.001
-    duration: PosFloat | None = None
-    look_ahead: Annotated[int, Field(ge=1)] = 2
-    law: Literal["proportional", "velocity", "model_inversion"] = "proportional"
-    measure_every: Literal["outer", "inner"] = "outer"
-    target: Literal["target_time", "next_command"] = "target_time"
-    time_constant: PosFloat = 0.1
-    velocity_limit: PosFloatOrInf = math.inf
-    tau_min: NonNegFloat = 0.0
-    tau_max: PosFloatOrInf = math.inf
-    substeps: Annotated[int, Field(ge=1)] = 1
-    newton_iterations: Annotated[int, Field(ge=1)] = 1
-    newton_extra_iterations: Annotated[int, Field(ge=0)] = 10
-    jump_pieces: Annotated[int, Field(ge=1)] = 4
-    newton_tol: PosFloat = 1e-9
-    locate_events: bool = True
-    branch_radius: PosFloat = 0.05
-    proportional_gain: PosFloat | None = None
-    velocity_gain: NonNegFloat | None = None
+    """,
+    **_option_fields(),
+    proportional_gain=(PosFloat | None, None),
+    velocity_gain=(NonNegFloat | None, None),
+)
 
 
 class StiffnessConfig(_Model):

@@ -8,14 +8,19 @@ points) back into pandas DataFrames and the manifest.
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import json
+import math
 import os
 import platform
 import shutil
+import sys
 import tempfile
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from ._config import robot_file
 from ._safety import (
     COMPLETE_MARKER,
     TMP_OWNER,
@@ -23,16 +28,20 @@ from ._safety import (
     check_replaceable,
     clean_stale_tmp,
     exchange,
+    is_complete_result,
     is_ours,
     read_complete,
     write_complete,
     write_owner,
     write_tmp_owner,
 )
+from ._schema import StudyConfig
 
 __all__ = [
     "Results",
     "load",
+    "json_safe",
+    "resolved_dict",
     "write_json",
     "write_table",
     "write_jsonl",
@@ -165,25 +174,44 @@ def _atomic_write(path: Path, write) -> None:
         raise
 
 
+def resolved_dict(config: StudyConfig) -> dict[str, Any]:
+    """The config as resolved (defaults filled, robot file absolute), JSON-safe."""
+    data = config.model_dump(mode="python", exclude={"source"})
+    path = robot_file(config)
+    if path is not None:
+        data["robot"]["file"] = str(path)
+    data["controller"]["duration"] = config.duration
+    return json_safe(data)
+
+
+def json_safe(obj: Any) -> Any:
+    """Non-finite floats as the strings 'inf', '-inf', 'nan'; tuples as lists."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    if hasattr(obj, "item") and not isinstance(obj, str | bytes):
+        return json_safe(obj.item())
+    return obj
+
+
 def write_json(path: Path, data: Any) -> None:
     """Atomic JSON write (non-finite floats become strings, see `json_safe`)."""
-    from ._config import json_safe
-
     text = json.dumps(json_safe(data), indent=2, sort_keys=False) + "\n"
     _atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def write_jsonl(path: Path, rows: list[dict[str, Any]]) -> None:
     """Atomic JSON-lines write, one row per line."""
-    from ._config import json_safe
-
     text = "".join(json.dumps(json_safe(r)) + "\n" for r in rows)
     _atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def write_table(path: Path, df) -> None:
     """Atomic Parquet write of a DataFrame; columns pyarrow cannot type become JSON text."""
-    import pyarrow as pa
+    import pyarrow as pa  # deferred: pyarrow is slow to import
     import pyarrow.parquet as pq
 
     df = df.reset_index(drop=True)
@@ -201,8 +229,6 @@ def write_table(path: Path, df) -> None:
 
 
 def _plain(v: Any) -> Any:
-    from ._config import json_safe
-
     return json_safe(v.tolist() if hasattr(v, "tolist") else v)
 
 
@@ -212,9 +238,6 @@ def read_json(path: Path) -> Any:
 
 def versions() -> dict[str, str]:
     """Versions of python, jax, numpy and cdpr-jax (jax only if already imported)."""
-    import sys
-    from importlib import metadata
-
     out = {"python": platform.python_version()}
     for dist in ("jax", "jaxlib", "numpy", "cdpr-jax", "python-flint"):
         try:
@@ -222,7 +245,7 @@ def versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[dist] = "not installed"
     if "jax" in sys.modules:
-        import jax
+        import jax  # only when a run has imported it already
 
         out["device"] = str(jax.devices()[0])
         out["backend"] = jax.default_backend()
@@ -231,10 +254,6 @@ def versions() -> dict[str, str]:
 
 def manifest_base(config, *, kind: str) -> dict[str, Any]:
     """Manifest fields common to every result folder: kind, config as resolved, versions."""
-    import datetime
-
-    from ._config import resolved_dict
-
     return {
         "kind": kind,
         "name": config.name,
@@ -295,7 +314,7 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
 
 def read_table(path: Path):
     """A Parquet file as a DataFrame; a damaged file raises ValueError naming it."""
-    import pandas as pd
+    import pandas as pd  # deferred: pandas and pyarrow are slow to import
     import pyarrow as pa
 
     try:
@@ -310,8 +329,6 @@ def load(path: str | Path) -> Results:
     Raises:
         FileNotFoundError: no manifest.json. ValueError: a damaged file (named).
     """
-    from ._sweep import is_complete
-
     path = Path(path)
     if not (path / MANIFEST).is_file():
         raise FileNotFoundError(f"{path}: no {MANIFEST} (not a cdpr-mc result folder)")
@@ -329,7 +346,7 @@ def load(path: str | Path) -> Results:
         points = {
             e["name"]: load(path / e["name"])
             for e in manifest.get("points", [])
-            if is_complete(path / e["name"])
+            if is_complete_result(path / e["name"])
         }
     return Results(path, manifest, tables, metrics, records, cert, points)
 

@@ -28,18 +28,19 @@ locked by the process that runs the sweep.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import hashlib
-import itertools
 import json
-import math
-import re
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import yaml
+
+from ._config import robot_file, validate_data
+from ._lock import folder_lock
+from ._points import apply_overrides, expand_sweep
 from ._safety import (
     COMPLETE_MARKER,
     RESULT_FORMAT,
@@ -54,11 +55,10 @@ from ._safety import (
     write_owner,
 )
 from ._schema import StudyConfig
+from ._store import json_safe, manifest_base, publish_folder, resolved_dict, write_json
 
 __all__ = [
-    "SweepPoint",
     "StaleSweepError",
-    "expand_sweep",
     "run_sweep",
     "point_key",
     "COMPLETE_MARKER",
@@ -67,128 +67,6 @@ __all__ = [
 
 class StaleSweepError(FolderError):
     """Finished points of a sweep root were computed with another config (named fields)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class SweepPoint:
-    """One point: its index, stable name, and the field values it sets."""
-
-    index: int
-    name: str
-    overrides: dict[str, Any]
-
-
-def _fmt(v: Any) -> str:
-    """A value in a point name: signs and every digit kept (``repr`` of a float, the
-    shortest text that reads back to it, without a trailing ``.0``); list items joined by
-    commas."""
-    if isinstance(v, list | tuple):
-        return ",".join(_fmt(x) for x in v) or "x"
-    if isinstance(v, bool):
-        return str(v).lower()
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            return str(v)
-        s = repr(v)
-        return s[:-2] if s.endswith(".0") else s
-    s = str(v)
-    return re.sub(r"[^A-Za-z0-9.+,-]+", "_", s).strip("_") or "x"
-
-
-def _labels(paths: list[str]) -> dict[str, str]:
-    last = [p.split(".")[-1] for p in paths]
-    return {p: (l if last.count(l) == 1 else p) for p, l in zip(paths, last, strict=True)}
-
-
-def expand_sweep(grid: dict[str, list[Any]], zipped: dict[str, list[Any]]) -> list[SweepPoint]:
-    """All points of a sweep, in order (see the module docstring)."""
-    axes: list[list[dict[str, Any]]] = [[{p: v} for v in vals] for p, vals in grid.items()]
-    if zipped:
-        n = len(next(iter(zipped.values())))
-        axes.append([{p: vals[i] for p, vals in zipped.items()} for i in range(n)])
-    paths = [*grid, *zipped]
-    labels = _labels(paths)
-    points = []
-    for i, combo in enumerate(itertools.product(*axes)):
-        overrides: dict[str, Any] = {}
-        for part in combo:
-            overrides.update(part)
-        label = "_".join(f"{labels[p]}={_fmt(overrides[p])}" for p in paths)
-        points.append(SweepPoint(i, f"p{i:03d}_{label}", overrides))
-    return points
-
-
-def apply_overrides(data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
-    """A deep copy of a raw study mapping with dotted paths set (the sweep block removed)."""
-    out = copy.deepcopy(data)
-    out.pop("sweep", None)
-    if isinstance(out.get("robot"), str):
-        out["robot"] = {"file": out["robot"]}
-    for path, value in overrides.items():
-        node = out
-        parts = path.split(".")
-        for part in parts[:-1]:
-            if not isinstance(node.get(part), dict):
-                node[part] = {}
-            node = node[part]
-        node[parts[-1]] = value
-    return out
-
-
-def check_sweep(config: StudyConfig, raw: dict[str, Any], issues, *, workspace: bool) -> None:
-    """Validate every point of the sweep (errors name the sweep entry and its line)."""
-    from ._config import ConfigError, validate_data
-
-    sweep = config.sweep
-    for block_name, block in (("grid", sweep.grid), ("zip", sweep.zip)):
-        for path in block:
-            if not _known_path(path):
-                issues.add(("sweep", block_name, path), f"unknown field path {path!r}")
-    if issues.items:
-        return
-    where = {p: ("sweep", "grid", p) for p in sweep.grid} | {
-        p: ("sweep", "zip", p) for p in sweep.zip
-    }
-    for point in expand_sweep(sweep.grid, sweep.zip):
-        data = apply_overrides(raw, point.overrides)
-        try:
-            validate_data(data, config.source or "<sweep>", workspace=workspace)
-        except ConfigError as exc:
-            for issue in exc.issues:
-                hit = next((p for p in point.overrides if issue.path.startswith(p)), None)
-                loc = where[hit] if hit else tuple(issue.path.split("."))
-                issues.add(loc, f"sweep point {point.name}: {issue.path}: {issue.message}")
-
-
-def _known_path(path: str) -> bool:
-    from pydantic import BaseModel
-
-    models: list[Any] = [StudyConfig]
-    for part in path.split("."):
-        nxt = []
-        for model in models:
-            if not (isinstance(model, type) and issubclass(model, BaseModel)):
-                continue
-            field = model.model_fields.get(part)
-            if field is None or part == "source":
-                continue
-            nxt.extend(_models_in(field.annotation))
-        if not nxt:
-            return False
-        models = nxt
-    return True
-
-
-def _models_in(annotation: Any) -> list[Any]:
-    import typing
-
-    args = typing.get_args(annotation)
-    if not args:
-        return [annotation]
-    out = []
-    for a in args:
-        out.extend(_models_in(a))
-    return out
 
 
 # ------------------------------------------------------------------ running
@@ -206,19 +84,10 @@ def _previous_summaries(path: Path) -> dict[str, dict[str, Any]]:
     }
 
 
-def is_complete(folder: Path) -> bool:
-    """A finished point (or run) folder of this tool."""
-    return is_complete_result(folder)
-
-
 def keyed_config(config: StudyConfig) -> dict[str, Any]:
     """What a point's results depend on: the resolved config without its name, description
     and clusters, the robot as its contents (the file's fields with the inline overrides)
     instead of a path."""
-    import yaml
-
-    from ._config import json_safe, resolved_dict, robot_file
-
     data = resolved_dict(config)
     for k in ("name", "description", "clusters"):
         data.pop(k, None)
@@ -320,10 +189,6 @@ def run_sweep(
 
     Returns the sweep manifest.
     """
-    from ._config import validate_data
-    from ._lock import folder_lock
-    from ._store import manifest_base, write_json
-
     root = check_output_path(root)
     sweep = config.sweep
     points = expand_sweep(sweep.grid, sweep.zip)
@@ -341,7 +206,7 @@ def run_sweep(
             folder = root / point.name
             if not folder.exists():
                 status.append("pending")
-            elif not is_complete(folder):
+            elif not is_complete_result(folder):
                 check_replaceable(folder)  # a foreign folder in the way: refused
                 status.append("pending")
             else:
@@ -418,8 +283,6 @@ def publish_point(run_point, point, pconfig, key, root: Path, *, echo=None):
     ``root/NAME`` (`experiments._store.publish_folder`): the point is complete or absent,
     never half-written, in whichever process (or Dask worker) this runs. Returns the
     point's summary."""
-    from ._config import resolved_dict
-    from ._store import publish_folder, write_json
 
     def fill(tmp):
         summary = run_point(pconfig, tmp)
@@ -440,7 +303,7 @@ def publish_point(run_point, point, pconfig, key, root: Path, *, echo=None):
 
 def _timed_point(run_point, point, pconfig, key, root):
     """`publish_point` on a Dask worker: (summary, seconds, worker address)."""
-    from distributed import get_worker
+    from distributed import get_worker  # deferred: Dask only for --cluster
 
     t0 = time.perf_counter()
     summary = publish_point(run_point, point, pconfig, key, root)
@@ -457,9 +320,7 @@ def _run_on_cluster(client, todo, run_point, root, manifest, n_points, echo, ret
     worker by the scheduler (at most ``distributed.scheduler.allowed-failures`` times); a
     point that fails stops the sweep: the points not started are cancelled, the finished
     ones are kept (a rerun resumes)."""
-    from distributed import as_completed
-
-    from ._store import write_json
+    from distributed import as_completed  # deferred: Dask only for --cluster
 
     futures = {}
     for point, pconfig, key, entry in todo:

@@ -9,13 +9,37 @@ imported inside the commands only.
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import json
 import os
 from pathlib import Path
 from typing import Annotated
 
 import typer
+import yaml
+from pydantic import ValidationError
 
+from cdpr_jax import bench as bench_mod
 from cdpr_jax._xla_flags import disable_ynn_fusions, use_host_devices
+
+from . import _run  # `_run.run_study` is looked up when a command runs (a test replaces it)
+from ._config import ConfigError, load_config
+from ._distributed import (
+    LaunchError,
+    distributed_montecarlo,
+    gather_objects,
+    initialize,
+    launch_from_options,
+)
+from ._estimate import ResourceError, check_memory
+from ._probe import estimate
+from ._report import make_report
+from ._run import AllSamplesLost, certify_folder, check_target, compute_mc, run_into
+from ._safety import FolderError
+from ._schema import ClusterConfig
+from ._sweep import run_sweep
+from ._tune import run_tune
 
 app = typer.Typer(
     name="cdpr-mc",
@@ -39,15 +63,10 @@ def _status(message: str) -> None:
 
 def _refusals():
     """The exceptions that refuse a command before (or instead of) any work: exit 2."""
-    from ._estimate import ResourceError
-    from ._safety import FolderError
-
     return (FolderError, FileExistsError, ResourceError)
 
 
 def _load(config: Path, workspace: bool = True):
-    from ._config import ConfigError, load_config
-
     try:
         return load_config(config, workspace=workspace)
     except ConfigError as exc:
@@ -55,8 +74,6 @@ def _load(config: Path, workspace: bool = True):
 
 
 def _raw(config: Path):
-    import yaml
-
     return yaml.safe_load(config.read_text())
 
 
@@ -68,8 +85,6 @@ def validate(
     ] = True,
 ) -> None:
     """Validate study files; print every error as file:line: field.path: message."""
-    from ._config import ConfigError, load_config
-
     bad = 0
     for path in configs:
         try:
@@ -120,9 +135,6 @@ def run(
     Started in several processes (srun, mpirun, or --coordinator/--num-processes/
     --process-id), a Monte-Carlo study is split over the devices of all of them and merged
     exactly; process 0 writes the result (docs/scaling.md)."""
-    from ._distributed import LaunchError, launch_from_options
-    from ._run import AllSamplesLost, check_target, run_into, run_study
-
     if out is None and not dry_run:
         _fail("Missing option '--out' / '-o' (the result folder).", EXIT_USAGE)
     try:
@@ -156,7 +168,7 @@ def run(
         with _maybe_cluster(cluster, cfg.clusters) as client:
             summary = run_into(
                 out,
-                lambda folder: run_study(
+                lambda folder: _run.run_study(
                     cfg, folder, progress=progress, status=_status, cluster=client
                 ),
                 force=force,
@@ -190,7 +202,7 @@ def _check_cluster(spec: str | None, clusters=None) -> None:
     config is read), or also the name among the config's clusters."""
     if spec is None:
         return
-    from ._cluster import ClusterSpecError, parse_cluster
+    from ._cluster import ClusterSpecError, parse_cluster  # deferred: Dask
 
     try:
         parse_cluster(spec, clusters)
@@ -202,21 +214,16 @@ def _check_cluster(spec: str | None, clusters=None) -> None:
 def _maybe_cluster(spec: str | None, clusters=None):
     """A Dask client for --cluster SPEC (closed on exit; checked by `_check_cluster`), or
     None without it."""
-    import contextlib
-
     if spec is None:
         return contextlib.nullcontext(None)
-    from ._cluster import open_cluster
+    from ._cluster import open_cluster  # deferred: Dask
 
     return open_cluster(spec, clusters or {}, echo=_status)
 
 
 def _run_distributed(config: Path, out: Path, force: bool, progress: bool, cluster, launch):
     """`run` in one process of a multi-process launch (see `experiments._distributed`)."""
-    import jax
-
-    from ._distributed import LaunchError, distributed_montecarlo, gather_objects, initialize
-    from ._run import AllSamplesLost, check_target, compute_mc, run_into, run_study
+    import jax  # deferred: JAX
 
     try:
         initialize(launch)
@@ -235,7 +242,7 @@ def _run_distributed(config: Path, out: Path, force: bool, progress: bool, clust
     elif cfg.montecarlo is None:
         refused = refused or f"{config}: a single run runs in one process (no montecarlo block)"
     if cluster is not None and rank == 0:
-        from ._cluster import ClusterSpecError, parse_cluster
+        from ._cluster import ClusterSpecError, parse_cluster  # deferred: Dask
 
         try:
             parse_cluster(cluster, cfg.clusters)
@@ -251,7 +258,7 @@ def _run_distributed(config: Path, out: Path, force: bool, progress: bool, clust
             with _maybe_cluster(cluster, cfg.clusters) as client:
                 summary = run_into(
                     out,
-                    lambda folder: run_study(
+                    lambda folder: _run.run_study(
                         cfg,
                         folder,
                         progress=progress,
@@ -288,9 +295,6 @@ def _run_distributed(config: Path, out: Path, force: bool, progress: bool, clust
 
 def _dry_run(cfg, out: Path | None, force: bool) -> None:
     """`run --dry-run`: the checks and the estimate of a run, nothing written."""
-    from ._estimate import check_memory, estimate
-    from ._run import check_target
-
     try:
         if out is not None:
             check_target(out, force)
@@ -330,11 +334,6 @@ def sweep(
     """Run every unfinished point of a sweep (a rerun skips the finished, unchanged points).
 
     With --cluster the points run as futures on the workers of a Dask cluster."""
-    import functools
-
-    from ._run import run_study
-    from ._sweep import run_sweep
-
     if retries < 0:
         _fail(f"--retries: must be >= 0, got {retries}", EXIT_USAGE)
     _check_cluster(cluster)
@@ -345,10 +344,10 @@ def sweep(
     try:
         with _maybe_cluster(cluster, cfg.clusters) as client:
             run_point = (
-                functools.partial(run_study, progress=progress, status=_status)
+                functools.partial(_run.run_study, progress=progress, status=_status)
                 if client is None
                 # on a worker: no progress bar, its status lines in the worker's log
-                else functools.partial(run_study, progress=False, status=_status)
+                else functools.partial(_run.run_study, progress=False, status=_status)
             )
             run_sweep(
                 cfg,
@@ -382,9 +381,6 @@ def tune(
 ) -> None:
     """Tune the controller settings of the `tune` block against its objective (optax on
     gradients through the simulator), compare on held-out samples, run the sensitivity."""
-    from ._run import run_into
-    from ._tune import run_tune
-
     cfg = _load(config)
     if cfg.tune is None:
         _fail(f"{config}: has no tune block", EXIT_USAGE)
@@ -414,8 +410,6 @@ def certify(
     ] = None,
 ) -> None:
     """Re-verify the flagged steps of an existing Monte-Carlo result folder."""
-    from ._run import certify_folder
-
     if n_jobs is not None and n_jobs < 1:
         _fail(f"--n-jobs: must be >= 1, got {n_jobs}", EXIT_USAGE)
     if n_jobs is not None and cluster is not None:
@@ -449,12 +443,6 @@ def certify(
 def _stored_clusters(folder: Path, spec: str | None) -> dict:
     """The clusters section of the config stored in a result folder's manifest (for
     `certify --cluster NAME`); a bad section exits with 2 and names the field."""
-    import json
-
-    from pydantic import ValidationError
-
-    from ._schema import ClusterConfig
-
     if spec is None:
         return {}
     try:
@@ -473,8 +461,6 @@ def _stored_clusters(folder: Path, spec: str | None) -> dict:
 @app.command()
 def report(folder: Annotated[Path, typer.Argument(help="result folder or sweep root")]) -> None:
     """Write report.md (figures beside it) and a self-contained report.html."""
-    from ._report import make_report
-
     try:
         md, page = make_report(folder, echo=_status)
     except KeyboardInterrupt:
@@ -491,10 +477,6 @@ def report(folder: Annotated[Path, typer.Argument(help="result folder or sweep r
 @app.command()
 def bench(json_output: Annotated[bool, typer.Option("--json", help="JSON output")] = False):
     """Throughput benchmark of the simulator (cdpr_jax.bench)."""
-    try:
-        from cdpr_jax import bench as bench_mod
-    except ImportError:
-        _fail("cdpr_jax.bench is not available in this version of cdpr_jax", EXIT_RUNTIME)
     code = bench_mod.main(json_output)
     raise typer.Exit(int(code or 0))
 
