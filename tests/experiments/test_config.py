@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -155,3 +158,93 @@ def test_initial_pose_error(tmp_path):
     (issue,) = errors(path).issues
     assert issue.path == "uncertainty.initial_pose_error.position"
     assert issue.line == 14
+
+
+def _python(code: str) -> subprocess.CompletedProcess:
+    """Run `code` in a fresh interpreter from the repository root."""
+    root = Path(__file__).resolve().parents[2]
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_importing_experiments_imports_no_jax():
+    done = _python("""\
+        import sys
+        import experiments, experiments.cli, cdpr_jax.settings
+        assert "jax" not in sys.modules, sorted(m for m in sys.modules if "jax" in m)
+        """)
+    assert done.returncode == 0, done.stderr
+
+
+def test_controller_fields_are_the_settings_options():
+    from cdpr_jax.settings import OPTIONS, ControllerSettings
+    from experiments import StudyConfig
+
+    fields = StudyConfig.model_fields["controller"].annotation.model_fields
+    assert set(fields) == {*OPTIONS, "proportional_gain", "velocity_gain"}
+    defaults = ControllerSettings().options()
+    for name in OPTIONS:
+        if name != "duration":  # a study's default: the trajectory's duration
+            assert fields[name].default == defaults[name], name
+
+
+def test_an_option_added_to_a_settings_dataclass_is_a_yaml_option(tmp_path):
+    # cdpr_jax/settings.py with one more solver option (and a check of the group that uses
+    # it), the schema untouched: a study takes the option with its default, its bound and the
+    # group's check reported at the option's YAML line, and the settings built carry it
+    source = (Path(__file__).resolve().parents[2] / "cdpr_jax" / "settings.py").read_text()
+    anchor = "    jump_pieces: int = option(4, ge=1)\n"
+    assert anchor in source
+    patched = tmp_path / "settings.py"
+    patched.write_text(
+        source.replace(anchor, anchor + "    line_search: float = option(0.01, gt=0)\n")
+        + textwrap.dedent("""
+            _checks = SolverOptions.__post_init__
+
+
+            def _line_search_check(self):
+                _checks(self)
+                if self.line_search > self.branch_radius:
+                    limit = self.branch_radius
+                    raise ValueError(f"line_search: must not exceed branch_radius = {limit}")
+
+
+            SolverOptions.__post_init__ = _line_search_check
+            """)
+    )
+    line = "  duration: 0.05\n"
+    plain = write(tmp_path, GOOD, "plain.yaml")
+    studies = {
+        value: write(tmp_path, GOOD.replace(line, f"{line}  line_search: {value}\n"), f"{i}.yaml")
+        for i, value in enumerate(("0.025", "-1", "0.25"))
+    }
+    done = _python(f"""\
+        import importlib.util, sys
+        import cdpr_jax
+        spec = importlib.util.spec_from_file_location("cdpr_jax.settings", {str(patched)!r})
+        settings = importlib.util.module_from_spec(spec)
+        sys.modules["cdpr_jax.settings"] = settings
+        spec.loader.exec_module(settings)
+
+        from experiments import ConfigError, load_config
+
+        assert load_config({str(plain)!r}, workspace=False).controller.line_search == 0.01
+        c = load_config({str(studies["0.025"])!r}, workspace=False)
+        options = {{**c.controller.options(), "duration": c.duration}}
+        assert settings.ControllerSettings.build(**options).solver.line_search == 0.025
+        for path in ({str(studies["-1"])!r}, {str(studies["0.25"])!r}):
+            try:
+                load_config(path, workspace=False)
+            except ConfigError as exc:
+                print(*exc.issues, sep="\\n")
+        """)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines() == [
+        f"{studies['-1']}:12: controller.line_search: Input should be greater than 0 (got -1)",
+        f"{studies['0.25']}:12: controller.line_search: must not exceed branch_radius = 0.05",
+    ]
