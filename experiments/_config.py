@@ -403,9 +403,7 @@ def robot_file(config: StudyConfig) -> Path | None:
 
 
 def robot_of(config: StudyConfig):
-    """Build the `cdpr_jax.Robot` (imports cdpr_jax)."""
-    import cdpr_jax
-
+    """Build the `cdpr_jax.Robot` (imports JAX)."""
     path = robot_file(config)
     overrides = config.robot.overrides()
     if path is None:

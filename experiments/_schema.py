@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import typing
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
+import certify  # imports no JAX
 from cdpr_jax.settings import OPTIONS, ControllerSettings  # imports no JAX
 
 # Every number is finite unless it says otherwise (PosFloatOrInf: +inf means "no bound").
@@ -32,9 +34,7 @@ Seed = Annotated[int, Field(ge=-(2**63), lt=2**63)]
 
 
 def _certify_time_budget() -> float | None:
-    """certify's default time budget per step (certify imports no JAX: cheap)."""
-    import certify
-
+    """certify's default time budget per step."""
     return certify.DEFAULT_TIME_BUDGET
 
 
@@ -414,8 +414,6 @@ class ClusterConfig(_Model):
     @field_validator("memory")
     @classmethod
     def _memory(cls, v: str) -> str:
-        import re
-
         if not re.fullmatch(r"\s*\d+(\.\d+)?\s*([KMGTP]i?B|[KMGTP]|B)?\s*", v, re.IGNORECASE):
             raise ValueError(f"memory: a size such as '16GB' or '4GiB', got {v!r}")
         return v
