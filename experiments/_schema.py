@@ -4,9 +4,9 @@ Every model forbids unknown keys. Units are SI (m, s, N, N/m, kg) except the mea
 error, which is given in its stated ``unit``. See ``docs/experiments.md`` for every field.
 The ``controller:`` fields are those of ``cdpr_jax.settings`` (built from its dataclasses:
 an option added there is an option here). These models hold structure and per-field checks
-only; cross-field physical checks (dt1 a
-multiple of dt2, the trajectory inside the workspace, ...) live in ``experiments._config``
-so that they can name the offending field and line.
+only; cross-field physical checks (dt1 a multiple of dt2, the trajectory inside the
+workspace, ...) live in ``experiments._config`` so that they can name the offending field
+and line.
 """
 
 from __future__ import annotations
