@@ -195,3 +195,13 @@ def test_location_sign_conventions():
 def test_measurement_model_validation(kwargs, name):
     with pytest.raises(ValueError, match=name):
         MeasurementErrorModel(**kwargs)
+
+
+def test_the_config_schema_knows_the_shipped_stiffness_kinds():
+    from typing import get_args
+
+    from cdpr_jax.uncertainty.stiffness import STIFFNESS_KINDS
+    from experiments._schema import StiffnessConfig
+
+    shipped = {k for k, cls in STIFFNESS_KINDS.items() if cls.__module__.startswith("cdpr_jax.")}
+    assert set(get_args(StiffnessConfig.model_fields["kind"].annotation)) == shipped
