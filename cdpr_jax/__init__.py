@@ -14,6 +14,9 @@ import jax as _jax  # noqa: E402
 
 _jax.config.update("jax_enable_x64", True)
 
+from cdpr_jax._types import FKSolution as FKSolution  # noqa: E402
+from cdpr_jax._types import SimState as SimState  # noqa: E402
+from cdpr_jax._types import StepOutput as StepOutput  # noqa: E402
 from cdpr_jax.control.actuator import ActuatorParams as ActuatorParams  # noqa: E402
 from cdpr_jax.control.actuator import actuator_rest_length as actuator_rest_length  # noqa: E402
 from cdpr_jax.control.actuator import actuator_step as actuator_step  # noqa: E402
@@ -53,7 +56,6 @@ from cdpr_jax.engine.statistics import mean_ci as mean_ci  # noqa: E402
 from cdpr_jax.engine.statistics import summarize as summarize  # noqa: E402
 from cdpr_jax.engine.step import FlagThresholds as FlagThresholds  # noqa: E402
 from cdpr_jax.engine.step import SampleParams as SampleParams  # noqa: E402
-from cdpr_jax.engine.step import SimState as SimState  # noqa: E402
 from cdpr_jax.physics.kinematics import Pose as Pose  # noqa: E402
 from cdpr_jax.physics.kinematics import attachment_points as attachment_points  # noqa: E402
 from cdpr_jax.physics.kinematics import gravity_wrench as gravity_wrench  # noqa: E402

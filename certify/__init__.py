@@ -28,19 +28,10 @@ from ._fast import (
     fast_pass as fast_pass,
 )
 from ._record import (
-    CC_CHANGE as CC_CHANGE,
-)
-from ._record import (
     FLAG_NAMES as FLAG_NAMES,
 )
 from ._record import (
-    ILL_CONDITIONED as ILL_CONDITIONED,
-)
-from ._record import (
-    NEAR_SLACK as NEAR_SLACK,
-)
-from ._record import (
-    NOT_CONVERGED as NOT_CONVERGED,
+    Flag as Flag,
 )
 from ._record import (
     StepRecord as StepRecord,

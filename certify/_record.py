@@ -7,21 +7,35 @@ NumPy only, so that the simulator can build records and `certify` can read them 
 from __future__ import annotations
 
 import dataclasses
+import enum
 from typing import Any
 
 import numpy as np
 
-CC_CHANGE = 1
-NEAR_SLACK = 2
-NOT_CONVERGED = 4
-ILL_CONDITIONED = 8
 
-FLAG_NAMES = {
-    CC_CHANGE: "cc_change",
-    NEAR_SLACK: "near_slack",
-    NOT_CONVERGED: "not_converged",
-    ILL_CONDITIONED: "ill_conditioned",
-}
+class Flag(enum.IntFlag):
+    """Why a period is flagged for rigorous re-verification (`StepRecord.flags` is a bit set
+    of these; the simulator sets them, see ``docs/flagged-step-record.md``).
+
+    CC_CHANGE: some cable changed configuration (taut <-> slack) in the period or at its
+    start; NEAR_SLACK: a taut cable's tension or a slack cable's gap is under its threshold;
+    NOT_CONVERGED: an FK solve of the period missed its tolerance; ILL_CONDITIONED: the
+    stiffness matrix's condition estimate is over its threshold.
+    """
+
+    CC_CHANGE = 1
+    NEAR_SLACK = 2
+    NOT_CONVERGED = 4
+    ILL_CONDITIONED = 8
+
+    @property
+    def kind(self) -> str:
+        """The flag's name in reports and certification.json (``cc_change``, ...)."""
+        return str(self.name).lower()
+
+
+#: bit -> kind name, for every flag (the one list: `Flag`)
+FLAG_NAMES = {int(f): f.kind for f in Flag}
 
 _ARRAY_FIELDS = {
     "exit_points": (None, 3),

@@ -17,9 +17,8 @@ component of the pose and residual and every entry of the stiffness matrix and o
 Cholesky factor an (S,) row. NumPy then runs each operation over whole rows of samples; with
 the sample axis first, its reductions over the 3 components or 8 cables of (S, 3, 8) arrays,
 its `einsum` and `matmul` on stacked 8 x 3 matrices and `np.linalg` on stacked 6 x 6 systems
-loop over the samples in small pieces (measured at 8192 samples: the residual and stiffness
-matrix 5x slower with `matmul` on (S, 3, 8) arrays than on rows, 3-7x slower again with
-`einsum`). The entry points (`solve`, `terms`, `rotate`, `equilibrium`) take and give
+loop over the samples in small pieces (docs/performance.md, "Throughput now", has the
+measurements). The entry points (`solve`, `terms`, `rotate`, `equilibrium`) take and give
 sample-first arrays; the solve path converts once at its entry and exit.
 
 Only the rare rescue is simpler than the engine's (see `solve`): the engine's damped FK
@@ -39,7 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cdpr_jax.engine.step import DAMPED_ITERATIONS, FOLD, NO_EQUILIBRIUM
+from cdpr_jax.engine.step import DAMPED_ITERATIONS, LossReason
 from cdpr_jax.physics.statics import MAX_ROTATION
 
 __all__ = ["RobotArrays", "Solve", "robot_arrays", "terms", "rotate", "equilibrium", "solve"]
@@ -516,7 +515,8 @@ def solve(
         )
         sol.put(idx, part._replace(reach=_distance(part.position, p_prev[:, idx])))
         ok[idx], found[idx] = part_ok, part_found
-    reason = np.where(~ok & finite, np.where(np.isnan(found), NO_EQUILIBRIUM, FOLD), 0)
+    no_eq, fold = int(LossReason.NO_EQUILIBRIUM), int(LossReason.FOLD)
+    reason = np.where(~ok & finite, np.where(np.isnan(found), no_eq, fold), 0)
     lost = ~ok
     sol.position[:, lost] = np.nan
     sol.rotation[:, :, lost] = np.nan

@@ -26,13 +26,8 @@ import numpy as np
 from cdpr_jax.baseline import numpy_fk as fk
 from cdpr_jax.baseline.numpy_fk import RobotArrays, robot_arrays
 from cdpr_jax.engine.montecarlo import band_means, band_quantiles
-from cdpr_jax.engine.step import (
-    CC_CHANGE,
-    ILL_CONDITIONED,
-    NEAR_SLACK,
-    NOT_CONVERGED,
-    real_length_jumps,
-)
+from cdpr_jax.engine.step import real_length_jumps
+from certify._record import Flag
 
 __all__ = [
     "RobotArrays",
@@ -315,10 +310,10 @@ def _full_step(robot_np, schedule, cfg, state, k, l, fresh_error):
         axis=-1,
     )
     flags = (
-        np.where(np.any(~np.isnan(event_time), axis=-1), CC_CHANGE, 0)
-        | np.where(near, NEAR_SLACK, 0)
-        | np.where(converged, 0, NOT_CONVERGED)
-        | np.where(sol.condition > cfg.condition, ILL_CONDITIONED, 0)
+        np.where(np.any(~np.isnan(event_time), axis=-1), int(Flag.CC_CHANGE), 0)
+        | np.where(near, int(Flag.NEAR_SLACK), 0)
+        | np.where(converged, 0, int(Flag.NOT_CONVERGED))
+        | np.where(sol.condition > cfg.condition, int(Flag.ILL_CONDITIONED), 0)
     )
     l0_end, v_end = _actuator(state.l0, state.velocity, order, u, dt2)
     finite = np.all(np.isfinite(p), axis=-1)

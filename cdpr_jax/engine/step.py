@@ -10,18 +10,20 @@ sample of the batch needs it (a `lax.cond` on the whole batch), not on every per
 from __future__ import annotations
 
 import dataclasses
+import enum
 import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from cdpr_jax._types import FKSolution, SimState, StepOutput
 from cdpr_jax.control.actuator import actuator_rest_length, actuator_velocity, clip_order
 from cdpr_jax.control.laws import model_inversion_order
 from cdpr_jax.control.schedule import CommandSchedule, ControllerSettings
 from cdpr_jax.physics.kinematics import Pose, cable_vectors
 from cdpr_jax.physics.linalg import cholesky_solve, spd_factor
-from cdpr_jax.physics.newton_rows import FKSolution, newton_rows, safeguarded_rows
+from cdpr_jax.physics.newton_rows import newton_rows, safeguarded_rows
 from cdpr_jax.physics.robot import Robot
 from cdpr_jax.physics.statics import (
     MAX_ROTATION,
@@ -37,18 +39,19 @@ from cdpr_jax.uncertainty.models import (
     measurement_error,
 )
 from cdpr_jax.uncertainty.models import real_rest_length as _real_rest_length
+from certify._record import Flag
 
 __all__ = [
     "SampleParams",
     "SimState",
     "StepOutput",
     "FlagThresholds",
+    "LossReason",
     "init_state",
     "init_batch",
     "step",
 ]
 
-CC_CHANGE, NEAR_SLACK, NOT_CONVERGED, ILL_CONDITIONED = 1, 2, 4, 8
 # The samples of a batch whose first Newton iterations were not accepted are gathered in
 # groups: EXTRA_GROUP of them get the extra Newton iterations (on rows), RESCUE_GROUP of those
 # still not accepted the damped FK (see `_solve_batch`).
@@ -88,60 +91,9 @@ class SampleParams(NamedTuple):
     initial_offset: jnp.ndarray
 
 
-class SimState(NamedTuple):
-    """Per-sample state at the start of an inner period."""
-
-    position: jnp.ndarray  # (3,) m
-    rotation: jnp.ndarray  # (3, 3)
-    l0: jnp.ndarray  # (m,) m actuator state (real l0, or encoder reading: see location)
-    velocity: jnp.ndarray  # (m,) m/s actuator velocity
-    l0m_held: jnp.ndarray  # (m,) m measurement held over the high-level period
-    vm_held: jnp.ndarray  # (m,) m/s
-    taut: jnp.ndarray  # (m,) bool cable configuration
-    increment: jnp.ndarray  # (6,) (dp m, dtheta rad) of the last FK solve: the predictor
-    error: jnp.ndarray  # (m,) m measurement error of the last measurement (held until the next)
-    # (m,) m cable lengths rho at the pose: the event function's rho at the start of the next
-    # period, carried so that a period does not start with an inverse kinematics
-    lengths: jnp.ndarray
-
-
-class StepOutput(NamedTuple):
-    """Per-sample results of one inner period (state at its end unless stated)."""
-
-    position: jnp.ndarray
-    rotation: jnp.ndarray
-    tensions: jnp.ndarray  # (m,) N
-    taut: jnp.ndarray  # (m,) bool
-    l0: jnp.ndarray  # (m,) m real rest length at the end
-    l0_start: jnp.ndarray  # (m,) m real rest length at the start
-    l0c: jnp.ndarray  # (m,) m command in force
-    order: jnp.ndarray  # (m,) m/s order held over the period
-    residual: jnp.ndarray  # N
-    converged: jnp.ndarray  # bool
-    condition: jnp.ndarray  # stiffness-matrix condition estimate
-    event_time: jnp.ndarray  # (m,) s, first configuration change of each cable (nan: none)
-    event_direction: jnp.ndarray  # (m,) int: +1 slack->taut, -1 taut->slack, 0 none
-    slack_time: jnp.ndarray  # (m,) s each cable spent slack in the period
-    position_error: jnp.ndarray  # m
-    orientation_error: jnp.ndarray  # rad
-    tension_deviation: jnp.ndarray  # (m,) N, |tau - tau_opt|
-    tension_deviation_pct: jnp.ndarray  # (m,) %, relative to tau_opt (nan where tau_opt = 0)
-    flags: jnp.ndarray  # int bit set
-    start: SimState  # the state at the start (for replay records)
-    # why the sample was lost in this period (0: it was not; NO_EQUILIBRIUM, FOLD), and the
-    # distance m from the previous pose of the nearest equilibrium found (nan: none)
-    loss_reason: jnp.ndarray
-    loss_distance: jnp.ndarray
-    rescued: jnp.ndarray  # bool: some FK solve of the period left the fast path (the rescue)
-    # before the jump of the real rest lengths at the start of the period (where a continuation
-    # record starts; where nothing jumps, l0_before is l0_start and `before` is `start` but
-    # for the pose of the last period's end): the real rest lengths (m,) m, and the state
-    before: SimState
-    l0_before: jnp.ndarray
-
-
-def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol):
-    """`n_iter` undamped Newton iterations from a warm start, then the residual at the end.
+def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol) -> FKSolution:
+    """`n_iter` undamped Newton iterations from a warm start (one sample), then the residual
+    at the end: the `FKSolution` (its reach measured from the start pose).
 
     Positive definiteness and the condition estimate come from the Cholesky factor of the
     last iteration (at a pose within the last, round-off-sized, Newton step of the returned
@@ -153,12 +105,14 @@ def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol):
     rows of samples, `newton_rows`, which XLA vectorises.
     """
     factor, ok = None, None
+    origin, reach = pose.position, jnp.zeros(())
     for _ in range(n_iter):
         terms = static_terms(robot, l0, k, pose)
         h = 0.5 * (terms.hessian + terms.hessian.T)
         factor, ok = spd_factor(h)
         dx = jnp.where(ok, cholesky_solve(factor, terms.residual), 0.0)
         pose = apply_increment(pose, dx)
+        reach = jnp.maximum(reach, jnp.linalg.norm(pose.position - origin))  # NaN propagates
     terms = static_terms(robot, l0, k, pose)
     if factor is None:
         factor, ok = spd_factor(0.5 * (terms.hessian + terms.hessian.T))
@@ -166,16 +120,24 @@ def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol):
     cond = jnp.where(ok, (jnp.max(diag) / jnp.min(diag)) ** 2, jnp.inf)
     rnorm = jnp.linalg.norm(terms.residual)
     converged = (rnorm <= tol) & ok & jnp.all(jnp.isfinite(pose.position))
-    return pose, terms, rnorm, converged, cond
+    return FKSolution(pose, terms, rnorm, converged, cond, reach)
 
 
-# Why a sample is lost (StepOutput.loss_reason, the per-sample `loss_reason`): 0 not lost
-# (this period); NO_EQUILIBRIUM: the damped solver from the previous pose (along the
-# continuation path of a jump) found no equilibrium; FOLD: the nearest equilibrium it found
-# is farther than `branch_radius` (or unstable): the branch ends in a fold, the quasi-static
-# model cannot say where the platform goes.
-NO_EQUILIBRIUM, FOLD = 1, 2
-LOSS_REASONS = {NO_EQUILIBRIUM: "no_equilibrium", FOLD: "fold"}
+class LossReason(enum.IntEnum):
+    """Why a sample is lost (StepOutput.loss_reason, the per-sample `loss_reason`): a code,
+    not a bit set (a period keeps the largest). NONE: not lost (this period);
+    NO_EQUILIBRIUM: the damped solver from the previous pose (along the continuation path of
+    a jump) found no equilibrium; FOLD: the nearest equilibrium it found is farther than
+    `branch_radius` (or unstable): the branch ends in a fold, the quasi-static model cannot
+    say where the platform goes."""
+
+    NONE = 0
+    NO_EQUILIBRIUM = 1
+    FOLD = 2
+
+
+#: code -> name in per_sample (``no_equilibrium``, ``fold``), for the codes of a lost sample
+LOSS_REASONS = {int(r): r.name.lower() for r in LossReason if r != LossReason.NONE}
 
 
 def _damped_max_step(settings: ControllerSettings) -> float:
@@ -186,7 +148,8 @@ def _damped_max_step(settings: ControllerSettings) -> float:
 
 def _damped(robot, l0, k, pose0: Pose, settings: ControllerSettings):
     """The damped, energy-decreasing FK from `pose0` (one sample), then one Newton iteration
-    for the end residual and condition: (FKSolution-shaped tuple, stable)."""
+    for the end residual and condition: (FKSolution, its reach the distance of the end pose
+    from `pose0`; whether the equilibrium is stable)."""
     tol = settings.solver.newton_tol
     eq = solve_equilibrium(
         robot,
@@ -199,19 +162,19 @@ def _damped(robot, l0, k, pose0: Pose, settings: ControllerSettings):
         max_translation=_damped_max_step(settings),
     )
     solved = _newton_fixed(robot, l0, k, Pose(eq.position, eq.rotation), 1, tol)
-    return solved, eq.stable
+    reach = jnp.linalg.norm(solved.pose.position - pose0.position)
+    return solved._replace(reach=reach), eq.stable
 
 
 # The rescue's damped FK and the extra iterations are traced once per program, not once per
 # FK solve of a period (the jump's and the period's, and each piece of the continuation):
 # each is a `jax.jit` function on a whole group, whose trace (and batching, and lowering) JAX
 # keeps for the arguments' shapes and the static settings, so that the later calls in the
-# same program reuse it. Traced at every call, they were most of the tracing of the chunk
-# program (docs/performance.md, "Compilation").
+# same program reuse it (docs/performance.md, "Compilation").
 @functools.partial(jax.jit, static_argnames=("settings",))
 def _damped_group(robot, l0, k, pose0: Pose, settings: ControllerSettings):
     """`_damped` for a group of samples (leading axis), without the stiffness matrix at the
-    end pose (`_without_matrix`): (FKSolution-shaped tuple, stable)."""
+    end pose (`_without_matrix`): (FKSolution, stable)."""
     solved, stable = jax.vmap(lambda a, b, p: _damped(robot, a, b, p, settings))(l0, k, pose0)
     return _without_matrix(solved), stable
 
@@ -225,7 +188,7 @@ def _continuation(robot, l0_before, l0, k, pose0: Pose, settings: ControllerSett
     finds no equilibrium or one farther than `branch_radius` from the pose it started from (a
     fold).
 
-    Returns (FKSolution-shaped tuple at lam = 1, ok, found): ok, every piece converged to a
+    Returns (FKSolution at lam = 1, ok, found): ok, every piece converged to a
     stable equilibrium within `branch_radius` of its start; found, the distance from `pose0`
     of the last equilibrium found (nan: none)."""
     n = settings.solver.jump_pieces
@@ -235,7 +198,7 @@ def _continuation(robot, l0_before, l0, k, pose0: Pose, settings: ControllerSett
         pose, ok, found = carry
         l0_lam = l0_before + lam * (l0 - l0_before)
         solved, stable = _damped_group(robot, l0_lam, k, pose, settings=settings)
-        end, conv = solved[0], solved[3]
+        end, conv = solved.pose, solved.converged
         step = jnp.linalg.norm(end.position - pose.position, axis=-1)
         good = conv & stable & (step <= radius)
         # the first piece that fails: how far the equilibrium it found is (nan: none found)
@@ -323,18 +286,18 @@ def _solve_batch(
             p_prev = jax.tree_util.tree_map(lambda x: x[take], previous)
             if jump_from is None:
                 d, stable = _damped_group(robot, a, b, p_prev, settings=settings)
-                dist = jnp.linalg.norm(d[0].position - p_prev.position, axis=-1)
-                d_ok = d[3] & stable & (dist <= radius)
-                d_found = jnp.where(d[3], dist, jnp.nan)
+                dist = jnp.linalg.norm(d.pose.position - p_prev.position, axis=-1)
+                d_ok = d.converged & stable & (dist <= radius)
+                d_found = jnp.where(d.converged, dist, jnp.nan)
             else:
                 d, d_ok, d_found = _continuation(robot, jump_from[0][take], a, b, p_prev, settings)
-                dist = jnp.linalg.norm(d[0].position - p_prev.position, axis=-1)
-            d = FKSolution(*_without_matrix(d), dist)
+                dist = jnp.linalg.norm(d.pose.position - p_prev.position, axis=-1)
+            d = d._replace(reach=dist)  # from the previous pose, as the Newton stages
 
             def put(o, r):
                 return o.at[idx].set(r, mode="drop")
 
-            out = FKSolution(*jax.tree_util.tree_map(put, out, d))
+            out = jax.tree_util.tree_map(put, out, d)
             return out, put(ok, d_ok), put(found, d_found), todo.at[idx].set(False, mode="drop")
 
         out, ok, found = carry
@@ -348,7 +311,8 @@ def _solve_batch(
         jnp.any(rescued), rescue, lambda c: c, (solved, accepted, found)
     )
     newly_lost = ~accepted & finite
-    reason = jnp.where(newly_lost, jnp.where(jnp.isnan(found), NO_EQUILIBRIUM, FOLD), 0)
+    no_eq, fold = int(LossReason.NO_EQUILIBRIUM), int(LossReason.FOLD)
+    reason = jnp.where(newly_lost, jnp.where(jnp.isnan(found), no_eq, fold), 0)
     return _lose(solved, ~accepted), reason.astype(jnp.int64), found, rescued
 
 
@@ -386,7 +350,7 @@ def _more_iterations(robot, l0, k, solved, accepted, previous: Pose, settings):
         idx, take = _slots(todo, group)
         a, b = l0[take], k[take]
         p_prev = jax.tree_util.tree_map(lambda x: x[take], previous)
-        sub = FKSolution(*jax.tree_util.tree_map(lambda x: x[take], out))
+        sub = jax.tree_util.tree_map(lambda x: x[take], out)
         # a Newton path that left the trust region starts again from the previous pose
         wandered = ~(sub.reach <= radius)
         sub = sub._replace(
@@ -399,7 +363,7 @@ def _more_iterations(robot, l0, k, solved, accepted, previous: Pose, settings):
         def iterate(cs):
             sub, sub_ok, i = cs
             redo = safeguarded_rows(robot, a, b, sub, tol, max_step, MAX_ROTATION, p_prev.position)
-            sub = FKSolution(*jax.tree_util.tree_map(lambda x, y: _select(sub_ok, y, x), redo, sub))
+            sub = jax.tree_util.tree_map(lambda x, y: _select(sub_ok, y, x), redo, sub)
             return sub, _accepted(sub, radius), i + 1
 
         def missing(cs):
@@ -413,7 +377,7 @@ def _more_iterations(robot, l0, k, solved, accepted, previous: Pose, settings):
         def put(o, r):
             return o.at[idx].set(r, mode="drop")
 
-        out = FKSolution(*jax.tree_util.tree_map(put, out, sub))
+        out = jax.tree_util.tree_map(put, out, sub)
         return out, put(ok, sub_ok), todo.at[idx].set(False, mode="drop")
 
     out, ok, _ = jax.lax.while_loop(
@@ -422,11 +386,10 @@ def _more_iterations(robot, l0, k, solved, accepted, previous: Pose, settings):
     return out, ok
 
 
-def _without_matrix(solved):
-    """A vmapped solve's outputs shaped as `newton_rows`' (no stiffness matrix at the end
-    pose), so that the two can be merged sample by sample."""
-    pose, terms, rnorm, conv, cond = solved
-    return pose, terms._replace(hessian=None), rnorm, conv, cond
+def _without_matrix(solved: FKSolution) -> FKSolution:
+    """A vmapped solve's `FKSolution` shaped as `newton_rows`' (no stiffness matrix at the
+    end pose), so that the two can be merged sample by sample."""
+    return solved._replace(terms=solved.terms._replace(hessian=None))
 
 
 def _lose(solved: FKSolution, lost) -> FKSolution:
@@ -471,8 +434,8 @@ def _locate(robot, model, settings, params, state, order, u, error, s_a, s_b, po
         def one(si, i):
             l0_real = _rest_lengths(model, state, order, u, si, error)
             n_iter = settings.solver.newton_iterations + settings.solver.newton_extra_iterations
-            pose, _, _, _, _ = _newton_fixed(robot, l0_real, params.stiffness, pose_a, n_iter, 0.0)
-            return _event_function(robot, pose, l0_real)[i]
+            fk = _newton_fixed(robot, l0_real, params.stiffness, pose_a, n_iter, 0.0)
+            return _event_function(robot, fk.pose, l0_real)[i]
 
         return jax.vmap(one)(s, jnp.arange(s.shape[0]))
 
@@ -782,10 +745,10 @@ def step(
     )
     any_change = jnp.any(~jnp.isnan(event_time), axis=-1)
     flags = (
-        jnp.where(any_change, CC_CHANGE, 0)
-        | jnp.where(near, NEAR_SLACK, 0)
-        | jnp.where(converged, 0, NOT_CONVERGED)
-        | jnp.where(cond > thresholds.condition, ILL_CONDITIONED, 0)
+        jnp.where(any_change, int(Flag.CC_CHANGE), 0)
+        | jnp.where(near, int(Flag.NEAR_SLACK), 0)
+        | jnp.where(converged, 0, int(Flag.NOT_CONVERGED))
+        | jnp.where(cond > thresholds.condition, int(Flag.ILL_CONDITIONED), 0)
     )
     l0_end = actuator_rest_length(state.l0, state.velocity, order, u[None, :], dt2)
     v_end = actuator_velocity(state.velocity, order, u[None, :], dt2)

@@ -14,7 +14,7 @@ Same mathematics as `statics.static_terms`, `linalg.spd_factor` / `cholesky_solv
   traces it once for each shape of the rows.
 - Written so, the computation is one graph of elementwise operations with many outputs, and
   XLA would duplicate every shared intermediate into each of the fusions that read it (tens of
-  times: measured 40x slower). `_fence` stops that: its outputs come out of a `lax.cond`, a
+  times). `_fence` stops that: its outputs come out of a `lax.cond`, a
   boundary no fusion crosses, so what is computed before a fence is computed once. The fences
   stand after the cable quantities, after the stiffness matrix and residual, after the
   Newton step and after the sine and cosine of the rotation update.
@@ -25,16 +25,16 @@ docs/performance.md has the measurements.
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from cdpr_jax._types import FKSolution
 from cdpr_jax.physics.kinematics import Pose
 from cdpr_jax.physics.robot import Robot
 from cdpr_jax.physics.statics import StaticTerms
 
-__all__ = ["FKSolution", "newton_rows", "safeguarded_rows"]
+__all__ = ["newton_rows", "safeguarded_rows"]
 
 
 def _fence(tree, pred):
@@ -176,22 +176,6 @@ def _rotate(dtheta, rot, pred):
             for i in range(3)
         ]
     )
-
-
-class FKSolution(NamedTuple):
-    """A batch's FK result (leading sample axis): the pose, the `StaticTerms` there (hessian
-    None: never formed at the end pose), the residual norm N, whether it converged (residual
-    under the tolerance with a positive definite stiffness matrix at the last iterate, pose
-    finite), the stiffness matrix's condition estimate, and the reach m: the largest distance
-    of an iterate's position from the origin of the solve (the previous pose), which tells a
-    Newton path that left the trust region."""
-
-    pose: Pose
-    terms: StaticTerms
-    residual: jnp.ndarray
-    converged: jnp.ndarray
-    condition: jnp.ndarray
-    reach: jnp.ndarray
 
 
 def newton_rows(

@@ -51,7 +51,8 @@ def test_rows_equal_the_per_sample_kernel(batch, n_iter):
     l0, k, pose = batch
     rows = jax.jit(lambda a, b, p: newton_rows(ROBOT, a, b, p, n_iter, TOL))(l0, k, pose)
     ref = jax.jit(jax.vmap(lambda a, b, p: _newton_fixed(ROBOT, a, b, p, n_iter, TOL)))(l0, k, pose)
-    (p1, t1, r1, c1, k1), (p2, t2, r2, c2, k2) = rows[:5], ref
+    p1, t1, r1, c1, k1 = rows.pose, rows.terms, rows.residual, rows.converged, rows.condition
+    p2, t2, r2, c2, k2 = ref.pose, ref.terms, ref.residual, ref.converged, ref.condition
     assert t1.hessian is None
     np.testing.assert_array_equal(c1, c2)
     np.testing.assert_array_equal(t1.taut, t2.taut)
@@ -73,8 +74,8 @@ def test_rows_equal_the_per_sample_kernel(batch, n_iter):
     alone = jax.jit(lambda a, b, p: newton_rows(ROBOT, a, b, p, n_iter, TOL))(
         l0[:5], k[:5], Pose(pose.position[:5], pose.rotation[:5])
     )
-    np.testing.assert_array_equal(alone[0].position, p1.position[:5])
-    np.testing.assert_array_equal(alone[1].tensions, t1.tensions[:5])
+    np.testing.assert_array_equal(alone.pose.position, p1.position[:5])
+    np.testing.assert_array_equal(alone.terms.tensions, t1.tensions[:5])
 
 
 def test_rows_need_an_iteration(batch):
@@ -94,7 +95,8 @@ def test_rows_from_a_predicted_start(batch):
     rows = jax.jit(lambda a, b, p, d: newton_rows(ROBOT, a, b, p, 2, TOL, d))(l0, k, pose, inc)
     guess = jax.vmap(apply_increment)(pose, inc)
     ref = jax.jit(jax.vmap(lambda a, b, p: _newton_fixed(ROBOT, a, b, p, 2, TOL)))(l0, k, guess)
-    (p1, t1, _, c1, _), (p2, t2, _, c2, _) = rows[:5], ref
+    p1, t1, c1 = rows.pose, rows.terms, rows.converged
+    p2, t2, c2 = ref.pose, ref.terms, ref.converged
     np.testing.assert_array_equal(c1, c2)
     np.testing.assert_array_equal(t1.taut, t2.taut)
     np.testing.assert_allclose(p1.position, p2.position, rtol=0, atol=1e-13)
@@ -103,7 +105,7 @@ def test_rows_from_a_predicted_start(batch):
     assert bool(c1[:3].all())  # from 1e-4 off, the taut and one-slack cases converge
     # a zero increment is no increment
     plain = jax.jit(lambda a, b, p: newton_rows(ROBOT, a, b, p, 2, TOL))(l0, k, pose)
-    np.testing.assert_allclose(p1.position[0], plain[0].position[0], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(p1.position[0], plain.pose.position[0], rtol=0, atol=1e-15)
 
 
 def test_safeguarded_iteration(batch):
@@ -113,7 +115,8 @@ def test_safeguarded_iteration(batch):
     it does not stall like the plain one (no step without a positive definite matrix) but
     moves the platform down, within the trust region, to lower energy; the lost sample stays
     lost; the reach is the distance from the origin."""
-    from cdpr_jax.physics.newton_rows import FKSolution, _energy, safeguarded_rows
+    from cdpr_jax._types import FKSolution
+    from cdpr_jax.physics.newton_rows import _energy, safeguarded_rows
 
     l0, k, pose = batch
     max_step, max_rot = 0.0125, 0.5

@@ -66,7 +66,7 @@ def test_the_benchmark_step_equals_the_jax_kernel():
         l0_ref = cj.actuator_rest_length(l0, v, 100.0 * (l0c - l0m), 0.1, 0.001)
         np.testing.assert_allclose(state[2], l0_ref, rtol=0, atol=1e-15)
         for s in range(3):
-            pose, terms_, rnorm, conv, _ = _newton_fixed(
+            fk = _newton_fixed(
                 ROBOT,
                 jnp.asarray(state[2][s]),
                 jnp.asarray(k[s]),
@@ -74,10 +74,10 @@ def test_the_benchmark_step_equals_the_jax_kernel():
                 2,
                 1e-9,
             )
-            assert bool(conv)
-            np.testing.assert_allclose(state[0][s], pose.position, atol=1e-12)
-            np.testing.assert_allclose(state[1][s], pose.rotation, atol=1e-12)
-            np.testing.assert_allclose(tau[s], terms_.tensions, atol=1e-9)
+            assert bool(fk.converged)
+            np.testing.assert_allclose(state[0][s], fk.pose.position, atol=1e-12)
+            np.testing.assert_allclose(state[1][s], fk.pose.rotation, atol=1e-12)
+            np.testing.assert_allclose(tau[s], fk.terms.tensions, atol=1e-9)
 
 
 def _numpy_state(jax_state) -> FullState:

@@ -170,7 +170,7 @@ def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
     eq = cj.solve_equilibrium(ROBOT, l0, start)
     near = cj.make_pose(np.asarray(eq.position) + 1e-7, eq.rotation)
     far = cj.make_pose(np.asarray(eq.position) + np.array([2e-4, -1e-4, 3e-4]), eq.rotation)
-    assert not bool(_newton_fixed(ROBOT, l0, k, far, 1, settings.solver.newton_tol)[3])
+    assert not bool(_newton_fixed(ROBOT, l0, k, far, 1, settings.solver.newton_tol).converged)
 
     @jax.jit
     def solve_batch(a, b, p):  # the fixed iteration, then the extra ones (before any rescue)
@@ -194,7 +194,7 @@ def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
     one = Pose(far.position[None], far.rotation[None])
     ends = jax.jit(
         lambda p: [
-            newton_rows(ROBOT, l0[None], k[None], p, n, settings.solver.newton_tol)[0]
+            newton_rows(ROBOT, l0[None], k[None], p, n, settings.solver.newton_tol).pose
             for n in (2, 3, 4)
         ]
     )(one)
