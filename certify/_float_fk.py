@@ -1,9 +1,14 @@
-"""A small float64 forward-kinematics engine (NumPy only) to build test and benchmark records.
+"""A small float64 forward-kinematics engine (NumPy only) that builds the records of the
+certify tests and benchmarks, independently of the JAX simulator and of the verification
+code.
 
-Independent of the verification code: the pose is (p, R) with rotation-vector updates
-R <- exp([dtheta]x) R, tensions tau_i = K_i (rho_i - l0_i) for the taut cables, and a
-finite-difference Jacobian. It plays the role of the JAX engine until that exists, and
-follows cable-configuration changes inside a period by bisection on the event sign.
+The pose is (p, R) with rotation-vector updates R <- exp([dtheta]x) R, tensions
+tau_i = K_i (rho_i - l0_i) for the cables of a given taut set, and Newton's method with a
+central finite-difference Jacobian (`solve_fk`). Over a period the rest lengths follow the
+record's actuator model (`StepRecord.l0_at`) and each configuration change is located by
+bisection on the sign of the event function rho_i - l0_i (`simulate_period`); a jump of the
+rest lengths is followed by continuation along their straight path (`continue_in_l0`).
+`cogiro_record` and `cogiro_jump_record` build paper-like CoGiRo records.
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ import dataclasses
 
 import numpy as np
 
-from ._record import CC_CHANGE, StepRecord
+from ._record import Flag, StepRecord
 
 #: CoGiRo exit points A_i (world, m) and platform points b_i (platform frame, m),
 #: from the published CoGiRo geometry (CASPR, November 2015; see configs/robots/cogiro.yaml).
@@ -214,7 +219,7 @@ def make_record(
     draft = StepRecord(**base)
     p1, r1, taut1, events = simulate_period(robot, p_start, r_start, taut0, draft.l0_at, dt)
     base.update(position_end=p1, rotation_end=r1, taut_end=taut1)
-    base["flags"] = CC_CHANGE if events else 0
+    base["flags"] = int(Flag.CC_CHANGE) if events else 0
     return StepRecord(**base), events
 
 
@@ -308,7 +313,7 @@ def make_jump_record(
         position_before=p_before,
         rotation_before=r_before,
         taut_before=taut_before,
-        flags=rec.flags | (CC_CHANGE if jump_events else 0),
+        flags=rec.flags | (int(Flag.CC_CHANGE) if jump_events else 0),
     )
     return rec, jump_events, events
 

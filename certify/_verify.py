@@ -397,58 +397,76 @@ def _jump(rec: StepRecord, opts: dict, dps: int, result: dict, clock):
     return system.with_path(TimePath(rec)), enc, pieces[-1].z_b
 
 
-def _run(rec: StepRecord, opts: dict, prec: int, result: dict, clock) -> None:
+def _run(rec: StepRecord, opts: dict, prec: int, clock) -> dict:
+    """One attempt at `prec` bits: the certificate's figures, with its status and reason.
+
+    Where the attempt does not decide (a sign or a configuration not proven, the
+    multiprecision Newton failed, the time budget spent), the status is UNDECIDED with the
+    reason and the figures found before it stopped, and `retry` says whether twice the
+    precision may decide it (a numerical failure)."""
     m = rec.n_cables
     dps = int(prec * 0.30103) + 10
     kraw: dict = {}
-    result["krawczyk"] = kraw
-    if rec.has_jump:
-        after = _jump(rec, opts, dps, result, clock)
-        if after is None:
-            return
-        system, start, z0 = after
-        for j in range(m):  # the time path's own start check, at the same l0
-            if not _consistent_sign(system, start, 0.0, j, bool(rec.taut_start[j])):
-                raise _Undecided(f"cable {j} at its slack limit after the jump (sign not proven)")
-    else:
-        system = System(rec, [k for k in range(m) if rec.taut_start[k]])
-        z0, start = _start(system, 0.0, system.start_point(), rec.taut_start, dps, "at t0")
-        result["start_gap"] = _box_gap(start[:3], np.asarray(rec.position_start))
+    result: dict = {"krawczyk": kraw}  # `_jump` and `_follow` add their figures as they go
+    try:
+        if rec.has_jump:
+            after = _jump(rec, opts, dps, result, clock)
+            if after is None:
+                return result  # refuted after the jump
+            system, start, z0 = after
+            for j in range(m):  # the time path's own start check, at the same l0
+                if not _consistent_sign(system, start, 0.0, j, bool(rec.taut_start[j])):
+                    raise _Undecided(
+                        f"cable {j} at its slack limit after the jump (sign not proven)"
+                    )
+        else:
+            system = System(rec, [k for k in range(m) if rec.taut_start[k]])
+            z0, start = _start(system, 0.0, system.start_point(), rec.taut_start, dps, "at t0")
+            result["start_gap"] = _box_gap(start[:3], np.asarray(rec.position_start))
 
-    if opts["kantorovich"]:
-        result["kantorovich"] = _kantorovich_figures(system, z0, start, opts)
+        if opts["kantorovich"]:
+            result["kantorovich"] = _kantorovich_figures(system, z0, start, opts)
 
-    system, pieces, raw = _follow(system, 0.0, rec.dt, z0, start, opts, kraw, clock)
-    events = [
-        Event(k, d, lower(arb(rec.t0) + arb(lo)), upper(arb(rec.t0) + arb(hi)))
-        for k, d, lo, hi in raw
-    ]
-    enc = _end_box(system, pieces, rec.dt, dps)
-    result["events"] = tuple(events)
-    taut_end = _taut_mask(system)
-    result["taut_end"] = taut_end
-    result["pose_lower"] = np.array([lower(x) for x in enc[:6]])
-    result["pose_upper"] = np.array([upper(x) for x in enc[:6]])
-    rlo, rhi, rgap = _rotation_gap(system, enc, np.asarray(rec.rotation_end))
-    pgap = _box_gap(enc[:3], np.asarray(rec.position_end))
-    result.update(rotation_lower=rlo, rotation_upper=rhi, position_gap=pgap, rotation_gap=rgap)
-    result["gap"] = max(pgap, rgap)
-    bad_end = rec.non_finite_end()
-    if bad_end:
-        result["status"] = REFUTED
-        result["reason"] = f"float end pose not finite ({', '.join(bad_end)})"
-    elif not np.array_equal(taut_end, rec.taut_end):
-        diff = np.flatnonzero(taut_end != rec.taut_end).tolist()
-        float_changed = not np.array_equal(rec.taut_end, rec.taut_start)
-        kind = "missed event" if events and not float_changed else "wrong configuration"
-        result["status"] = REFUTED
-        result["reason"] = f"wrong cable configuration at t0+dt (cables {diff}: {kind})"
-    elif not result["gap"] <= opts["pose_tolerance"]:
-        result["status"] = REFUTED
-        result["reason"] = f"float end pose outside the enclosure by {result['gap']:.3g}"
-    else:
-        result["status"] = CERTIFIED
-        result["reason"] = ""
+        system, pieces, raw = _follow(system, 0.0, rec.dt, z0, start, opts, kraw, clock)
+        events = [
+            Event(k, d, lower(arb(rec.t0) + arb(lo)), upper(arb(rec.t0) + arb(hi)))
+            for k, d, lo, hi in raw
+        ]
+        enc = _end_box(system, pieces, rec.dt, dps)
+        result["events"] = tuple(events)
+        taut_end = _taut_mask(system)
+        result["taut_end"] = taut_end
+        result["pose_lower"] = np.array([lower(x) for x in enc[:6]])
+        result["pose_upper"] = np.array([upper(x) for x in enc[:6]])
+        rlo, rhi, rgap = _rotation_gap(system, enc, np.asarray(rec.rotation_end))
+        pgap = _box_gap(enc[:3], np.asarray(rec.position_end))
+        result.update(rotation_lower=rlo, rotation_upper=rhi, position_gap=pgap, rotation_gap=rgap)
+        result["gap"] = max(pgap, rgap)
+        bad_end = rec.non_finite_end()
+        if bad_end:
+            result["status"] = REFUTED
+            result["reason"] = f"float end pose not finite ({', '.join(bad_end)})"
+        elif not np.array_equal(taut_end, rec.taut_end):
+            diff = np.flatnonzero(taut_end != rec.taut_end).tolist()
+            float_changed = not np.array_equal(rec.taut_end, rec.taut_start)
+            kind = "missed event" if events and not float_changed else "wrong configuration"
+            result["status"] = REFUTED
+            result["reason"] = f"wrong cable configuration at t0+dt (cables {diff}: {kind})"
+        elif not result["gap"] <= opts["pose_tolerance"]:
+            result["status"] = REFUTED
+            result["reason"] = f"float end pose outside the enclosure by {result['gap']:.3g}"
+        else:
+            result["status"] = CERTIFIED
+            result["reason"] = ""
+    except _Undecided as exc:
+        result.update(status=UNDECIDED, reason=exc.reason, retry=exc.numerical)
+    except NewtonFailed as exc:
+        result.update(status=UNDECIDED, reason=f"multiprecision Newton failed ({exc})", retry=True)
+    except BudgetExceeded:
+        result.update(
+            status=UNDECIDED, reason=f"time budget: {clock.seconds:g} s spent", retry=False
+        )
+    return result
 
 
 def _sign_window(system, pc: _Piece, ev_hi: float, j: int, rising: bool, clock) -> float | None:
@@ -545,25 +563,15 @@ def verify_step(
     prec = int(precision_bits)
     bad = record.invalid_inputs()
     while True:
-        result: dict = {}
         if bad:
-            result["status"] = UNDECIDED
-            result["reason"] = f"invalid input: {', '.join(bad)}"
+            result = {"status": UNDECIDED, "reason": f"invalid input: {', '.join(bad)}"}
             break
         with precision(prec):
-            try:
-                _run(record, opts, prec, result, clock)
-                break
-            except _Undecided as exc:
-                reason, numerical = exc.reason, exc.numerical
-            except NewtonFailed as exc:
-                reason, numerical = f"multiprecision Newton failed ({exc})", True
-            except BudgetExceeded:
-                reason, numerical = f"time budget: {clock.seconds:g} s spent", False
-        if not numerical or prec * 2 > max_precision_bits:
-            if numerical and prec * 2 > max_precision_bits:
-                reason += f" (precision limit {prec} bits)"
-            result["status"], result["reason"] = UNDECIDED, reason
+            result = _run(record, opts, prec, clock)
+        retry = result.pop("retry", False)
+        if not retry or prec * 2 > max_precision_bits:
+            if retry:
+                result["reason"] += f" (precision limit {prec} bits)"
             break
         prec *= 2
     nan = math.nan
