@@ -446,42 +446,34 @@ def _workspace_check(config: StudyConfig, issues: _Issues, robot_info=None) -> N
     _start_check(config, b, schedule, issues, robot_info)
 
 
-def _start_offsets(config: StudyConfig, model):
+def _start_offsets(config: StudyConfig, b):
     """The start-pose offsets (n, 6) the run will draw (the first VALIDATE_MAX_STARTS
-    samples of a Monte-Carlo study; none without a start error), and the number of samples
-    of the study."""
+    samples of a Monte-Carlo study, drawn as `run_montecarlo` draws them; none without a
+    start error), and the number of samples of the study."""
     import jax
     import numpy as np
 
     import cdpr_jax
+    from cdpr_jax.engine.montecarlo import _params_for, sample_keys
 
+    model = b.pose_error_model
     if not model.active:
         return np.zeros((0, 6)), 0
     if config.montecarlo is None:
         key = jax.random.fold_in(jax.random.key(config.seed), 2)
         return np.asarray(cdpr_jax.initial_pose_offset(model, key))[None], 1
     n = config.montecarlo.samples
-    k = min(n, VALIDATE_MAX_STARTS)
-    fn = _OFFSETS_FN.get(model)
-    if fn is None:  # one compiled program per model (its kind and spreads are static)
-
-        def offsets(base, i):
-            key = jax.random.fold_in(jax.random.fold_in(base, i), 2)
-            return cdpr_jax.initial_pose_offset(model, key)
-
-        fn = _OFFSETS_FN[model] = jax.jit(jax.vmap(offsets, in_axes=(None, 0)))
-    return np.asarray(fn(jax.random.key(config.montecarlo.seed), np.arange(k))), n
-
-
-_OFFSETS_FN: dict[Any, Any] = {}
+    keys = sample_keys(jax.random.key(config.montecarlo.seed), min(n, VALIDATE_MAX_STARTS))
+    return np.asarray(_params_for(b.study(), keys, b.settings).initial_offset), n
 
 
 _START_FN: dict[str, Any] = {}
 
 
 def _start_fn():
-    """Per start offset: feasible tensions, smallest eigenvalue of the stiffness matrix of
-    the commanded rest lengths, smallest / largest singular value of the wrench matrix."""
+    """Per start pose and its optimal tensions (`cdpr_jax.engine.montecarlo.start_tensions`):
+    the smallest eigenvalue of the stiffness matrix of the commanded rest lengths, and the
+    ratio of the smallest to the largest singular value of the wrench matrix."""
     fn = _START_FN.get("fn")
     if fn is None:
         import jax
@@ -489,15 +481,13 @@ def _start_fn():
 
         import cdpr_jax
 
-        def one(rob, p0, r0, off, lo, hi, k):
-            pose = cdpr_jax.Pose(p0 + off[:3], cdpr_jax.rotation_from_vector(off[3:]) @ r0)
-            sol = cdpr_jax.optimal_tensions(rob, pose, lo, hi)
-            l0 = cdpr_jax.rest_length_command(rob, pose, sol.tensions, k)
+        def one(rob, pose, tensions, k):
+            l0 = cdpr_jax.rest_length_command(rob, pose, tensions, k)
             eig = jnp.linalg.eigvalsh(cdpr_jax.stiffness_matrix(rob, l0, k, pose))[0]
             sv = jnp.linalg.svd(cdpr_jax.wrench_matrix(rob, pose), compute_uv=False)
-            return sol.feasible, eig, sv[-1] / sv[0]
+            return eig, sv[-1] / sv[0]
 
-        fn = jax.jit(jax.vmap(one, in_axes=(None, None, None, 0, None, None, None)))
+        fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, None)))
         _START_FN["fn"] = fn
     return fn
 
@@ -505,7 +495,9 @@ def _start_fn():
 def _start_check(config: StudyConfig, b, schedule, issues: _Issues, robot_info) -> None:
     import numpy as np
 
-    offsets, n_samples = _start_offsets(config, b.pose_error_model)
+    from cdpr_jax.engine.montecarlo import start_tensions
+
+    offsets, n_samples = _start_offsets(config, b)
     k = len(offsets)
     # row 0: the trajectory's first pose itself; then the samples' start poses
     padded = 1 << max(0, k.bit_length())  # one compiled program per power of two
@@ -514,15 +506,9 @@ def _start_check(config: StudyConfig, b, schedule, issues: _Issues, robot_info) 
     k_assumed = b.robot.stiffness if b.stiffness_assumed is None else b.stiffness_assumed
     k_assumed = np.broadcast_to(np.asarray(k_assumed, float), (b.robot.n_cables,))
     c = config.controller
-    feasible, eig, cond = _start_fn()(
-        b.robot,
-        schedule.desired_position[0],
-        schedule.desired_rotation[0],
-        offs,
-        float(c.tau_min),
-        float(c.tau_max),
-        k_assumed,
-    )
+    poses, sol = start_tensions(b.robot, schedule, offs, float(c.tau_min), float(c.tau_max))
+    eig, cond = _start_fn()(b.robot, poses, sol.tensions, k_assumed)
+    feasible = sol.feasible
     feasible, eig, cond = (np.asarray(x)[: k + 1] for x in (feasible, eig, cond))
     p0 = np.round(np.asarray(schedule.desired_position[0]), 6).tolist()
     if not cond[0] >= 1e-10:

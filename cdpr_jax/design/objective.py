@@ -36,13 +36,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from cdpr_jax.control.schedule import CommandSchedule, _tensions, command_schedule
-from cdpr_jax.engine.montecarlo import real_stiffness_nominal
-from cdpr_jax.engine.simulate import default_gains
+from cdpr_jax.engine.montecarlo import _params_for, sample_keys
 from cdpr_jax.engine.step import SampleParams, init_batch, step
 from cdpr_jax.physics.kinematics import Pose, gravity_wrench, wrench_matrix
 from cdpr_jax.physics.linalg import spd_solve
 from cdpr_jax.physics.tension import rest_length_command
-from cdpr_jax.uncertainty.models import MeasurementErrorModel, initial_pose_offset, sample_stiffness
+from cdpr_jax.uncertainty.models import MeasurementErrorModel
 
 __all__ = [
     "FIGURES",
@@ -180,24 +179,7 @@ def draw_samples(study, n_samples: int, key) -> SampleParams:
     draws them: sample i from `fold_in(key, i)`, its real stiffness (around the study's
     `real_stiffness_nominal`) from fold_in 0, its measurement-error key
     fold_in 1, its start-pose offset fold_in 2; the study's gains."""
-    kp, kv = default_gains(study.settings) if study.gains is None else study.gains
-    nominal = jnp.asarray(real_stiffness_nominal(study))
-    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_samples))
-    return _draw(
-        keys, nominal, float(kp), float(kv), study.stiffness_model, study.initial_pose_error
-    )
-
-
-@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5))
-def _draw(keys, nominal, kp, kv, model, pose_model):
-    def one(k):
-        stiff = sample_stiffness(model, jax.random.fold_in(k, 0), nominal)
-        offset = initial_pose_offset(pose_model, jax.random.fold_in(k, 2))
-        return SampleParams(
-            stiff, jax.random.fold_in(k, 1), jnp.asarray(kp), jnp.asarray(kv), offset
-        )
-
-    return jax.vmap(one)(keys)
+    return _params_for(study, sample_keys(key, n_samples), study.settings)
 
 
 # ------------------------------------------------------------------ the settings
@@ -496,8 +478,8 @@ class Evaluator:
             the log-sum-exp temperatures of the smoothed maxima (`temperatures_for`).
         compiler_options: XLA options of the compiled programs, e.g.
             {"xla_backend_optimization_level": 0}: the forward-mode program of the step
-            compiles in minutes on a CPU, and this option makes it about 2.5x faster to
-            compile and 1.5-2.5x slower to run (worth it for tiny problems: tests).
+            compiles in minutes on a CPU, and this option makes it compile faster and run
+            slower (worth it for tiny problems: tests; docs/performance.md, "Compilation").
     """
 
     def __init__(

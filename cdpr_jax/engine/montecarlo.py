@@ -48,8 +48,9 @@ from cdpr_jax.uncertainty.models import (
     initial_pose_offset,
     sample_stiffness,
 )
+from certify._record import Flag
 
-__all__ = ["Study", "MonteCarloResult", "run_montecarlo", "sample_keys"]
+__all__ = ["Study", "MonteCarloResult", "run_montecarlo", "sample_keys", "start_tensions"]
 
 QUANTILES = (0.05, 0.50, 0.95, 0.99)
 # Flagged steps compacted per (block, chunk) inside the compiled program; more than this in one
@@ -295,7 +296,7 @@ def _run_chunk(
         flags = jnp.where(real, out.flags, 0)  # padding samples never count
         buf = _fold_records(buf, flags, out, l, sample_ids)
         bits = bits + jnp.stack(
-            [jnp.sum((flags & b) != 0) for b in (1, 2, 4, 8)] + [jnp.sum(out.rescued & real)]
+            [jnp.sum((flags & int(f)) != 0) for f in Flag] + [jnp.sum(out.rescued & real)]
         )
         # period i ends row i // band_stride when (i + 1) is a multiple of band_stride; the
         # rows of an incomplete last stride go to a spare row that is dropped
@@ -307,7 +308,7 @@ def _run_chunk(
         state,
         acc,
         _empty_records(state, capacity),
-        jnp.zeros(5, jnp.int64),
+        jnp.zeros(len(Flag) + 1, jnp.int64),
         jnp.zeros((n_rows + 1, real.shape[0], 1 + m)),
     )
     (state, acc, buf, bits, band), traces = jax.lax.scan(body, carry, jnp.arange(n_steps))
@@ -325,12 +326,16 @@ def _run_chunk(
 
 
 @jax.jit
-def _start_admissible(robot, schedule, offsets, tau_min, tau_max):
+def start_tensions(robot, schedule, offsets, tau_min, tau_max):
+    """The start poses of the offsets (n, 6) (dp m, dtheta rad): the trajectory's first pose
+    moved by each (`apply_increment`, as `init_state` moves it), and the optimal tensions in
+    [tau_min, tau_max] N there (a `TensionSolution` per offset; `feasible` False outside the
+    static workspace). Returns (poses, tensions), batched along the offsets."""
     pose0 = Pose(schedule.desired_position[0], schedule.desired_rotation[0])
 
     def one(offset):
         pose = apply_increment(pose0, offset)
-        return optimal_tensions(robot, pose, tau_min, tau_max).feasible
+        return pose, optimal_tensions(robot, pose, tau_min, tau_max)
 
     return jax.vmap(one)(offsets)
 
@@ -338,15 +343,14 @@ def _start_admissible(robot, schedule, offsets, tau_min, tau_max):
 def _check_start_poses(robot, schedule, settings, offsets, first=0) -> None:
     """Refuse a study in which some sample would start outside the static workspace
     (first: the global id of the first sample of `offsets`)."""
-    ok = np.asarray(
-        _start_admissible(
-            robot,
-            schedule,
-            offsets,
-            jnp.asarray(float(settings.laws.tau_min)),
-            jnp.asarray(float(settings.laws.tau_max)),
-        )
+    _, sol = start_tensions(
+        robot,
+        schedule,
+        offsets,
+        jnp.asarray(float(settings.laws.tau_min)),
+        jnp.asarray(float(settings.laws.tau_max)),
     )
+    ok = np.asarray(sol.feasible)
     if not ok.all():
         bad = np.nonzero(~ok)[0]
         off = np.round(np.asarray(offsets[bad[0]]), 6).tolist()
@@ -565,7 +569,7 @@ def run_montecarlo(
     n_total = settings.timing.n_inner
     chunks = [(s, min(chunk_steps, n_total - s)) for s in range(0, n_total, chunk_steps)]
     band_rows, trace_rows, records = [], [], []
-    counts = np.zeros(5, np.int64)
+    counts = np.zeros(len(Flag) + 1, np.int64)  # per flag kind, then the rescued steps
     n_flagged = 0
     n_sunk = 0  # flagged steps handed to record_sink
     stiff = params_host.stiffness
@@ -743,13 +747,11 @@ def run_montecarlo(
     }
     flag_counts = {
         "flagged_steps": int(n_flagged),
-        "cc_change": int(counts[0]),
-        "near_slack": int(counts[1]),
-        "not_converged": int(counts[2]),
-        "ill_conditioned": int(counts[3]),
+        # per flag kind, the sample-periods that carry it
+        **{f.kind: int(counts[i]) for i, f in enumerate(Flag)},
         # sample-periods where some FK solve left the fast path for the rescue (more Newton
         # iterations, the damped FK, the continuation of a jump): where the time goes
-        "rescued_steps": int(counts[4]),
+        "rescued_steps": int(counts[len(Flag)]),
         "records_kept": len(records),
         "records_dropped": int(n_flagged - len(records)),
     }
