@@ -27,6 +27,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from cdpr_jax.physics.kinematics import skew
+
 TIME_LAWS = ("constant", "quintic")
 _ROTATION_TOL = 1e-9
 
@@ -55,26 +57,13 @@ def time_law_progress(time_law: str, tau: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------- rotations (NumPy)
 
 
-def _skew(w: np.ndarray) -> np.ndarray:
-    """``(n, 3) -> (n, 3, 3)`` cross-product matrices."""
-    z = np.zeros(w.shape[0])
-    return np.stack(
-        [
-            np.stack([z, -w[:, 2], w[:, 1]], axis=-1),
-            np.stack([w[:, 2], z, -w[:, 0]], axis=-1),
-            np.stack([-w[:, 1], w[:, 0], z], axis=-1),
-        ],
-        axis=-2,
-    )
-
-
 def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
     """Rodrigues: rotation vectors ``(n, 3)`` rad -> rotation matrices ``(n, 3, 3)``."""
     w = np.asarray(w, dtype=np.float64)
     theta = np.linalg.norm(w, axis=-1)
     a = np.sinc(theta / np.pi)  # sin(theta)/theta, exact at 0
     b = 0.5 * np.sinc(theta / (2.0 * np.pi)) ** 2  # (1 - cos theta)/theta^2, no cancellation
-    k = _skew(w)
+    k = skew(w, np)
     return np.eye(3) + a[:, None, None] * k + b[:, None, None] * (k @ k)
 
 

@@ -50,14 +50,15 @@ def make_pose(position, rotation=None) -> Pose:
     return Pose(p, r)
 
 
-def skew(v):
-    """[v]x, the (3, 3) cross-product matrix of v (3,)."""
-    z = jnp.zeros_like(v[..., 0])
-    return jnp.stack(
+def skew(v, xp=jnp):
+    """[v]x, the (..., 3, 3) cross-product matrices of v (..., 3); `xp`: the array namespace
+    (jax.numpy, or numpy for host-side code such as the trajectories)."""
+    z = xp.zeros_like(v[..., 0])
+    return xp.stack(
         [
-            jnp.stack([z, -v[..., 2], v[..., 1]], -1),
-            jnp.stack([v[..., 2], z, -v[..., 0]], -1),
-            jnp.stack([-v[..., 1], v[..., 0], z], -1),
+            xp.stack([z, -v[..., 2], v[..., 1]], -1),
+            xp.stack([v[..., 2], z, -v[..., 0]], -1),
+            xp.stack([-v[..., 1], v[..., 0], z], -1),
         ],
         -2,
     )
