@@ -24,7 +24,7 @@ from ._figures import (
     figure_tension,
     figure_tension_bands,
 )
-from ._stats import clopper_pearson, describe, mean_ci
+from ._stats import describe, mean_ci, proportion_ci
 from ._store import Results, load
 
 __all__ = ["make_report"]
@@ -174,7 +174,7 @@ def slack_table(per_sample):
     i = 1
     while f"slack_fraction_{i}" in per_sample:
         k = int((per_sample[f"slack_fraction_{i}"] > 0).sum())
-        p, lo, hi = clopper_pearson(k, n)
+        p, lo, hi = proportion_ci(k, n)
         rows.append({"cable": i, "slack_samples": k, "probability": p, "ci_low": lo, "ci_high": hi})
         i += 1
     return pd.DataFrame(rows)

@@ -688,7 +688,7 @@ def _summary(status, flags, sample_id, gaps, *, flagged, mode, extra) -> dict[st
 
     import certify
 
-    from ._stats import clopper_pearson
+    from ._stats import proportion_ci
 
     status = np.asarray(status, dtype=np.int8)
     n = int(status.size)
@@ -696,7 +696,7 @@ def _summary(status, flags, sample_id, gaps, *, flagged, mode, extra) -> dict[st
     by_sample = certify._batch.count_by_sample(status, sample_id)
     refuted = [int(i) for i in by_sample["sample_id"][by_sample["refuted"] > 0]]
     undecided = [int(i) for i in by_sample["sample_id"][by_sample["undecided"] > 0]]
-    p, lo, hi = clopper_pearson(counts["refuted"], n)
+    p, lo, hi = proportion_ci(counts["refuted"], n)
     gaps = np.asarray(gaps, dtype=float)
     return {
         "mode": mode,

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-__all__ = ["mean_ci", "clopper_pearson", "describe"]
+__all__ = ["mean_ci", "proportion_ci", "describe"]
 
 
 def mean_ci(x, level: float = 0.95) -> tuple[float, float, float]:
@@ -17,14 +17,13 @@ def mean_ci(x, level: float = 0.95) -> tuple[float, float, float]:
     return _mean_ci(x, level)
 
 
-def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float, float]:
-    """Proportion k / n and its exact (Clopper-Pearson) binomial interval (p, lo, hi)."""
-    from cdpr_jax.engine.statistics import clopper_pearson as _clopper_pearson
+def proportion_ci(k: int, n: int, level: float = 0.95) -> tuple[float, float, float]:
+    """Proportion k / n and its exact binomial interval (p, lo, hi): the interval is
+    `cdpr_jax.engine.statistics.clopper_pearson`'s (nan for n = 0)."""
+    from cdpr_jax.engine.statistics import clopper_pearson
 
-    if n <= 0:
-        return math.nan, math.nan, math.nan
-    lo, hi = _clopper_pearson(k, n, level)
-    return k / n, lo, hi
+    lo, hi = clopper_pearson(k, n, level)
+    return (k / n if n > 0 else math.nan), lo, hi
 
 
 def describe(df, columns, level: float = 0.95):
