@@ -1,12 +1,12 @@
 """XLA settings that make the simulator fast on CPU, applied before JAX starts its backend.
 
-Measured on a 2-core machine (see `cdpr-mc bench`), paper case 2, 8192 samples:
+docs/performance.md ("What was done, with its measured effect") has the measurements.
 
-- YNNPACK fusions (on by default in jaxlib 0.10 on CPU) slow this kernel down 1.5-1.8x;
+- YNNPACK fusions (on by default in jaxlib 0.10 on CPU) slow this kernel down;
   `--xla_cpu_experimental_ynn_fusion_type=` turns them off. `import cdpr_jax` adds it to
   XLA_FLAGS unless the variable already names that flag.
 - Splitting the CPU into one XLA host device per core and sharding the samples over them
-  gives another ~1.7x (XLA's own intra-op threading gives much less). This changes
+  makes it faster again (XLA's own intra-op threading gives much less). This changes
   `jax.devices()` for the whole process, so the library does not do it on import; the
   `cdpr-mc` command line does (`use_host_devices()`), and so can a user script, before it
   computes anything with JAX.

@@ -3,11 +3,11 @@
 The fast pass works on arrays of a few hundred kB to a few MB (a chunk of records times the
 unknowns). glibc's malloc serves blocks above its mmap threshold (128 kB at first, raised
 dynamically) with fresh `mmap` pages and gives them back on `free`, so every temporary array
-of that size costs page faults: measured, four products of 200 kB arrays in a row took 9 times
-longer than with the threshold raised, and the whole fast pass about 1.8 times longer. The
-fast pass therefore raises glibc's mmap threshold and its trim threshold once per process
-(`mallopt`), so that such blocks are reused from the heap. It does not change any result,
-only where memory comes from; the process keeps up to `trim_threshold` bytes of freed heap.
+of that size costs page faults (docs/certify.md, "Speed of the fast pass", has the
+measurements). The fast pass therefore raises glibc's mmap threshold and its trim threshold
+once per process (`mallopt`), so that such blocks are reused from the heap. It does not change
+any result, only where memory comes from; the process keeps up to `trim_threshold` bytes of
+freed heap.
 
 Option: `fast_pass(..., tune_allocator=True)`; the environment variable
 `CERTIFY_TUNE_ALLOCATOR=0` turns it off for every call.
