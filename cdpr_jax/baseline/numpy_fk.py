@@ -39,6 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 from cdpr_jax.engine.step import DAMPED_ITERATIONS, LossReason
+from cdpr_jax.physics.newton_rows import cable_rows, cholesky_rows
 from cdpr_jax.physics.statics import MAX_ROTATION
 
 __all__ = ["RobotArrays", "Solve", "robot_arrays", "terms", "rotate", "equilibrium", "solve"]
@@ -78,26 +79,13 @@ def _samples(x):
     return np.ascontiguousarray(np.moveaxis(x, -1, 0))
 
 
-def _cables(robot_np: RobotArrays, p, rot):
-    """Lever arms R b_i and cable vectors (3 lists of (m, S) rows) and lengths (m, S) at the
-    poses p (3, S), rot (3, 3, S)."""
-    a, b = robot_np.exit_points, robot_np.platform_points
-    bj = [b[:, j][:, None] for j in range(3)]
-    lever = [
-        rot[i, 0][None] * bj[0] + rot[i, 1][None] * bj[1] + rot[i, 2][None] * bj[2]
-        for i in range(3)
-    ]
-    d = [a[:, i][:, None] - p[i][None] - lever[i] for i in range(3)]
-    return lever, d, np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-
-
 def _terms(robot_np: RobotArrays, l0, k, p, rot, frozen=None, with_matrix=True):
     """Residual (6 rows), the symmetric stiffness matrix (6 x 6 rows, None unless
     with_matrix), cable lengths, tensions and configuration ((m, S) each) at the poses, the
     formulas of `newton_rows._terms`. l0, k: (m, S). `frozen` (m, S) bool: the
     configuration is that one, and the tensions K (rho - l0) of its taut cables keep their
     sign (the smooth system of that configuration)."""
-    lever, d, rho = _cables(robot_np, p, rot)
+    lever, d, rho = cable_rows(robot_np, p, rot, np)
     taut = rho > l0 if frozen is None else frozen
     tension = np.where(taut, k * (rho - l0), 0.0)
     inv = 1.0 / rho
@@ -145,38 +133,11 @@ def terms(robot_np: RobotArrays, l0, k, p, rot):
 
 
 def cholesky_step(h, r):
-    """The Newton step x = H^-1 r by the Cholesky factor of H (6 x 6 rows, 6 rows), as
-    `newton_rows._cholesky_step`: (x (6 rows), positive definite (S,), |diagonal of the
-    factor| (6 rows)). Where H is not positive definite, x is not meaningful."""
-    n = 6
-    factor = [[None] * n for _ in range(n)]
-    inv = [None] * n
-    ok = None
-    for j in range(n):
-        pivot = h[j][j]
-        for q in range(j):
-            pivot = pivot - factor[j][q] * factor[j][q]
-        ok = (pivot > 0) if ok is None else ok & (pivot > 0)
-        inv[j] = 1.0 / np.sqrt(np.where(pivot > 0, pivot, 1.0))
-        factor[j][j] = pivot * inv[j]
-        for i in range(j + 1, n):
-            v = h[i][j]
-            for q in range(j):
-                v = v - factor[i][q] * factor[j][q]
-            factor[i][j] = v * inv[j]
-    y = [None] * n
-    for i in range(n):
-        s = r[i]
-        for q in range(i):
-            s = s - factor[i][q] * y[q]
-        y[i] = s / factor[i][i]
-    x = [None] * n
-    for i in reversed(range(n)):
-        s = y[i]
-        for q in range(i + 1, n):
-            s = s - factor[q][i] * x[q]
-        x[i] = s / factor[i][i]
-    return x, ok, [np.abs(factor[j][j]) for j in range(n)]
+    """The Newton step x = H^-1 r by the Cholesky factor of H (6 x 6 rows, 6 rows),
+    `newton_rows.cholesky_rows` on NumPy rows: (x (6 rows), positive definite (S,), |diagonal
+    of the factor| (6 rows)). Where H is not positive definite, x is not meaningful."""
+    x, ok, diag = cholesky_rows(h, r, np)
+    return x, ok, [np.abs(d) for d in diag]
 
 
 def _rotate(dtheta, rot):
@@ -293,7 +254,7 @@ _TRIALS = (1.0, 0.5, 0.25, 0.125)
 
 def _energy(robot_np, l0, k, p, rot):
     """Potential energy (S,) J at the poses (rows), as `newton_rows._energy`."""
-    _, _, rho = _cables(robot_np, p, rot)
+    _, _, rho = cable_rows(robot_np, p, rot, np)
     stretch = np.maximum(rho - l0, 0.0)
     return 0.5 * np.sum(k * stretch * stretch, axis=0) + robot_np.weight * p[2]
 

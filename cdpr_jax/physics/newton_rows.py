@@ -52,6 +52,21 @@ def _row_sum(x):
     return jnp.sum(x, axis=0)
 
 
+def cable_rows(robot: Robot, p, rot, xp=jnp):
+    """The lever arms R b_i and cable vectors d_i = A_i - p - R b_i (3 lists of (m, S) rows
+    each) and the cable lengths rho (m, S) at the poses p (3, S), rot (3, 3, S). `robot`:
+    anything with exit_points and platform_points; xp: the array namespace (numpy for the
+    NumPy baseline)."""
+    a_pts, b_pts = robot.exit_points, robot.platform_points
+    b = [b_pts[:, j][:, None] for j in range(3)]
+    lever = [
+        rot[i, 0][None] * b[0] + rot[i, 1][None] * b[1] + rot[i, 2][None] * b[2] for i in range(3)
+    ]
+    d = [a_pts[:, i][:, None] - p[i][None] - lever[i] for i in range(3)]
+    rho = xp.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    return lever, d, rho
+
+
 @functools.partial(jax.jit, static_argnames=("with_matrix",))
 def _terms(robot: Robot, l0, stiffness, p, rot, pred, with_matrix=True, frozen=None):
     """Residual (6 rows), the symmetric stiffness matrix (6 x 6 rows, or None), and the cable
@@ -59,13 +74,7 @@ def _terms(robot: Robot, l0, stiffness, p, rot, pred, with_matrix=True, frozen=N
     l0, stiffness: (m, S). `frozen` (m, S) bool, optional: the cable configuration is that one
     instead of rho > l0, and the tensions K (rho - l0) of its taut cables keep their sign (the
     smooth equilibrium system of that configuration, for the jump's tangent predictor)."""
-    a_pts, b_pts = robot.exit_points, robot.platform_points
-    b = [b_pts[:, j][:, None] for j in range(3)]
-    lever = [
-        rot[i, 0][None] * b[0] + rot[i, 1][None] * b[1] + rot[i, 2][None] * b[2] for i in range(3)
-    ]
-    d = [a_pts[:, i][:, None] - p[i][None] - lever[i] for i in range(3)]
-    rho = jnp.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    lever, d, rho = cable_rows(robot, p, rot)
     taut = rho > l0 if frozen is None else frozen
     tension = jnp.where(taut, stiffness * (rho - l0), 0.0)
     inv_rho = 1.0 / rho
@@ -112,10 +121,11 @@ def _terms(robot: Robot, l0, stiffness, p, rot, pred, with_matrix=True, frozen=N
     return res, h, rho, tension, taut
 
 
-@jax.jit
-def _cholesky_step(h, r):
-    """Newton step x = H^-1 r by the Cholesky factor of H (rows of samples), whether H is
-    positive definite, and the factor's diagonal (as `spd_factor` and `cholesky_solve`)."""
+def cholesky_rows(h, r, xp=jnp):
+    """Newton step x = H^-1 r by the Cholesky factor of H (6 x 6 rows of samples, 6 rows),
+    whether H is positive definite, and the factor's diagonal (as `spd_factor` and
+    `cholesky_solve`); where H is not positive definite, x is not meaningful. xp: the array
+    namespace (numpy for the NumPy baseline)."""
     n = 6
     factor = [[None] * n for _ in range(n)]
     inv = [None] * n
@@ -125,7 +135,7 @@ def _cholesky_step(h, r):
         for k in range(j):
             pivot = pivot - factor[j][k] * factor[j][k]
         ok = (pivot > 0) if ok is None else ok & (pivot > 0)
-        inv[j] = 1.0 / jnp.sqrt(jnp.where(pivot > 0, pivot, 1.0))
+        inv[j] = 1.0 / xp.sqrt(xp.where(pivot > 0, pivot, 1.0))
         factor[j][j] = pivot * inv[j]
         for i in range(j + 1, n):
             v = h[i][j]
@@ -145,6 +155,9 @@ def _cholesky_step(h, r):
             s = s - factor[k][i] * x[k]
         x[i] = s / factor[i][i]
     return x, ok, [factor[j][j] for j in range(n)]
+
+
+_cholesky_step = jax.jit(cholesky_rows)
 
 
 @jax.jit
@@ -277,13 +290,7 @@ _TRIALS = (1.0, 0.5, 0.25, 0.125)
 
 def _energy(robot: Robot, l0, stiffness, p, rot):
     """Potential energy (S,) J at the poses (rows), as `statics.potential_energy`."""
-    a_pts, b_pts = robot.exit_points, robot.platform_points
-    b = [b_pts[:, j][:, None] for j in range(3)]
-    lever = [
-        rot[i, 0][None] * b[0] + rot[i, 1][None] * b[1] + rot[i, 2][None] * b[2] for i in range(3)
-    ]
-    d = [a_pts[:, i][:, None] - p[i][None] - lever[i] for i in range(3)]
-    rho = jnp.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    _, _, rho = cable_rows(robot, p, rot)
     stretch = jnp.maximum(rho - l0, 0.0)
     c = robot.centre_of_mass
     z_g = p[2] + rot[2, 0] * c[0] + rot[2, 1] * c[1] + rot[2, 2] * c[2]

@@ -168,19 +168,7 @@ def _per_cable(field: str, value, m: int, allow_inf: bool = False) -> np.ndarray
     return arr
 
 
-_FILE_KEYS = {
-    "name",
-    "source",
-    "exit_points",
-    "platform_points",
-    "mass",
-    "centre_of_mass",
-    "gravity",
-    "stiffness",
-    "tension_min",
-    "tension_max",
-    "notes",
-}
+_FILE_KEYS = {"name", "source", *_ARRAYS, "notes"}
 _REQUIRED = ("exit_points", "platform_points", "mass", "stiffness")
 
 
