@@ -223,6 +223,15 @@ def make_record(
     return StepRecord(**base), events
 
 
+def _random_start(rng: np.random.Generator, stiffness):
+    """The paper's robot (`stiffness` N/m) and a random pose near (0, 0, 2) (up to 5 cm and
+    0.01 rad per axis off), with the cable lengths there: (robot, p, R, rho)."""
+    robot = cogiro_paper_robot(stiffness)
+    p = np.array([0.0, 0.0, 2.0]) + rng.uniform(-0.05, 0.05, 3)
+    r = rotvec_matrix(rng.uniform(-0.01, 0.01, 3))
+    return robot, p, r, cable_lengths(robot, p, r)
+
+
 def cogiro_record(
     rng: np.random.Generator,
     stiffness: np.ndarray | None = PAPER_CASE2_STIFFNESS,
@@ -238,12 +247,9 @@ def cogiro_record(
     grows through rho during the period. event='slack->taut': it starts slightly slack and
     its rest length shrinks through |A B|. The start pose is the float equilibrium.
     """
-    robot = cogiro_paper_robot(stiffness)
-    p = np.array([0.0, 0.0, 2.0]) + rng.uniform(-0.05, 0.05, 3)
-    r = rotvec_matrix(rng.uniform(-0.01, 0.01, 3))
+    robot, p, r, rho = _random_start(rng, stiffness)
     m = 8
     taut = np.ones(m, dtype=bool)
-    rho = cable_lengths(robot, p, r)
     order = rng.uniform(-speed, speed, m)
     v0 = order + rng.uniform(-speed, speed, m) * 0.2
     if event is None:
@@ -333,12 +339,9 @@ def cogiro_jump_record(
     'slack->taut': it starts 1 um slack and its rest length shrinks by 2 um; the other
     cables then jump by a tenth of `jump`. (Cable 1 with rng seed 0 or 1 gives consistent
     states: the other cables keep a positive tension.)"""
-    robot = cogiro_paper_robot(PAPER_CASE2_STIFFNESS)
-    p = np.array([0.0, 0.0, 2.0]) + rng.uniform(-0.05, 0.05, 3)
-    r = rotvec_matrix(rng.uniform(-0.01, 0.01, 3))
+    robot, p, r, rho = _random_start(rng, PAPER_CASE2_STIFFNESS)
     m = 8
     taut = np.ones(m, dtype=bool)
-    rho = cable_lengths(robot, p, r)
     fixed = None if event is None else {cable: 1e-3 if event == "taut->slack" else 0.0}
     tau = min_norm_tensions(robot, p, r, fixed=fixed)
     l0 = rho - tau / robot.stiffness
