@@ -446,6 +446,18 @@ def _workspace_check(config: StudyConfig, issues: _Issues, robot_info=None) -> N
     _start_check(config, b, schedule, issues, robot_info)
 
 
+def single_run_keys(seed: int):
+    """The keys of a single run's draws (stiffness, measurement errors, start-pose offset):
+    the first two split from key(seed), the offset's fold_in(key(seed), 2), so that a start
+    error leaves the other draws those of the seed. A Monte-Carlo sample draws as
+    `cdpr_jax.engine.montecarlo.sample_keys` says."""
+    import jax
+
+    key = jax.random.key(seed)
+    key_k, key_e = jax.random.split(key)
+    return key_k, key_e, jax.random.fold_in(key, 2)
+
+
 def _start_offsets(config: StudyConfig, b):
     """The start-pose offsets (n, 6) the run will draw (the first VALIDATE_MAX_STARTS
     samples of a Monte-Carlo study, drawn as `run_montecarlo` draws them; none without a
@@ -460,7 +472,7 @@ def _start_offsets(config: StudyConfig, b):
     if not model.active:
         return np.zeros((0, 6)), 0
     if config.montecarlo is None:
-        key = jax.random.fold_in(jax.random.key(config.seed), 2)
+        key = single_run_keys(config.seed)[2]
         return np.asarray(cdpr_jax.initial_pose_offset(model, key))[None], 1
     n = config.montecarlo.samples
     keys = sample_keys(jax.random.key(config.montecarlo.seed), min(n, VALIDATE_MAX_STARTS))

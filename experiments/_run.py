@@ -11,7 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ._config import build, resolved_dict
+from ._config import build, resolved_dict, single_run_keys
 from ._safety import FolderError, check_output_path, check_replaceable, is_complete_result
 from ._schema import StudyConfig
 from ._store import (
@@ -136,7 +136,6 @@ def run_single(
 ) -> dict[str, Any]:
     """``cdpr_jax.simulate`` of the study, and of its nominal case (no stiffness or
     measurement error) for the comparison of figure 1."""
-    import jax
     import numpy as np
 
     import cdpr_jax
@@ -151,13 +150,12 @@ def run_single(
         "(10-60 s on CPU) ..."
     )
     t0 = time.perf_counter()
-    key_k, key_e = jax.random.split(jax.random.key(config.seed))
+    key_k, key_e, key_x = single_run_keys(config.seed)
     nominal_k = b.robot.stiffness if b.stiffness_assumed is None else b.stiffness_assumed
     stiffness = cdpr_jax.sample_stiffness(b.stiffness_model, key_k, b.real_nominal)
     schedule = cdpr_jax.command_schedule(b.robot, b.trajectory, b.settings, b.stiffness_assumed)
     offset = None
     if b.pose_error_model.active:  # its own key: the other draws stay those of the seed
-        key_x = jax.random.fold_in(jax.random.key(config.seed), 2)
         offset = cdpr_jax.initial_pose_offset(b.pose_error_model, key_x)
     common = dict(
         stiffness_assumed=b.stiffness_assumed,
