@@ -15,6 +15,9 @@ import importlib
 _EXPORTS = {
     "use_compilation_cache": "cdpr_jax._cache",
     "use_host_devices": "cdpr_jax._xla_flags",
+    "FKSolution": "cdpr_jax._types",
+    "SimState": "cdpr_jax._types",
+    "StepOutput": "cdpr_jax._types",
     "ActuatorParams": "cdpr_jax.control.actuator",
     "actuator_rest_length": "cdpr_jax.control.actuator",
     "actuator_step": "cdpr_jax.control.actuator",
@@ -54,7 +57,6 @@ _EXPORTS = {
     "summarize": "cdpr_jax.engine.statistics",
     "FlagThresholds": "cdpr_jax.engine.step",
     "SampleParams": "cdpr_jax.engine.step",
-    "SimState": "cdpr_jax.engine.step",
     "Pose": "cdpr_jax.physics.kinematics",
     "attachment_points": "cdpr_jax.physics.kinematics",
     "gravity_wrench": "cdpr_jax.physics.kinematics",

@@ -17,7 +17,7 @@ from pydantic import ValidationError
 import cdpr_jax  # its names load on first use: JAX only when a run starts
 import certify
 
-from ._config import build
+from ._config import build, single_run_keys
 from ._estimate import PROBE_ABOVE_SAMPLE_STEPS, check_memory
 from ._figures import figure_position_error, figure_tension
 from ._lock import folder_lock
@@ -30,7 +30,7 @@ from ._safety import (
     read_complete,
 )
 from ._schema import CertificationConfig, StudyConfig
-from ._stats import clopper_pearson
+from ._stats import proportion_ci
 from ._store import (
     manifest_base,
     publish_folder,
@@ -152,7 +152,6 @@ def run_single(
 ) -> dict[str, Any]:
     """``cdpr_jax.simulate`` of the study, and of its nominal case (no stiffness or
     measurement error) for the comparison of figure 1."""
-    import jax  # deferred: JAX
 
     status = status or (lambda s: None)
     folder = Path(folder)
@@ -162,13 +161,12 @@ def run_single(
         "(10-60 s on CPU) ..."
     )
     t0 = time.perf_counter()
-    key_k, key_e = jax.random.split(jax.random.key(config.seed))
+    key_k, key_e, key_x = single_run_keys(config.seed)
     nominal_k = b.robot.stiffness if b.stiffness_assumed is None else b.stiffness_assumed
     stiffness = cdpr_jax.sample_stiffness(b.stiffness_model, key_k, b.real_nominal)
     schedule = cdpr_jax.command_schedule(b.robot, b.trajectory, b.settings, b.stiffness_assumed)
     offset = None
     if b.pose_error_model.active:  # its own key: the other draws stay those of the seed
-        key_x = jax.random.fold_in(jax.random.key(config.seed), 2)
         offset = cdpr_jax.initial_pose_offset(b.pose_error_model, key_x)
     common = dict(
         stiffness_assumed=b.stiffness_assumed,
@@ -681,7 +679,7 @@ def _summary(status, flags, sample_id, gaps, *, flagged, mode, extra) -> dict[st
     by_sample = certify._batch.count_by_sample(status, sample_id)
     refuted = [int(i) for i in by_sample["sample_id"][by_sample["refuted"] > 0]]
     undecided = [int(i) for i in by_sample["sample_id"][by_sample["undecided"] > 0]]
-    p, lo, hi = clopper_pearson(counts["refuted"], n)
+    p, lo, hi = proportion_ci(counts["refuted"], n)
     gaps = np.asarray(gaps, dtype=float)
     return {
         "mode": mode,

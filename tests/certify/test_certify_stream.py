@@ -123,7 +123,9 @@ def test_engine_sink_batch_equals_its_records():
         exit_points=src.exit_points, platform_points=src.platform_points, mass=src.mass,
         centre_of_mass=src.centre_of_mass, gravity=src.gravity, n_cables=m,
     )  # fmt: skip
-    settings = SimpleNamespace(dt2=dt2, time_constant=u)
+    import cdpr_jax
+
+    settings = cdpr_jax.ControllerSettings.build(dt2=dt2, time_constant=u, duration=0.01)
     stiff = np.zeros((10_000, m))
     stiff[src.sample_id] = src.stiffness
     model = SimpleNamespace(distribution="uniform", mode="fresh", location="encoder")
