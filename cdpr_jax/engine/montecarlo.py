@@ -20,17 +20,23 @@ import functools
 import math
 import sys
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from cdpr_jax.control.schedule import ControllerSettings, WorkspaceError, command_schedule
-from cdpr_jax.engine.metrics import finalize_metrics, init_metrics, update_metrics
+from cdpr_jax.engine.metrics import (
+    Metric,
+    check_metrics,
+    finalize_all,
+    init_all,
+    per_sample_columns,
+    update_all,
+)
 from cdpr_jax.engine.simulate import default_gains
 from cdpr_jax.engine.step import (
-    LOSS_REASONS,
     FlagThresholds,
     SampleParams,
     init_batch,
@@ -176,18 +182,40 @@ def _sample_params(keys, nominal, kp, kv, *, model, pose_model):
     return jax.vmap(one)(keys)
 
 
-def _init_block(robot, schedule, params, *, model, settings, perturbed):
+def _init_block(robot, schedule, params, *, model, settings, perturbed, metrics):
     """The start states of one device's part of a block and their (zero) metric
     accumulators, made where they will be used (no transfer)."""
     state, _ = init_batch(robot, schedule, params, model, settings, perturbed)
-    return state, init_metrics(params.stiffness.shape[0], robot.n_cables)
+    return state, init_all(metrics, params.stiffness.shape[0], robot.n_cables)
+
+
+class ReplayFields(NamedTuple):
+    """What a replay record needs of one period (the names of `certify.StepRecord`'s
+    fields): the start state, the order held, the float end state, and the equilibrium
+    before the jump of the real rest lengths at its start (see
+    docs/flagged-step-record.md)."""
+
+    position_start: Any
+    rotation_start: Any
+    taut_start: Any
+    l0_start: Any
+    velocity_start: Any
+    order: Any
+    position_end: Any
+    rotation_end: Any
+    taut_end: Any
+    position_before: Any
+    rotation_before: Any
+    taut_before: Any
+    l0_before: Any
+
+
+# the fields a record carries only where the real rest lengths jump
+BEFORE_FIELDS = ("position_before", "rotation_before", "taut_before", "l0_before")
 
 
 def _replay_fields(start, l0_start, order, position, rotation, taut, before, l0_before):
-    """What a replay record needs of one period: the start state, the order held, the float
-    end state, and the equilibrium before the jump of the real rest lengths at its start
-    (see docs/flagged-step-record.md)."""
-    return (
+    return ReplayFields(
         start.position,
         start.rotation,
         start.taut,
@@ -217,43 +245,71 @@ def _period_record(out):
     )
 
 
+class FlaggedRows(NamedTuple):
+    """Flagged (period, sample) pairs of one block and chunk: a buffer of fixed capacity whose
+    first rows are `valid`; step (period index), sample (global id), flags, and the replay
+    fields (`ReplayFields`, a leading row axis)."""
+
+    valid: Any
+    step: Any
+    sample: Any
+    flags: Any
+    rec: ReplayFields
+
+
 def _empty_records(state, capacity):
-    """A record buffer of `capacity` rows shaped like one sample's `_replay_fields` (the
-    batched state is the shape template: an order and a start l0 are shaped like l0)."""
+    """A record buffer of `capacity` rows shaped like one sample's `ReplayFields` (the batched
+    state is the shape template: an order and a start l0 are shaped like l0); its rows are
+    marked valid at the end of the chunk."""
     like = _replay_fields(
         state, state.l0, state.l0, state.position, state.rotation, state.taut, state, state.l0
     )
-    rec = tuple(jnp.zeros((capacity,) + x.shape[1:], x.dtype) for x in like)
+    rec = jax.tree_util.tree_map(lambda x: jnp.zeros((capacity,) + x.shape[1:], x.dtype), like)
     zi = jnp.zeros((capacity,), jnp.int64)
-    return {"rec": rec, "step": zi, "sample": zi, "flags": zi, "n": jnp.zeros((), jnp.int64)}
+    return FlaggedRows(jnp.zeros((capacity,), bool), zi, zi, zi, rec)
 
 
-def _fold_records(buf, flags, out, l, sample_ids):
+def _fold_records(buf, n, flags, out, l, sample_ids):
     """Append the flagged samples of period l to the buffer (in sample order), while it has
-    room; the work runs only on the periods where some sample is flagged (a batch-level
-    `lax.cond`), so a study without flags pays a test per period."""
-    capacity = buf["step"].shape[0]
+    room; n: the flagged steps seen so far in the chunk (returned with these added). The work
+    runs only on the periods where some sample is flagged (a batch-level `lax.cond`), so a
+    study without flags pays a test per period."""
+    capacity = buf.step.shape[0]
     per_step = min(flags.shape[0], capacity)
 
     def append(b):
         (idx,) = jnp.nonzero(flags != 0, size=per_step, fill_value=-1)
         safe = jnp.maximum(idx, 0)
         # rows past the end of the buffer (or empty slots) are dropped
-        row = jnp.where(idx >= 0, b["n"] + jnp.arange(per_step), capacity)
+        row = jnp.where(idx >= 0, n + jnp.arange(per_step), capacity)
 
         def put(dst, src):
             return dst.at[row].set(src[safe], mode="drop")
 
-        return {
-            "rec": tuple(put(d, x) for d, x in zip(b["rec"], _period_record(out), strict=True)),
-            "step": b["step"].at[row].set(l, mode="drop"),
-            "sample": put(b["sample"], sample_ids),
-            "flags": put(b["flags"], flags),
-            "n": b["n"],
-        }
+        return b._replace(
+            step=b.step.at[row].set(l, mode="drop"),
+            sample=put(b.sample, sample_ids),
+            flags=put(b.flags, flags),
+            rec=jax.tree_util.tree_map(put, b.rec, _period_record(out)),
+        )
 
-    buf = jax.lax.cond(jnp.any(flags != 0) & (buf["n"] < capacity), append, lambda b: b, buf)
-    return {**buf, "n": buf["n"] + jnp.sum(flags != 0)}
+    buf = jax.lax.cond(jnp.any(flags != 0) & (n < capacity), append, lambda b: b, buf)
+    return buf, n + jnp.sum(flags != 0)
+
+
+class ChunkOutput(NamedTuple):
+    """What one device's chunk returns: the samples' states and metric accumulators at its
+    end, the band rows (rows, samples, 1 + m), the traces of the traced samples (n_steps,
+    traced, 1 + m), the flagged steps recorded (`FlaggedRows`), and the counts: flagged
+    steps, then the count of each flag bit and of the rescued steps (one array, one
+    transfer)."""
+
+    state: Any
+    acc: Any
+    band: Any
+    traces: Any
+    flagged: FlaggedRows
+    counts: Any
 
 
 def _run_chunk(
@@ -273,7 +329,8 @@ def _run_chunk(
     thresholds,
     n_steps,
     capacity,
-):
+    metrics,
+) -> ChunkOutput:
     """Advance the samples of one device by n_steps inner periods from period l_start.
 
     Runs on one device: every argument with a sample axis is this device's part of a block,
@@ -288,12 +345,12 @@ def _run_chunk(
     m = robot.n_cables
 
     def body(carry, i):
-        st, ac, buf, bits, band = carry
+        st, ac, buf, n_flag, bits, band = carry
         l = l_start + i
         st_new, out = step(robot, schedule, settings, model, thresholds, params, st, l)
         signals = jnp.concatenate([out.position_error[:, None], out.tensions], axis=1)
         flags = jnp.where(real, out.flags, 0)  # padding samples never count
-        buf = _fold_records(buf, flags, out, l, sample_ids)
+        buf, n_flag = _fold_records(buf, n_flag, flags, out, l, sample_ids)
         bits = bits + jnp.stack(
             [jnp.sum((flags & b) != 0) for b in (1, 2, 4, 8)] + [jnp.sum(out.rescued & real)]
         )
@@ -301,27 +358,25 @@ def _run_chunk(
         # rows of an incomplete last stride go to a spare row that is dropped
         band = jax.lax.dynamic_update_index_in_dim(band, signals, i // band_stride, 0)
         traces = signals[jnp.clip(trace_idx, 0, signals.shape[0] - 1)]
-        return (st_new, update_metrics(ac, out), buf, bits, band), traces
+        return (st_new, update_all(metrics, ac, out), buf, n_flag, bits, band), traces
 
     carry = (
         state,
         acc,
         _empty_records(state, capacity),
+        jnp.zeros((), jnp.int64),
         jnp.zeros(5, jnp.int64),
         jnp.zeros((n_rows + 1, real.shape[0], 1 + m)),
     )
-    (state, acc, buf, bits, band), traces = jax.lax.scan(body, carry, jnp.arange(n_steps))
-    n_flag = buf["n"]
-    out_buf = {
-        "valid": jnp.arange(capacity) < n_flag,
-        "step": buf["step"],
-        "sample": buf["sample"],
-        "flags": buf["flags"],
-        "rec": buf["rec"],
-        # flagged steps, then the count of each flag bit: one array, one transfer
-        "counts": jnp.concatenate([n_flag[None], bits]),
-    }
-    return state, acc, band[:n_rows], (traces, out_buf)
+    (state, acc, buf, n_flag, bits, band), traces = jax.lax.scan(body, carry, jnp.arange(n_steps))
+    return ChunkOutput(
+        state,
+        acc,
+        band[:n_rows],
+        traces,
+        buf._replace(valid=jnp.arange(capacity) < n_flag),
+        jnp.concatenate([n_flag[None], bits]),
+    )
 
 
 @jax.jit
@@ -398,6 +453,311 @@ def _chunk_memory(chunk_fn, args, device):
     return 0.0, _MEMORY[key][1]
 
 
+class _Plan(NamedTuple):
+    """How the samples are cut: blocks of `block` samples, each sharded over the devices
+    (`per_device` samples each: device d holds the block's samples d * per_device ..
+    (d + 1) * per_device - 1, and runs its own program on them); the last block is padded."""
+
+    devices: tuple
+    per_device: int
+    block: int
+    n_blocks: int
+    shard: Any
+
+    @property
+    def padded(self) -> int:
+        return self.n_blocks * self.block
+
+
+def _plan(n_samples, devices, block_size, fixed_block) -> _Plan:
+    devices = tuple(jax.local_devices() if devices is None else devices)
+    per_device = block_size or DEFAULT_BLOCK
+    if per_device < 1:
+        raise ValueError(f"block_size: must be >= 1 sample per device, got {block_size}")
+    if not fixed_block:
+        per_device = min(per_device, math.ceil(n_samples / len(devices)))
+    block = per_device * len(devices)
+    shard = jax.sharding.NamedSharding(
+        jax.sharding.Mesh(np.array(devices), ("samples",)), jax.sharding.PartitionSpec("samples")
+    )
+    return _Plan(devices, per_device, block, math.ceil(n_samples / block), shard)
+
+
+@dataclasses.dataclass
+class _Block:
+    """One device's part of one block: its inputs (params, global sample ids, real: not
+    padding, trace: its index of each traced sample, -1 elsewhere) and its running state and
+    metric accumulators."""
+
+    params: Any
+    state: Any
+    acc: Any
+    ids: Any
+    real: Any
+    trace: Any
+
+
+def _host_params(params):
+    """The per-sample inputs as NumPy arrays, the PRNG keys as their raw data, and the keys'
+    implementation: they are sliced into blocks on the host (a slice of a device array is
+    one dispatched operation per leaf and block)."""
+    key_impl = jax.random.key_impl(params.error_key)
+    host = params._replace(error_key=jax.random.key_data(params.error_key))
+    return jax.tree_util.tree_map(np.asarray, host), key_impl
+
+
+def _place_blocks(plan, params_host, key_impl, fixed, init, n_samples, first_sample, traced):
+    """blocks[b][d]: block b's part on device d, its inputs placed there and its start states
+    made there (the init program)."""
+    ids = np.arange(plan.padded)
+    ids_host = np.minimum(ids, n_samples - 1)
+
+    def split(tree):
+        """Each device's part of a block (in device order): the slice of the sample axis that
+        the sharding gives the device, as a one-device array there. `tree`: NumPy arrays."""
+        return [
+            jax.tree_util.tree_map(
+                lambda x: jax.device_put(x[plan.shard.devices_indices_map(x.shape)[dev]], dev),
+                tree,
+            )
+            for dev in plan.devices
+        ]
+
+    def split_params(sl):
+        parts = split(jax.tree_util.tree_map(lambda x: x[sl], params_host))
+        return [
+            p._replace(error_key=jax.random.wrap_key_data(p.error_key, impl=key_impl))
+            for p in parts
+        ]
+
+    blocks = []
+    for b in range(plan.n_blocks):
+        sl = slice(b * plan.block, (b + 1) * plan.block)
+        parts = zip(
+            split_params(sl),
+            split(first_sample + ids_host[sl]),
+            split(ids[sl] < n_samples),
+            strict=True,
+        )
+        row = []
+        for d, (p_bd, ids_bd, real_bd) in enumerate(parts):
+            lo = b * plan.block + d * plan.per_device
+            # this device's sample index of each traced sample (-1: not on this device)
+            local = [i - lo if lo <= i < lo + plan.per_device else -1 for i in traced] or [-1]
+            state_bd, acc_bd = init(*fixed[d], p_bd)
+            trace = jax.device_put(np.asarray(local, np.int64), plan.devices[d])
+            row.append(_Block(p_bd, state_bd, acc_bd, ids_bd, real_bd, trace))
+        blocks.append(row)
+    return blocks
+
+
+@dataclasses.dataclass
+class _Probe:
+    """Compile seconds and memory of the chunk program, summed over the devices."""
+
+    compile_s: float = 0.0
+    chunk_bytes: dict = dataclasses.field(default_factory=dict)
+
+    def measure(self, chunk_fn, args, device):
+        seconds, sizes = _chunk_memory(chunk_fn, args, device)
+        self.compile_s += seconds
+        for k, v in sizes.items():
+            self.chunk_bytes[k] = self.chunk_bytes.get(k, 0) + v
+
+
+def _dispatch(chunk_fn, blocks, fixed, devices, l_start, probe=None):
+    """Queue one chunk of every block on its devices (asynchronously), advancing each block's
+    state and accumulators; returns the pending outputs, pending[b][d] (`ChunkOutput`).
+    probe: given on the first chunk, where the first block compiles each device's copy of the
+    program (ahead of the call, which then finds it in jit's cache; the devices served before
+    run their first block meanwhile) and measures the memory it needs."""
+    l_start_d = [jax.device_put(np.int64(l_start), dev) for dev in devices]
+    pending = []
+    for b, row in enumerate(blocks):
+        outs = []
+        for d, blk in enumerate(row):
+            args = (
+                *fixed[d],
+                blk.params,
+                blk.state,
+                blk.acc,
+                l_start_d[d],
+                blk.ids,
+                blk.real,
+                blk.trace,
+            )
+            if probe is not None and b == 0:
+                probe.measure(chunk_fn, args, devices[d])
+            out = chunk_fn(*args)
+            blk.state, blk.acc = out.state, out.acc
+            outs.append(out)
+        pending.append(outs)
+    return pending
+
+
+def _fetch(parts):
+    """The devices' parts of one block's output (device-major), on the host."""
+    return jax.tree_util.tree_map(lambda *x: np.concatenate([np.asarray(v) for v in x]), *parts)
+
+
+@dataclasses.dataclass
+class _HostFold:
+    """The host's reductions of every chunk's outputs, folded in while the devices work on
+    the next one: the flag counts, the records (kept, and given to the sink), the band rows
+    and the traces (pandas frames)."""
+
+    study: Study
+    plan: _Plan
+    n_samples: int
+    first_sample: int
+    traced: list
+    stiff: np.ndarray
+    band_stride: int
+    band_gather: Any
+    record_capacity: int
+    record_sink: Any
+    record_cls: Any
+    counts: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(5, np.int64))
+    n_flagged: int = 0
+    n_sunk: int = 0  # flagged steps handed to record_sink
+    records: list = dataclasses.field(default_factory=list)
+    band_rows: list = dataclasses.field(default_factory=list)
+    trace_rows: list = dataclasses.field(default_factory=list)
+
+    def chunk(self, pending, l_start, n_steps):
+        settings, m = self.study.settings, self.study.robot.n_cables
+        signals, traces = [], {}
+        for b, outs in enumerate(pending):
+            signals.append(self._block(b, outs, traces))
+        signals = np.concatenate(signals, axis=1)  # (rows, samples, 1 + m)
+        if self.band_gather is not None:
+            signals = self.band_gather(signals)
+        t_steps = (l_start + np.arange(n_steps) + 1) * settings.timing.dt2
+        t_band = t_steps[self.band_stride - 1 :: self.band_stride]
+        if len(t_band):
+            self.band_rows += _band_frames(signals, t_band, m)
+        for i in self.traced:
+            self.trace_rows.append(
+                _frame(
+                    {
+                        "sample_id": self.first_sample + i,
+                        "t_s": t_steps,
+                        "position_error_m": traces[i][:, 0],
+                        **{f"tension_{c + 1}_N": traces[i][:, 1 + c] for c in range(m)},
+                    }
+                )
+            )
+
+    def _block(self, b, outs, traces):
+        """Fold in one block's outputs (outs[d]: device d's); returns its band rows of the
+        real samples. Only what is needed comes back to the host (each transfer has a fixed
+        cost): the traces of the blocks that hold a traced sample, the records until the
+        buffer is full; the band rows and flag counts always."""
+        block, per_device = self.plan.block, self.plan.per_device
+        block_counts = sum(np.asarray(o.counts) for o in outs)
+        self.n_flagged += int(block_counts[0])
+        self.counts += block_counts[1:]
+        real = min(block, self.n_samples - b * block)
+        band = np.concatenate([np.asarray(o.band) for o in outs], axis=1)
+        for j, i in enumerate(self.traced):
+            i_local = i - b * block
+            if 0 <= i_local < block:
+                trace = outs[i_local // per_device].traces  # (n_steps, traced, 1 + m)
+                traces[i] = np.asarray(trace)[:, j]
+        want = len(self.records) < self.record_capacity or self.record_sink is not None
+        if want and block_counts[0] > 0:
+            # device-major: the order of a run on one device with the same per-device block
+            self._records(_fetch([o.flagged for o in outs]))
+        return band[:, :real]
+
+    def _records(self, rows):
+        study, settings = self.study, self.study.settings
+        if self.record_sink is not None:  # ---- the record sink (streaming) ----
+            sunk = _record_batch(
+                rows, study.robot, settings, self.stiff, self.n_samples, study, self.first_sample
+            )
+            if sunk is not None:
+                self.n_sunk += len(sunk)
+                self.record_sink(sunk)
+        if len(self.records) < self.record_capacity:
+            _take_records(
+                rows,
+                self.records,
+                self.record_capacity,
+                study.robot,
+                settings,
+                self.stiff,
+                self.n_samples,
+                self.record_cls,
+                real_length_jumps(study.error_model),
+                first=self.first_sample,
+            )
+
+
+def _frame(columns):
+    import pandas as pd
+
+    return pd.DataFrame(columns)
+
+
+def _band_frames(signals, t_band, m):
+    """The band rows of one chunk (rows, samples, 1 + m) as one frame per signal: the alive
+    count, the mean and the QUANTILES over the alive samples at each band instant."""
+    q, alive = band_quantiles(signals)  # (4, rows, 1 + m), (rows, 1 + m)
+    all_alive = bool((alive == signals.shape[1]).all())
+    mean = signals.mean(axis=1) if all_alive else band_means(signals, alive)
+    names = ["position_error_m"] + [f"tension_{i + 1}_N" for i in range(m)]
+    return [
+        _frame(
+            {
+                "t_s": t_band,
+                "signal": name,
+                "n_alive": alive[:, j],
+                "mean": mean[:, j],
+                **{f"q{int(round(qq * 100)):02d}": q[i, :, j] for i, qq in enumerate(QUANTILES)},
+            }
+        )
+        for j, name in enumerate(names)
+    ]
+
+
+def _per_sample_frame(metrics, blocks, duration, n_samples, first_sample, stiff):
+    """The per-sample table: the ids, every metric's columns (`per_sample_columns`) and the
+    real stiffness of every cable."""
+    values = [finalize_all(metrics, blk.acc, duration) for row in blocks for blk in row]
+    per = {k: np.concatenate([v[k] for v in values], axis=0)[:n_samples] for k in values[0]}
+    cols: dict[str, Any] = {"sample_id": first_sample + np.arange(n_samples)}
+    cols.update(per_sample_columns(metrics, per))
+    for i in range(stiff.shape[1]):
+        cols[f"stiffness_{i + 1}_N_per_m"] = stiff[:n_samples, i]
+    return _frame(cols)
+
+
+def _optimal_frame(schedule, settings, band_stride, m):
+    """The optimal tensions at the desired poses, at the band instants (and t = 0)."""
+    opt = np.asarray(schedule.optimal_tension)
+    t_all = np.arange(settings.timing.n_inner + 1) * settings.timing.dt2
+    sel = (np.arange(settings.timing.n_inner + 1) % band_stride) == 0
+    return _frame(
+        {"t_s": t_all[sel], **{f"optimal_tension_{i + 1}_N": opt[sel, i] for i in range(m)}}
+    )
+
+
+def _check_options(n_samples, chunk_steps, band_stride, record_sink, sink_capacity):
+    if n_samples < 1:
+        raise ValueError(f"n_samples: must be >= 1, got {n_samples}")
+    if chunk_steps < 1:
+        raise ValueError(f"chunk_steps: must be >= 1, got {chunk_steps}")
+    if record_sink is not None and (not callable(record_sink) or sink_capacity < 1):
+        raise ValueError("record_sink: must be callable, with sink_capacity >= 1")
+    if band_stride < 1:
+        raise ValueError(f"band_stride: must be >= 1, got {band_stride}")
+    if chunk_steps % band_stride:
+        raise ValueError(
+            f"chunk_steps: must be a multiple of band_stride ({band_stride}), got {chunk_steps}"
+        )
+
+
 def run_montecarlo(
     study: Study,
     n_samples: int,
@@ -415,6 +775,7 @@ def run_montecarlo(
     first_sample: int = 0,
     fixed_block: bool = False,
     band_gather=None,
+    metrics: tuple[Metric, ...] | None = None,
 ) -> MonteCarloResult:
     """Run `n_samples` uncertainty samples of the two-loop controller on the study's trajectory.
 
@@ -449,134 +810,62 @@ def run_montecarlo(
             band_gather(rows) receives this slice's band rows (rows, n_samples, signals)
             of every time chunk and returns those of all samples of the study in id order,
             of which the bands are taken (it is called at every chunk, in every process).
+        metrics: the per-sample metrics (`Metric` objects; default `METRICS`, see
+            `cdpr_jax.engine.metrics`): their columns make per_sample.
 
     Returns:
         A `MonteCarloResult`.
     """
-    import pandas as pd
-
     from certify import StepRecord
 
-    if n_samples < 1:
-        raise ValueError(f"n_samples: must be >= 1, got {n_samples}")
-    settings = study.settings
-    if chunk_steps < 1:
-        raise ValueError(f"chunk_steps: must be >= 1, got {chunk_steps}")
     sink_capacity = SINK_RECORDS if sink_capacity is None else int(sink_capacity)
-    if record_sink is not None and (not callable(record_sink) or sink_capacity < 1):
-        raise ValueError("record_sink: must be callable, with sink_capacity >= 1")
-    if band_stride < 1:
-        raise ValueError(f"band_stride: must be >= 1, got {band_stride}")
-    if chunk_steps % band_stride:
-        raise ValueError(
-            f"chunk_steps: must be a multiple of band_stride ({band_stride}), got {chunk_steps}"
-        )
-    robot = study.robot
+    _check_options(n_samples, chunk_steps, band_stride, record_sink, sink_capacity)
+    metrics = check_metrics(metrics)
+    settings, robot = study.settings, study.robot
     m = robot.n_cables
-    devices = jax.local_devices() if devices is None else list(devices)
-    n_dev = len(devices)
-    per_device = block_size or DEFAULT_BLOCK
-    if per_device < 1:
-        raise ValueError(f"block_size: must be >= 1 sample per device, got {block_size}")
-    if not fixed_block:
-        per_device = min(per_device, math.ceil(n_samples / n_dev))
-    block = per_device * n_dev
-    n_blocks = math.ceil(n_samples / block)
-    padded = n_blocks * block
+    plan = _plan(n_samples, devices, block_size, fixed_block)
+    devices = plan.devices
     t0 = time.perf_counter()
     schedule = command_schedule(robot, study.trajectory, settings, study.stiffness_assumed)
-    keys = sample_keys(key, padded, first_sample)
-    params = _params_for(study, keys, settings)
-    ids = np.arange(padded)
-    ids_host = np.minimum(ids, n_samples - 1)
-    devices = tuple(devices)
-    # a block's sample axis is sharded over the devices: device d holds its samples
-    # d * per_device .. (d + 1) * per_device - 1, and runs its own program on them
-    shard = jax.sharding.NamedSharding(
-        jax.sharding.Mesh(np.array(devices), ("samples",)), jax.sharding.PartitionSpec("samples")
-    )
-
-    # the per-sample inputs are sliced into blocks on the host (a slice of a device array is
-    # one dispatched operation per leaf and block), PRNG keys as their raw data
-    key_impl = jax.random.key_impl(params.error_key)
-    params_host = params._replace(error_key=jax.random.key_data(params.error_key))
-    params_host = jax.tree_util.tree_map(np.asarray, params_host)
-
-    def split(tree):
-        """Each device's part of a block (in device order): the slice of the sample axis that
-        shard gives the device, as a one-device array there. `tree`: NumPy arrays."""
-        return [
-            jax.tree_util.tree_map(
-                lambda x: jax.device_put(x[shard.devices_indices_map(x.shape)[dev]], dev), tree
-            )
-            for dev in devices
-        ]
-
-    def split_params(sl):
-        parts = split(jax.tree_util.tree_map(lambda x: x[sl], params_host))
-        return [
-            p._replace(error_key=jax.random.wrap_key_data(p.error_key, impl=key_impl))
-            for p in parts
-        ]
-
-    def on(d, tree):
-        return jax.tree_util.tree_map(lambda x: jax.device_put(x, devices[d]), tree)
-
+    params = _params_for(study, sample_keys(key, plan.padded, first_sample), settings)
+    params_host, key_impl = _host_params(params)
     # everything a chunk reads is placed on its device once: an argument left elsewhere
     # would be copied at every call, behind the computations already queued
-    fixed = [on(d, (robot, schedule)) for d in range(n_dev)]
-
-    blocks = []  # blocks[b][d]: the state of block b on device d
+    fixed = [jax.device_put((robot, schedule), dev) for dev in devices]
     perturbed = study.initial_pose_error.active
     if perturbed:
         _check_start_poses(
             robot, schedule, settings, params.initial_offset[:n_samples], first_sample
         )
-    init = _program("init", model=study.error_model, settings=settings, perturbed=perturbed)
+    init = _program(
+        "init", model=study.error_model, settings=settings, perturbed=perturbed, metrics=metrics
+    )
     # local indices of the traced samples of this slice (global ids: first_sample + i)
     traced = [i - first_sample for i in trace_samples if 0 <= i - first_sample < n_samples]
-    for b in range(n_blocks):
-        sl = slice(b * block, (b + 1) * block)
-        parts = zip(
-            split_params(sl),
-            split(first_sample + ids_host[sl]),
-            split(ids[sl] < n_samples),
-            strict=True,
-        )
-        row = []
-        for d, (p_bd, ids_bd, real_bd) in enumerate(parts):
-            lo = b * block + d * per_device
-            # this device's sample index of each traced sample (-1: not on this device)
-            local = [i - lo if lo <= i < lo + per_device else -1 for i in traced] or [-1]
-            state_bd, acc_bd = init(*fixed[d], p_bd)
-            row.append(
-                {
-                    "params": p_bd,
-                    "state": state_bd,
-                    "acc": acc_bd,
-                    "ids": ids_bd,
-                    "real": real_bd,
-                    "trace": on(d, np.asarray(local, np.int64)),
-                }
-            )
-        blocks.append(row)
+    blocks = _place_blocks(
+        plan, params_host, key_impl, fixed, init, n_samples, first_sample, traced
+    )
     setup_s = time.perf_counter() - t0
 
     n_total = settings.timing.n_inner
     chunks = [(s, min(chunk_steps, n_total - s)) for s in range(0, n_total, chunk_steps)]
-    band_rows, trace_rows, records = [], [], []
-    counts = np.zeros(5, np.int64)
-    n_flagged = 0
-    n_sunk = 0  # flagged steps handed to record_sink
-    stiff = params_host.stiffness
-    bar = _progress(len(chunks), progress)
-    compile_s, chunk_bytes = 0.0, {}
-    t_run = time.perf_counter()
+    host = _HostFold(
+        study,
+        plan,
+        n_samples,
+        first_sample,
+        traced,
+        params_host.stiffness,
+        band_stride,
+        band_gather,
+        record_capacity,
+        record_sink,
+        StepRecord,
+    )
+    probe = _Probe()
+    capacity = CHUNK_RECORDS if record_sink is None else sink_capacity
 
     def dispatch(c):
-        """Queue chunk c of every block on its devices (asynchronously); returns the pending
-        outputs, pending[b][d]."""
-        nonlocal compile_s, chunk_bytes
         l_start, n_steps = chunks[c]
         chunk_fn = _program(
             "chunk",
@@ -585,162 +874,38 @@ def run_montecarlo(
             model=study.error_model,
             thresholds=study.thresholds,
             n_steps=n_steps,
-            capacity=min(
-                CHUNK_RECORDS if record_sink is None else sink_capacity,
-                n_steps * per_device,
-            ),
+            capacity=min(capacity, n_steps * plan.per_device),
+            metrics=metrics,
         )
-        l_start_d = [jax.device_put(np.int64(l_start), dev) for dev in devices]
-        pending = []
-        for b, row in enumerate(blocks):
-            outs = []
-            for d, blk in enumerate(row):
-                args = (
-                    *fixed[d],
-                    blk["params"],
-                    blk["state"],
-                    blk["acc"],
-                    l_start_d[d],
-                    blk["ids"],
-                    blk["real"],
-                    blk["trace"],
-                )
-                if c == 0 and b == 0:
-                    # the first block compiles each device's copy of the program (ahead of
-                    # the call, which then finds it in jit's cache; the devices served before
-                    # run their first block meanwhile) and measures the memory it needs
-                    seconds, sizes = _chunk_memory(chunk_fn, args, devices[d])
-                    compile_s += seconds
-                    for k_, v in sizes.items():
-                        chunk_bytes[k_] = chunk_bytes.get(k_, 0) + v
-                out = chunk_fn(*args)
-                blk["state"], blk["acc"] = out[0], out[1]
-                outs.append(out)
-            pending.append(outs)
-        return pending
+        return _dispatch(chunk_fn, blocks, fixed, devices, l_start, probe if c == 0 else None)
 
-    def fetch(parts):
-        """The devices' parts of one block's output (device-major), on the host."""
-        return jax.tree_util.tree_map(lambda *x: np.concatenate([np.asarray(v) for v in x]), *parts)
-
+    bar = _progress(len(chunks), progress)
+    t_run = time.perf_counter()
     # all blocks of chunk c + 1 are queued before the results of chunk c are read: the
     # devices keep working while the host folds them in (bands, traces, records)
     pending = dispatch(0) if chunks else []
     for c, (l_start, n_steps) in enumerate(chunks):
         upcoming = dispatch(c + 1) if c + 1 < len(chunks) else []
-        sig_all, trace_all = [], {}
-        for b, outs in enumerate(pending):
-            # only what is needed comes back to the host (each transfer has a fixed cost):
-            # the traces of the blocks that hold a traced sample, the records until the
-            # buffer is full; the band rows and flag counts always
-            mine = [(j, i - b * block) for j, i in enumerate(traced) if 0 <= i - b * block < block]
-            block_counts = sum(np.asarray(o[3][1]["counts"]) for o in outs)
-            n_flagged += int(block_counts[0])
-            counts += block_counts[1:]
-            real = min(block, n_samples - b * block)
-            band = np.concatenate([np.asarray(o[2]) for o in outs], axis=1)
-            sig_all.append(band[:, :real])  # (rows, block, 1 + m)
-            for j, i_local in mine:
-                trace = outs[i_local // per_device][3][0]  # (n_steps, traced, 1 + m)
-                trace_all[traced[j]] = np.asarray(trace)[:, j]
-            want = len(records) < record_capacity or record_sink is not None
-            if want and block_counts[0] > 0:
-                # device-major: the order of a run on one device with the same per-device block
-                rec = fetch([{k: v for k, v in o[3][1].items() if k != "counts"} for o in outs])
-                if record_sink is not None:  # ---- the record sink (streaming) ----
-                    sunk = _record_batch(
-                        rec, robot, settings, stiff, n_samples, study, offset=first_sample
-                    )
-                    if sunk is not None:
-                        n_sunk += len(sunk)
-                        record_sink(sunk)
-                if len(records) < record_capacity:
-                    _take_records(
-                        rec,
-                        records,
-                        record_capacity,
-                        robot,
-                        settings,
-                        stiff,
-                        n_samples,
-                        StepRecord,
-                        real_length_jumps(study.error_model),
-                        first=first_sample,
-                    )
-        sig_all = np.concatenate(sig_all, axis=1)
-        if band_gather is not None:
-            sig_all = band_gather(sig_all)
-        t_steps = (l_start + np.arange(n_steps) + 1) * settings.timing.dt2
-        t_band = t_steps[band_stride - 1 :: band_stride]
-        if len(t_band):
-            q, alive = band_quantiles(sig_all)  # (4, rows, 1 + m), (rows, 1 + m)
-            all_alive = bool((alive == sig_all.shape[1]).all())
-            mean = sig_all.mean(axis=1) if all_alive else band_means(sig_all, alive)
-            names = ["position_error_m"] + [f"tension_{i + 1}_N" for i in range(m)]
-            for j, name in enumerate(names):
-                band_rows.append(
-                    pd.DataFrame(
-                        {
-                            "t_s": t_band,
-                            "signal": name,
-                            "n_alive": alive[:, j],
-                            "mean": mean[:, j],
-                            **{
-                                f"q{int(round(qq * 100)):02d}": q[i, :, j]
-                                for i, qq in enumerate(QUANTILES)
-                            },
-                        }
-                    )
-                )
-        for i in traced:
-            trace_rows.append(
-                pd.DataFrame(
-                    {
-                        "sample_id": first_sample + i,
-                        "t_s": t_steps,
-                        "position_error_m": trace_all[i][:, 0],
-                        **{f"tension_{c_ + 1}_N": trace_all[i][:, 1 + c_] for c_ in range(m)},
-                    }
-                )
-            )
+        host.chunk(pending, l_start, n_steps)
         bar.update(1)
         pending = upcoming
     bar.close()
     run_s = time.perf_counter() - t_run
 
-    per = {}
-    accs = [finalize_metrics(blk["acc"], settings.timing.duration) for row in blocks for blk in row]
-    for k_ in accs[0]:
-        per[k_] = np.concatenate([a[k_] for a in accs], axis=0)[:n_samples]
-    stiff = stiff[:n_samples]
-    cols: dict[str, Any] = {"sample_id": first_sample + np.arange(n_samples)}
-    for k_, v in per.items():
-        if k_ == "loss_reason":
-            cols[k_] = np.array([LOSS_REASONS.get(int(c), "") for c in v], dtype=object)
-        elif v.ndim == 1:
-            cols[k_] = v
-        elif k_ == "slack_fraction":
-            for i in range(m):
-                cols[f"slack_fraction_{i + 1}"] = v[:, i]
-    for i in range(m):
-        cols[f"stiffness_{i + 1}_N_per_m"] = stiff[:, i]
-    per_sample = pd.DataFrame(cols)
-    opt = np.asarray(schedule.optimal_tension)
-    t_all = np.arange(settings.timing.n_inner + 1) * settings.timing.dt2
-    sel = (np.arange(settings.timing.n_inner + 1) % band_stride) == 0
-    optimal = pd.DataFrame(
-        {"t_s": t_all[sel], **{f"optimal_tension_{i + 1}_N": opt[sel, i] for i in range(m)}}
+    per_sample = _per_sample_frame(
+        metrics, blocks, settings.timing.duration, n_samples, first_sample, host.stiff
     )
     steps_total = n_samples * n_total
     timings = {
         "setup_s": setup_s,
-        "compile_s": compile_s,
+        "compile_s": probe.compile_s,
         "run_s": run_s,
-        "sample_steps_per_s": steps_total / max(run_s - compile_s, 1e-9),
+        "sample_steps_per_s": steps_total / max(run_s - probe.compile_s, 1e-9),
         "devices": [str(d) for d in devices],
-        "block_size": per_device,
-        "chunk_memory_bytes": chunk_bytes,
+        "block_size": plan.per_device,
+        "chunk_memory_bytes": probe.chunk_bytes,
     }
+    counts, n_flagged, records, n_sunk = host.counts, host.n_flagged, host.records, host.n_sunk
     flag_counts = {
         "flagged_steps": int(n_flagged),
         "cc_change": int(counts[0]),
@@ -758,9 +923,9 @@ def run_montecarlo(
         flag_counts["sink_dropped"] = int(n_flagged - n_sunk)
     return MonteCarloResult(
         per_sample=per_sample,
-        bands=pd.concat(band_rows, ignore_index=True) if band_rows else pd.DataFrame(),
-        optimal=optimal,
-        traces=pd.concat(trace_rows, ignore_index=True) if trace_rows else pd.DataFrame(),
+        bands=_concat(host.band_rows),
+        optimal=_optimal_frame(schedule, settings, band_stride, m),
+        traces=_concat(host.trace_rows),
         records=records,
         flag_counts=flag_counts,
         timings=timings,
@@ -768,21 +933,27 @@ def run_montecarlo(
     )
 
 
+def _concat(frames):
+    import pandas as pd
+
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
 def _take_records(
     buf, records, capacity, robot, settings, stiff, n_samples, record_cls, jumps, first=0
 ) -> None:
-    """Append the valid rows of one block's record buffer to `records` as `record_cls`
-    (`certify.StepRecord`), up to `capacity` in all; stiff: every sample's real stiffness;
-    jumps: the real rest lengths jump at the start of every period (the records then carry
-    the equilibrium before the jump, which certify follows by continuation); first: the
-    global id of the slice's first sample (the buffer's sample ids are global)."""
-    valid = np.asarray(buf["valid"])
+    """Append the valid rows of one block's record buffer (`FlaggedRows`) to `records` as
+    `record_cls` (`certify.StepRecord`), up to `capacity` in all; stiff: every sample's real
+    stiffness; jumps: the real rest lengths jump at the start of every period (the records
+    then carry the equilibrium before the jump, which certify follows by continuation);
+    first: the global id of the slice's first sample (the buffer's sample ids are global)."""
+    valid = np.asarray(buf.valid)
     if not valid.any():
         return
-    sample = np.asarray(buf["sample"])
-    step_ = np.asarray(buf["step"])
-    flags = np.asarray(buf["flags"])
-    rec = [np.asarray(x) for x in buf["rec"]]
+    sample = np.asarray(buf.sample)
+    step_ = np.asarray(buf.step)
+    flags = np.asarray(buf.flags)
+    rec = _replay_arrays(buf.rec, jumps)
     a, bpts = np.asarray(robot.exit_points), np.asarray(robot.platform_points)
     u = np.full(robot.n_cables, settings.actuator.time_constant)
     seen = set()
@@ -805,29 +976,23 @@ def _take_records(
                 centre_of_mass=np.asarray(robot.centre_of_mass),
                 gravity=float(robot.gravity),
                 stiffness=stiff[sid - first],
-                position_start=rec[0][j],
-                rotation_start=rec[1][j],
-                taut_start=rec[2][j],
-                l0_start=rec[3][j],
-                velocity_start=rec[4][j],
-                order=rec[5][j],
                 time_constant=u,
-                position_end=rec[6][j],
-                rotation_end=rec[7][j],
-                taut_end=rec[8][j],
                 flags=int(flags[j]),
-                **(
-                    {
-                        "position_before": rec[9][j],
-                        "rotation_before": rec[10][j],
-                        "taut_before": rec[11][j],
-                        "l0_before": rec[12][j],
-                    }
-                    if jumps
-                    else {}
-                ),
+                **{name: x[j] for name, x in rec.items()},
             )
         )
+
+
+def _replay_arrays(rec: ReplayFields, jumps: bool, rows=slice(None)) -> dict[str, np.ndarray]:
+    """The replay fields of the buffer's `rows` a record carries, as NumPy arrays by name (the
+    configurations as booleans); the equilibrium before the jump only where the real rest
+    lengths jump."""
+    out = {}
+    for name, x in rec._asdict().items():
+        if jumps or name not in BEFORE_FIELDS:
+            x = np.asarray(x)[rows]
+            out[name] = x.astype(bool) if name.startswith("taut_") else x
+    return out
 
 
 # ---- the record sink (streaming certification): one RecordBatch per block and chunk ----
@@ -837,14 +1002,14 @@ SINK_RECORDS = 16384
 
 
 def _record_batch(buf, robot, settings, stiff, n_samples, study, offset=0):
-    """The valid rows of one block's record buffer as a `certify.RecordBatch` (vectorised,
-    the same rows and order as `_take_records`); None if there is none. offset: the global
-    id of the slice's first sample (the buffer's sample ids are global)."""
+    """The valid rows of one block's record buffer (`FlaggedRows`) as a `certify.RecordBatch`
+    (vectorised, the same rows and order as `_take_records`); None if there is none. offset:
+    the global id of the slice's first sample (the buffer's sample ids are global)."""
     from certify import RecordBatch
 
-    valid = np.asarray(buf["valid"])
-    sample = np.asarray(buf["sample"])
-    step_ = np.asarray(buf["step"])
+    valid = np.asarray(buf.valid)
+    sample = np.asarray(buf.sample)
+    step_ = np.asarray(buf.step)
     keep = valid & (sample - offset < n_samples)
     if not keep.any():
         return None
@@ -852,11 +1017,10 @@ def _record_batch(buf, robot, settings, stiff, n_samples, study, offset=0):
     # a (sample, step) pair once (the first row), as in _take_records
     _, first = np.unique(np.stack([sample[idx], step_[idx]], axis=1), axis=0, return_index=True)
     idx = idx[np.sort(first)]
-    rec = [np.asarray(x)[idx] for x in buf["rec"]]
     n, m = idx.size, robot.n_cables
     sid, steps = sample[idx].astype(np.int64), step_[idx].astype(np.int64)
     jumps = real_length_jumps(study.error_model)
-    kw = dict(
+    return RecordBatch(
         exit_points=np.asarray(robot.exit_points, dtype=float),
         platform_points=np.asarray(robot.platform_points, dtype=float),
         mass=float(robot.mass),
@@ -867,27 +1031,11 @@ def _record_batch(buf, robot, settings, stiff, n_samples, study, offset=0):
         t0=steps * settings.timing.dt2,
         dt=np.full(n, settings.timing.dt2),
         stiffness=np.asarray(stiff, dtype=float)[sid - offset],
-        position_start=rec[0],
-        rotation_start=rec[1],
-        taut_start=rec[2].astype(bool),
-        l0_start=rec[3],
-        velocity_start=rec[4],
-        order=rec[5],
         time_constant=np.full((n, m), settings.actuator.time_constant),
-        position_end=rec[6],
-        rotation_end=rec[7],
-        taut_end=rec[8].astype(bool),
-        flags=np.asarray(buf["flags"])[idx].astype(np.int64),
+        flags=np.asarray(buf.flags)[idx].astype(np.int64),
+        **({"has_jump": np.ones(n, dtype=bool)} if jumps else {}),
+        **_replay_arrays(buf.rec, jumps, idx),
     )
-    if jumps:
-        kw.update(
-            has_jump=np.ones(n, dtype=bool),
-            position_before=rec[9],
-            rotation_before=rec[10],
-            taut_before=rec[11].astype(bool),
-            l0_before=rec[12],
-        )
-    return RecordBatch(**kw)
 
 
 # ---- end of the record sink --------------------------------------------------------------

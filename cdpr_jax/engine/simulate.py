@@ -16,7 +16,7 @@ from cdpr_jax.control.schedule import (
     WorkspaceError,
     command_schedule,
 )
-from cdpr_jax.engine.metrics import finalize_metrics, init_metrics, update_metrics
+from cdpr_jax.engine.metrics import Metric, check_metrics, finalize_all, init_all, update_all
 from cdpr_jax.engine.step import FlagThresholds, SampleParams, init_batch, step
 from cdpr_jax.physics.kinematics import Pose
 from cdpr_jax.physics.robot import Robot
@@ -66,18 +66,20 @@ class SimResult:
     schedule: CommandSchedule
 
 
-@functools.partial(jax.jit, static_argnames=("settings", "model", "thresholds", "perturbed"))
-def _run(robot, schedule, params, settings, model, thresholds, perturbed):
+@functools.partial(
+    jax.jit, static_argnames=("settings", "model", "thresholds", "perturbed", "metrics")
+)
+def _run(robot, schedule, params, settings, model, thresholds, perturbed, metrics):
     state0, admissible = init_batch(robot, schedule, params, model, settings, perturbed)
     n = params.stiffness.shape[0]
 
     def body(carry, l):
         state, acc = carry
         state, out = step(robot, schedule, settings, model, thresholds, params, state, l)
-        return (state, update_metrics(acc, out)), out
+        return (state, update_all(metrics, acc, out)), out
 
     (state, acc), outs = jax.lax.scan(
-        body, (state0, init_metrics(n, robot.n_cables)), jnp.arange(settings.timing.n_inner)
+        body, (state0, init_all(metrics, n, robot.n_cables)), jnp.arange(settings.timing.n_inner)
     )
     return state0, admissible, acc, outs
 
@@ -95,6 +97,7 @@ def simulate(
     thresholds: FlagThresholds | None = None,
     schedule: CommandSchedule | None = None,
     initial_offset=None,
+    metrics: tuple[Metric, ...] | None = None,
 ) -> SimResult:
     """Simulate one run of the discrete-time two-loop controller (float64, exact actuator).
 
@@ -110,6 +113,8 @@ def simulate(
         schedule: a precomputed `command_schedule` (reused across runs).
         initial_offset: (6,) offset (dp m, dtheta rad) of the start pose from the trajectory's
             first pose (see `InitialPoseErrorModel`; default: the platform starts on it).
+        metrics: the run metrics (`Metric` objects; default `METRICS`, see
+            `cdpr_jax.engine.metrics`).
 
     Returns:
         A `SimResult`.
@@ -117,6 +122,7 @@ def simulate(
     import pandas as pd
 
     settings = ControllerSettings() if settings is None else settings
+    metrics = check_metrics(metrics)
     model = MeasurementErrorModel() if error_model is None else error_model
     thresholds = FlagThresholds() if thresholds is None else thresholds
     if schedule is None:
@@ -137,9 +143,9 @@ def simulate(
             )
     params = jax.tree_util.tree_map(lambda x: x[None], params)
     _, _, acc, outs = _run(
-        robot, schedule, params, settings, model, thresholds, initial_offset is not None
+        robot, schedule, params, settings, model, thresholds, initial_offset is not None, metrics
     )
-    metrics = {k: v[0].tolist() for k, v in finalize_metrics(acc, settings.timing.duration).items()}
+    values = finalize_all(metrics, acc, settings.timing.duration)
     outs = jax.tree_util.tree_map(lambda x: np.asarray(x[:, 0]), outs)
     m = robot.n_cables
     t = (np.arange(settings.timing.n_inner) + 1) * settings.timing.dt2
@@ -170,4 +176,6 @@ def simulate(
             "step": steps,
         }
     ).sort_values("time_s", ignore_index=True)
-    return SimResult(metrics, timeseries, events, outs, schedule)
+    return SimResult(
+        {k: v[0].tolist() for k, v in values.items()}, timeseries, events, outs, schedule
+    )
