@@ -10,6 +10,7 @@ with exact Clopper-Pearson intervals), so a report does not depend on the layout
 from __future__ import annotations
 
 import base64
+import functools
 import html
 import math
 from pathlib import Path
@@ -29,15 +30,21 @@ from ._store import Results, load
 
 __all__ = ["make_report"]
 
-HEADLINE = {
-    "max_position_error_m": "max position error (m)",
-    "mean_position_error_m": "mean position error (m)",
-    "max_tension_deviation_N": "max tension deviation (N)",
-    "mean_tension_deviation_N": "mean tension deviation (N)",
-    "max_tension_deviation_pct": "max tension deviation (%)",
-    "mean_tension_deviation_pct": "mean tension deviation (%)",
-    "configuration_changes": "configuration changes",
-}
+
+@functools.cache
+def _headline() -> dict[str, str]:
+    """{column: label} of the headline metrics, in the engine's list order: the columns marked
+    `headline` in `cdpr_jax.engine.metrics.METRICS` (imported on first use: importing
+    experiments does not import JAX)."""
+    from cdpr_jax.engine.metrics import headline_columns
+
+    return {c.name: c.label for c in headline_columns()}
+
+
+def __getattr__(name: str):
+    if name == "HEADLINE":
+        return _headline()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _fmt(v: Any) -> str:
@@ -187,9 +194,9 @@ def _report_run(doc: _Doc, res: Results, fig_dir: Path) -> None:
     doc.h(2, "Finding (single run)")
     nominal = _read_optional_json(Path(res.path) / "metrics_nominal.json")
     rows = []
-    for k in HEADLINE:
+    for k in _headline():
         if k in m:
-            row = {"metric": HEADLINE[k], "with uncertainty": m[k]}
+            row = {"metric": _headline()[k], "with uncertainty": m[k]}
             if nominal and k in nominal:
                 row["without uncertainty"] = nominal[k]
             rows.append(row)
@@ -264,7 +271,7 @@ def _report_mc(doc: _Doc, res: Results, fig_dir: Path, prefix: str = "") -> None
     n = len(ps_all)
     lost = lost_samples(ps_all)
     ps = ps_all[~lost_mask(ps_all)]
-    cols = [c for c in HEADLINE if c in ps]
+    cols = [c for c in _headline() if c in ps]
     fc = res.manifest.get("flag_counts")
     # ---- the finding first
     doc.h(2, "Finding")
@@ -280,7 +287,7 @@ def _report_mc(doc: _Doc, res: Results, fig_dir: Path, prefix: str = "") -> None
     rows = []
     for c in cols:
         mean, lo, hi = mean_ci(ps[c])
-        row = {"metric": HEADLINE[c]}
+        row = {"metric": _headline()[c]}
         if nom is not None and c in nom:
             row["without uncertainty"] = nom[c]
         row["with uncertainty: mean"] = mean
@@ -381,7 +388,11 @@ def _without_doubtful(doc: _Doc, ps, cols) -> None:
     rows = []
     for c in cols:
         mean, lo, hi = mean_ci(ps[c])
-        row = {"metric": HEADLINE[c], "all samples: mean": mean, "95 % CI": f"[{lo:.4g}, {hi:.4g}]"}
+        row = {
+            "metric": _headline()[c],
+            "all samples: mean": mean,
+            "95 % CI": f"[{lo:.4g}, {hi:.4g}]",
+        }
         if len(clean):
             m2, lo2, hi2 = mean_ci(clean[c])
             row["without them: mean"] = m2
@@ -473,7 +484,7 @@ def _report_sweep(doc: _Doc, res: Results, fig_dir: Path) -> None:
             alive.append(
                 {"point": e["name"], "samples": len(ps_all), "lost": len(ps_all) - len(ps)}
             )
-        for metric in HEADLINE:
+        for metric in _headline():
             if ps is not None and metric in ps:
                 m, lo, hi = mean_ci(ps[metric])
             elif pt.metrics and metric in pt.metrics:
@@ -510,7 +521,7 @@ def _report_sweep(doc: _Doc, res: Results, fig_dir: Path) -> None:
         for param in params:
             if not pd.api.types.is_numeric_dtype(table[param]):
                 continue
-            for metric, label in HEADLINE.items():
+            for metric, label in _headline().items():
                 t = table[table["metric"] == metric]
                 if len(t) < 2:
                     continue

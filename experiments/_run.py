@@ -3,6 +3,7 @@ certification of its flagged steps. Layout of the folders: ``docs/experiments.md
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import sys
@@ -52,15 +53,20 @@ def cpu_count() -> int:
     return max(1, os.cpu_count() or 1)
 
 
-SCALAR_METRICS = (
-    "max_position_error_m",
-    "mean_position_error_m",
-    "max_tension_deviation_N",
-    "mean_tension_deviation_N",
-    "max_tension_deviation_pct",
-    "mean_tension_deviation_pct",
-    "configuration_changes",
-)
+@functools.cache
+def scalar_metrics() -> tuple[str, ...]:
+    """The headline metrics' columns, in the engine's list order: those marked `headline` in
+    `cdpr_jax.engine.metrics.METRICS` (imported on first use: importing experiments does not
+    import JAX)."""
+    from cdpr_jax.engine.metrics import headline_columns
+
+    return tuple(c.name for c in headline_columns())
+
+
+def __getattr__(name: str):
+    if name == "SCALAR_METRICS":
+        return scalar_metrics()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def check_target(out: Path, force: bool = False) -> Path:
@@ -217,7 +223,7 @@ def run_single(
         n_events=len(res.events),
     )
     write_json(folder / "manifest.json", manifest)
-    return {k: res.metrics[k] for k in SCALAR_METRICS if k in res.metrics}
+    return {k: res.metrics[k] for k in scalar_metrics() if k in res.metrics}
 
 
 # ------------------------------------------------------------------ Monte Carlo
@@ -482,7 +488,7 @@ def headline(per_sample) -> dict[str, Any]:
     lost = lost_mask(per_sample)
     alive = per_sample[~lost]
     out: dict[str, Any] = {
-        f"mean_{k}": float(alive[k].mean()) for k in SCALAR_METRICS if k in per_sample
+        f"mean_{k}": float(alive[k].mean()) for k in scalar_metrics() if k in per_sample
     }
     out["samples_alive"] = int(len(alive))
     out["samples_lost"] = int(lost.sum())

@@ -19,12 +19,15 @@ Two versions, both batched over a leading sample axis (S may be 1 for the per-sa
 
 from __future__ import annotations
 
+from types import SimpleNamespace
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 from cdpr_jax.baseline import numpy_fk as fk
 from cdpr_jax.baseline.numpy_fk import RobotArrays, robot_arrays
+from cdpr_jax.engine.metrics import check_metrics, init_all, update_all
 from cdpr_jax.engine.montecarlo import band_means, band_quantiles
 from cdpr_jax.engine.step import (
     CC_CHANGE,
@@ -359,58 +362,10 @@ def _full_step(robot_np, schedule, cfg, state, k, l, fresh_error):
     return new_state, out
 
 
-def _init_accumulators(n, m):
-    z, zi = np.zeros(n), np.zeros(n, np.int64)
-    acc = {
-        key: z.copy()
-        for key in (
-            "max_pos",
-            "sum_pos",
-            "max_ori",
-            "sum_ori",
-            "max_dev",
-            "sum_dev",
-            "max_pct",
-            "sum_pct",
-        )
-    }
-    acc.update(
-        {key: zi.copy() for key in ("count_pct", "not_converged", "flagged", "lost", "loss_reason")}
-    )
-    acc.update(max_dev_cable=np.zeros((n, m)), slack_time=np.zeros((n, m)))
-    acc["changes"] = np.zeros((n, m), np.int64)
-    acc["loss_distance"] = np.full(n, np.nan)
-    return acc
-
-
-def _update_accumulators(acc, out):
-    """`cdpr_jax.engine.metrics.update_metrics` in NumPy, in place."""
-    pct, dev = out["tension_deviation_pct"], out["tension_deviation"]
-    valid = ~np.isnan(pct)
-    pct0 = np.where(np.isnan(dev), np.nan, np.where(valid, pct, 0.0))
-    np.maximum(acc["max_pos"], out["position_error"], out=acc["max_pos"])
-    acc["sum_pos"] += out["position_error"]
-    np.maximum(acc["max_ori"], out["orientation_error"], out=acc["max_ori"])
-    acc["sum_ori"] += out["orientation_error"]
-    np.maximum(acc["max_dev"], dev.max(-1), out=acc["max_dev"])
-    acc["sum_dev"] += dev.sum(-1)
-    np.maximum(acc["max_pct"], pct0.max(-1), out=acc["max_pct"])
-    acc["sum_pct"] += pct0.sum(-1)
-    acc["count_pct"] += valid.sum(-1)
-    np.maximum(acc["max_dev_cable"], dev, out=acc["max_dev_cable"])
-    acc["slack_time"] += out["slack_time"]
-    acc["changes"] += out["event_direction"] != 0
-    acc["not_converged"] += ~out["converged"]
-    acc["flagged"] += out["flags"] != 0
-    acc["lost"] += ~np.isfinite(out["position_error"])
-    first = acc["loss_reason"] == 0
-    acc["loss_distance"] = np.where(first, out["loss_distance"], acc["loss_distance"])
-    acc["loss_reason"] = np.where(first, out["loss_reason"], acc["loss_reason"])
-
-
 class FullRun(NamedTuple):
-    """What `run_full` returns: the end state, the metric accumulators (dict of arrays with a
-    leading sample axis), the bands ((quantiles, means) per chunk), the traces (per chunk),
+    """What `run_full` returns: the end state, the metric accumulators (`update_all`'s dict
+    {metric name: its accumulator}, NumPy arrays with a leading sample axis; `finalize_all`
+    gives the metrics), the bands ((quantiles, means) per chunk), the traces (per chunk),
     the flagged-step records, the count of flagged sample-periods and of the sample-solves
     sent to the (baseline's simpler) rescue."""
 
@@ -435,14 +390,17 @@ def run_full(
     band_stride=10,
     trace_samples=(0,),
     record_capacity=1000,
+    metrics=None,
 ) -> FullRun:
     """`n_steps` periods of `full_step` with the engine's per-chunk reductions: metric
     accumulators, quantile bands (5/50/95/99 % and mean of the position error and each
     tension over the alive samples, every `band_stride`-th period), the traces of
     `trace_samples` and up to `record_capacity` flagged-step records. `draw_error(j)`:
-    (S, m) m error of measurement j (see `measures`, `measurement_index`)."""
+    (S, m) m error of measurement j (see `measures`, `measurement_index`). metrics: the
+    engine's `Metric` objects (default `METRICS`), updated on NumPy arrays."""
     n, m = state.l0.shape
-    acc = _init_accumulators(n, m)
+    metrics = check_metrics(metrics)
+    acc = jax.tree_util.tree_map(np.asarray, init_all(metrics, n, m))
     bands, traces, records, n_flagged, n_rescued = [], [], [], 0, 0
     traced = np.asarray(trace_samples)
     for c0 in range(0, n_steps, chunk_steps):
@@ -453,7 +411,7 @@ def run_full(
             l = c0 + i
             fresh = draw_error(measurement_index(cfg, l)) if measures(cfg, l) else None
             state, out = full_step(robot_np, schedule, cfg, state, k, l, fresh)
-            _update_accumulators(acc, out)
+            acc = update_all(metrics, acc, SimpleNamespace(**out))
             n_rescued += int(out["rescued"].sum())
             sig = np.concatenate([out["position_error"][:, None], out["tensions"]], axis=1)
             if (i + 1) % band_stride == 0:

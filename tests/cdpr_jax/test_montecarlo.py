@@ -75,6 +75,19 @@ def test_one_sample_equals_simulate(base):
         res.metrics["slack_fraction"],
         atol=1e-12,
     )
+    # every per-cable metric reaches per_sample, one column per cable
+    m = ROBOT.n_cables
+    per_cable = base.per_sample.iloc[i]
+    np.testing.assert_allclose(
+        [per_cable[f"max_tension_deviation_{c + 1}_N"] for c in range(m)],
+        res.metrics["max_tension_deviation_per_cable_N"],
+        rtol=1e-12,
+        atol=1e-15,
+    )
+    np.testing.assert_array_equal(
+        [per_cable[f"configuration_changes_{c + 1}"] for c in range(m)],
+        res.metrics["configuration_changes_per_cable"],
+    )
     trace = base.traces[base.traces.sample_id == i]
     np.testing.assert_allclose(
         trace["position_error_m"], res.timeseries["position_error_m"], atol=1e-12
@@ -198,9 +211,7 @@ def test_memory_does_not_grow_with_the_trajectory():
     """A compiled chunk holds the per-sample state and one chunk of signals: a trajectory three
     times longer needs the same temporaries and outputs; only the (sample-independent) command
     schedule among the arguments grows with the duration."""
-    longer = cj.Study(
-        ROBOT, CIRCLE, SETTINGS.replace(duration=0.3), STUDY.stiffness_model, ERRORS
-    )
+    longer = cj.Study(ROBOT, CIRCLE, SETTINGS.replace(duration=0.3), STUDY.stiffness_model, ERRORS)
     runs = [
         cj.run_montecarlo(s, 16, jax.random.key(0), chunk_steps=50, block_size=16, progress=False)
         for s in (STUDY, longer)

@@ -20,7 +20,7 @@ from cdpr_jax.baseline.numpy_step import (
     run_full,
     terms,
 )
-from cdpr_jax.engine.metrics import finalize_metrics
+from cdpr_jax.engine.metrics import METRICS, finalize_all
 from cdpr_jax.engine.simulate import _run, sample_params
 from cdpr_jax.engine.step import SampleParams, _newton_fixed, init_state
 from cdpr_jax.uncertainty.models import measurement_error
@@ -134,19 +134,19 @@ def test_the_full_numpy_step_equals_the_engine_step():
     run = run_full(
         robot_np, schedule, cfg, state0, k, SETTINGS.timing.n_inner, draw, chunk_steps=50
     )
-    acc, n = run.accumulators, SETTINGS.timing.n_inner
+    got = finalize_all(METRICS, run.accumulators, SETTINGS.timing.duration)
     for s, ref in enumerate(refs):
         mt = ref.metrics
-        np.testing.assert_allclose(acc["max_pos"][s], mt["max_position_error_m"], rtol=1e-9)
-        np.testing.assert_allclose(acc["sum_pos"][s] / n, mt["mean_position_error_m"], rtol=1e-9)
+        for name in ("max_position_error_m", "mean_position_error_m"):
+            np.testing.assert_allclose(got[name][s], mt[name], rtol=1e-9)
         np.testing.assert_allclose(
-            acc["max_dev"][s], mt["max_tension_deviation_N"], rtol=1e-7, atol=1e-10
+            got["max_tension_deviation_N"][s], mt["max_tension_deviation_N"], rtol=1e-7, atol=1e-10
         )
         np.testing.assert_allclose(
-            acc["sum_dev"][s] / (8 * n), mt["mean_tension_deviation_N"], rtol=1e-7
+            got["mean_tension_deviation_N"][s], mt["mean_tension_deviation_N"], rtol=1e-7
         )
-        assert acc["flagged"][s] == mt["flagged_steps"]
-        assert acc["changes"][s].sum() == mt["configuration_changes"]
+        assert got["flagged_steps"][s] == mt["flagged_steps"]
+        assert got["configuration_changes"][s] == mt["configuration_changes"]
     # the traced sample 0: position error and tensions at every period
     trace = np.concatenate(run.traces)
     np.testing.assert_allclose(trace[:, 0, 1:], refs[0].outputs.tensions, atol=1e-8)
@@ -183,7 +183,7 @@ def jump_reading():
     )
     sched = bench._schedule(study)
     state0, _, acc, outs = _run(
-        study.robot, sched, params, settings, model, study.thresholds, False
+        study.robot, sched, params, settings, model, study.thresholds, False, METRICS
     )
     outs = jax.tree_util.tree_map(np.asarray, outs)
     draws = np.asarray(
@@ -218,7 +218,7 @@ def jump_reading():
         band_stride=10,
         trace_samples=tuple(range(n)),
     )
-    metrics = finalize_metrics(acc, settings.timing.duration)
+    metrics = finalize_all(METRICS, acc, settings.timing.duration)
     return SimpleNamespace(
         study=study,
         cfg=cfg,
@@ -286,26 +286,26 @@ def test_the_numpy_jump_reading_metrics_equal_the_engine(jump_reading):
     """The run metrics, bands and traces of `run_full` equal the engine's accumulators."""
     j = jump_reading
     study, outs, run, mt = j.study, j.outs, j.run, j.metrics
-    acc, n = run.accumulators, study.settings.timing.n_inner
-    m = study.robot.n_cables
+    got = finalize_all(METRICS, run.accumulators, study.settings.timing.duration)
     close = dict(rtol=0, atol=POSE_TOL)
-    np.testing.assert_allclose(acc["max_pos"], mt["max_position_error_m"], **close)
-    np.testing.assert_allclose(acc["sum_pos"] / n, mt["mean_position_error_m"], **close)
-    np.testing.assert_allclose(acc["max_ori"], mt["max_orientation_error_rad"], **close)
-    np.testing.assert_allclose(acc["sum_ori"] / n, mt["mean_orientation_error_rad"], **close)
+    for name in ("position_error_m", "orientation_error_rad"):
+        for kind in ("max", "mean"):
+            np.testing.assert_allclose(got[f"{kind}_{name}"], mt[f"{kind}_{name}"], **close)
     tclose = dict(rtol=0, atol=TENSION_TOL)
-    np.testing.assert_allclose(acc["max_dev"], mt["max_tension_deviation_N"], **tclose)
-    np.testing.assert_allclose(acc["sum_dev"] / (m * n), mt["mean_tension_deviation_N"], **tclose)
-    np.testing.assert_allclose(
-        acc["max_dev_cable"], mt["max_tension_deviation_per_cable_N"], **tclose
-    )
-    np.testing.assert_allclose(
-        acc["slack_time"] / study.settings.timing.duration, mt["slack_fraction"], rtol=0, atol=1e-12
-    )
-    np.testing.assert_array_equal(acc["changes"], mt["configuration_changes_per_cable"])
-    np.testing.assert_array_equal(acc["flagged"], mt["flagged_steps"])
-    np.testing.assert_array_equal(acc["not_converged"], mt["not_converged_steps"])
-    np.testing.assert_array_equal(acc["lost"], mt["lost_steps"])
+    for name in (
+        "max_tension_deviation_N",
+        "mean_tension_deviation_N",
+        "max_tension_deviation_per_cable_N",
+    ):
+        np.testing.assert_allclose(got[name], mt[name], **tclose)
+    np.testing.assert_allclose(got["slack_fraction"], mt["slack_fraction"], rtol=0, atol=1e-12)
+    for name in (
+        "configuration_changes_per_cable",
+        "flagged_steps",
+        "not_converged_steps",
+        "lost_steps",
+    ):
+        np.testing.assert_array_equal(got[name], mt[name])
     assert run.flagged == int(np.sum(outs.flags != 0)) and run.rescued == 0
     # every sample traced: the position error and tensions of every period
     trace = np.concatenate(run.traces)

@@ -85,6 +85,7 @@ def test_stream_refuses_bad_options_and_late_batches(mixed):
 def test_engine_sink_batch_equals_its_records():
     """The sink's RecordBatch of one block's buffer holds the rows `_take_records` makes
     StepRecords of (valid rows of real samples, each (sample, step) once, in order)."""
+    import cdpr_jax.engine.montecarlo as mc
     from cdpr_jax.engine.montecarlo import _record_batch, _take_records
 
     src = certify.RecordBatch.load(DATA / "certify_case2_jumps.npz")
@@ -95,41 +96,24 @@ def test_engine_sink_batch_equals_its_records():
     sample = src.sample_id[rows].copy()
     sample[5] = 10_000  # a padding sample (id >= n_samples): left out
     dt2, u = float(src.dt[0]), float(src.time_constant[0, 0])
-    buf = {
-        "valid": valid,
-        "sample": sample,
-        "step": src.step_index[rows],
-        "flags": src.flags[rows],
-        "rec": tuple(
-            getattr(src, k)[rows]
-            for k in (
-                "position_start",
-                "rotation_start",
-                "taut_start",
-                "l0_start",
-                "velocity_start",
-                "order",
-                "position_end",
-                "rotation_end",
-                "taut_end",
-                "position_before",
-                "rotation_before",
-                "taut_before",
-                "l0_before",
-            )
-        ),  # fmt: skip
-    }
+    buf = mc.FlaggedRows(
+        valid=valid,
+        step=src.step_index[rows],
+        sample=sample,
+        flags=src.flags[rows],
+        rec=mc.ReplayFields(**{k: getattr(src, k)[rows] for k in mc.ReplayFields._fields}),
+    )
     robot = SimpleNamespace(
         exit_points=src.exit_points, platform_points=src.platform_points, mass=src.mass,
         centre_of_mass=src.centre_of_mass, gravity=src.gravity, n_cables=m,
     )  # fmt: skip
-    settings = SimpleNamespace(dt2=dt2, time_constant=u)
+    settings = SimpleNamespace(
+        timing=SimpleNamespace(dt2=dt2), actuator=SimpleNamespace(time_constant=u)
+    )
     stiff = np.zeros((10_000, m))
     stiff[src.sample_id] = src.stiffness
     model = SimpleNamespace(distribution="uniform", mode="fresh", location="encoder")
     study = SimpleNamespace(error_model=model)
-    import cdpr_jax.engine.montecarlo as mc
-
     jumps = mc.real_length_jumps(study.error_model)
     assert jumps
     recs: list = []
