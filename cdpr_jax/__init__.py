@@ -19,9 +19,16 @@ from cdpr_jax.control.actuator import actuator_rest_length as actuator_rest_leng
 from cdpr_jax.control.actuator import actuator_step as actuator_step  # noqa: E402
 from cdpr_jax.control.actuator import actuator_velocity as actuator_velocity  # noqa: E402
 from cdpr_jax.control.actuator import clip_order as clip_order  # noqa: E402
-from cdpr_jax.control.laws import InnerLoopParams as InnerLoopParams  # noqa: E402
-from cdpr_jax.control.laws import inner_order as inner_order  # noqa: E402
+from cdpr_jax.control.laws import LAWS as LAWS  # noqa: E402
+from cdpr_jax.control.laws import InnerLaw as InnerLaw  # noqa: E402
+from cdpr_jax.control.laws import LawInputs as LawInputs  # noqa: E402
+from cdpr_jax.control.laws import ModelInversion as ModelInversion  # noqa: E402
+from cdpr_jax.control.laws import Proportional as Proportional  # noqa: E402
+from cdpr_jax.control.laws import Velocity as Velocity  # noqa: E402
+from cdpr_jax.control.laws import default_gains as default_gains  # noqa: E402
+from cdpr_jax.control.laws import inner_law as inner_law  # noqa: E402
 from cdpr_jax.control.laws import model_inversion_order as model_inversion_order  # noqa: E402
+from cdpr_jax.control.laws import register_law as register_law  # noqa: E402
 from cdpr_jax.control.schedule import CommandSchedule as CommandSchedule  # noqa: E402
 from cdpr_jax.control.schedule import WorkspaceError as WorkspaceError  # noqa: E402
 from cdpr_jax.control.schedule import command_schedule as command_schedule  # noqa: E402
@@ -46,7 +53,6 @@ from cdpr_jax.engine.montecarlo import MonteCarloResult as MonteCarloResult  # n
 from cdpr_jax.engine.montecarlo import Study as Study  # noqa: E402
 from cdpr_jax.engine.montecarlo import run_montecarlo as run_montecarlo  # noqa: E402
 from cdpr_jax.engine.simulate import SimResult as SimResult  # noqa: E402
-from cdpr_jax.engine.simulate import default_gains as default_gains  # noqa: E402
 from cdpr_jax.engine.simulate import simulate as simulate  # noqa: E402
 from cdpr_jax.engine.statistics import clopper_pearson as clopper_pearson  # noqa: E402
 from cdpr_jax.engine.statistics import mean_ci as mean_ci  # noqa: E402

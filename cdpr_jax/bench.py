@@ -237,8 +237,7 @@ def numpy_full_start(study, n_samples, seed=0, schedule=None):
     eq = _numpy_fk.equilibrium(robot_np, l0_real, k, p, rot, settings.solver.newton_tol)
     if not eq.converged.all():
         raise RuntimeError("NumPy baseline: no start equilibrium for some sample")
-    gains = cj.default_gains(settings) if study.gains is None else study.gains
-    cfg = full_settings(settings, model, gains, study.thresholds)
+    cfg = full_settings(settings, model, study.gains, study.thresholds)
     zeros = np.zeros_like(l0)
     increment = np.zeros((n_samples, 6))
     state = FullState(

@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from cdpr_jax.control.laws import LAWS
+
 __all__ = [
     "ActuatorOptions",
     "ControlLaws",
@@ -20,7 +22,9 @@ __all__ = [
     "Timing",
 ]
 
-LAW_NAMES = ("proportional", "velocity", "model_inversion")
+# The inner laws' names: a live view of the registry `cdpr_jax.control.laws.LAWS` (a law
+# registered later, `register_law`, is in it).
+LAW_NAMES = LAWS.keys()
 MEASURE_EVERY = ("outer", "inner")
 TARGETS = ("target_time", "next_command")
 
@@ -82,10 +86,11 @@ class ControlLaws:
     Attributes:
         look_ahead: the high level aims at the desired pose of (k + look_ahead) dt1.
         tau_min, tau_max: N, bounds of the tension distribution.
-        law: inner velocity law: "proportional" (Kp (l0c - l0m), the paper's example),
+        law: inner velocity law, a name in `LAW_NAMES` (the classes of
+            `cdpr_jax.control.laws`): "proportional" (Kp (l0c - l0m), the paper's example),
             "velocity" (Vc + kp (Vc - Vm), section 5) or "model_inversion" (the order that
             brings l0 to l0c at the target time by the actuator model). Its gains are
-            per-sample traced values (`SampleParams`), not settings.
+            per-sample traced values (`SampleParams.law`), not settings.
         measure_every: "outer" (l0m measured at k dt1 and held, as in the paper's example) or
             "inner" (measured at every l dt2).
         target: time horizon of the "velocity" and "model_inversion" laws: "target_time"
@@ -100,7 +105,7 @@ class ControlLaws:
     target: str = "target_time"
 
     def __post_init__(self) -> None:
-        _choice("law", self.law, LAW_NAMES)
+        _choice("law", self.law, tuple(LAW_NAMES))
         _choice("measure_every", self.measure_every, MEASURE_EVERY)
         _choice("target", self.target, TARGETS)
         if isinstance(self.look_ahead, bool) or int(self.look_ahead) < 1:

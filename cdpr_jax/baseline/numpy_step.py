@@ -19,12 +19,14 @@ Two versions, both batched over a leading sample axis (S may be 1 for the per-sa
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
+import jax
 import numpy as np
 
 from cdpr_jax.baseline import numpy_fk as fk
 from cdpr_jax.baseline.numpy_fk import RobotArrays, robot_arrays
+from cdpr_jax.control.laws import LawInputs, inner_law
 from cdpr_jax.engine.montecarlo import band_means, band_quantiles
 from cdpr_jax.engine.step import (
     CC_CHANGE,
@@ -105,8 +107,7 @@ class FullSettings(NamedTuple):
     law: str  # "proportional" or "velocity"
     measure_every: str  # "outer" or "inner"
     target: str  # "target_time" or "next_command"
-    proportional_gain: float
-    velocity_gain: float
+    inner_law: Any  # the `InnerLaw` object of `law`, with float gains (its `order` on NumPy)
     velocity_limit: float
     substeps: int
     newton_iterations: int
@@ -123,7 +124,8 @@ class FullSettings(NamedTuple):
 
 def full_settings(settings, model, gains, thresholds) -> FullSettings:
     """`FullSettings` from a `ControllerSettings`, a `MeasurementErrorModel`, the gains
-    (Kp 1/s, kp) and `FlagThresholds`. ValueError for what the NumPy step does not do
+    (Kp 1/s, kp; None: the defaults, see `cdpr_jax.control.laws.inner_law`) and
+    `FlagThresholds`. ValueError for what the NumPy step does not do
     (the model-inversion law, event location by the secant)."""
     if settings.laws.law not in ("proportional", "velocity"):
         raise ValueError(
@@ -139,8 +141,7 @@ def full_settings(settings, model, gains, thresholds) -> FullSettings:
         settings.laws.law,
         settings.laws.measure_every,
         settings.laws.target,
-        float(gains[0]),
-        float(gains[1]),
+        jax.tree_util.tree_map(float, inner_law(settings, gains)),
         settings.actuator.velocity_limit,
         settings.solver.substeps,
         settings.solver.newton_iterations,
@@ -234,12 +235,8 @@ def _full_step(robot_np, schedule, cfg, state, k, l, fresh_error):
     else:
         l0m, vm, t_meas = l0m_now, state.velocity, t
     l0c = schedule.l0c[kk]
-    if cfg.law == "proportional":
-        order = cfg.proportional_gain * (l0c - l0m)
-    else:
-        end = schedule.target_time[kk] if cfg.target == "target_time" else (kk + 1) * cfg.dt1
-        vc = (l0c - l0m) / (end - t_meas)
-        order = vc + cfg.velocity_gain * (vc - vm)
+    end = schedule.target_time[kk] if cfg.target == "target_time" else (kk + 1) * cfg.dt1
+    order = cfg.inner_law.order(LawInputs(l0c, l0m, vm, u, t, t_meas, end))
     order = np.clip(order, -cfg.velocity_limit, cfg.velocity_limit)
     n, m = state.l0.shape
     p, rot = state.position, state.rotation

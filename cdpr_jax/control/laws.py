@@ -1,159 +1,234 @@
 """Inner-loop velocity laws: the order sent to each actuator, held over one inner period dt2.
 
 The paper (section 5) gives two laws and leaves their gains open; a third law inverts the
-actuator model. Each law is a small pure function of ``jax.numpy`` arrays (all ``(m,)`` per
-cable unless noted); :data:`INNER_LAWS` maps the (static) law name to it and
-:func:`inner_order` dispatches on :class:`InnerLoopParams` ``.law`` in Python, so the choice
-of law is never traced.
+actuator model. Each law is a small frozen dataclass registered as a JAX pytree whose fields
+are its gains (traced: per-sample values in a batch, differentiable), with one method,
+``order(inputs)``, giving the ``(m,)`` velocity order from what the law may know
+(:class:`LawInputs`). :data:`LAWS` maps each law's name (the ``law`` option of
+``ControlLaws``) to its class: it is the one list of law names. The engine picks the class
+from the (static) settings and calls ``order``; the velocity limit is applied by the caller
+(:func:`cdpr_jax.control.actuator.clip_order`).
 
-Laws (``l0c``: rest-length command of the high-level loop, m; ``l0m``: measured rest length,
-m; ``vm``: measured actuator velocity, m/s; ``T``: time to target, s):
+A new law is one class::
 
-- ``"proportional"`` (paper, section 5 example): ``order = Kp (l0c - l0m)``.
-- ``"velocity"`` (paper, section 5, first law): ``order = Vc + kp (Vc - vm)`` with the
-  high-level velocity ``Vc = (l0c - l0m) / T`` (:func:`high_level_velocity`).
-- ``"model_inversion"``: the constant order that, by the first-order actuator model started
-  from ``(l0m, vm)``, brings the rest length exactly to ``l0c`` after ``T`` seconds.
+    @register_law("my_law")
+    @dataclasses.dataclass(frozen=True)
+    class MyLaw(InnerLaw):
+        gain: float
 
-Whether ``l0m`` is measured at every inner period or only at the high-level instants
-``k dt1`` is the caller's business; :class:`InnerLoopParams` ``.measure_every`` records the
-choice (``"inner"`` or ``"outer"``) and the law functions just take ``l0m``. The velocity ``vm``
-is the true actuator velocity unless the caller perturbs it (the measurement-error models of
-``_uncertainty`` act on the rest length only).
+        @classmethod
+        def default(cls, settings):
+            return cls(gain=1.0)
+
+        def order(self, inputs):
+            return self.gain * (inputs.l0c - inputs.l0m)
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Mapping
+from typing import Any, ClassVar, NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
 from cdpr_jax.control.actuator import x_plus_expm1_neg
 
-LAW_NAMES = ("proportional", "velocity", "model_inversion")
-MEASURE_EVERY = ("inner", "outer")
-TARGETS = ("target_time", "next_command")
+__all__ = [
+    "GAIN_OPTIONS",
+    "LAWS",
+    "InnerLaw",
+    "LawInputs",
+    "ModelInversion",
+    "Proportional",
+    "Velocity",
+    "default_gains",
+    "inner_law",
+    "model_inversion_order",
+    "register_law",
+]
 
-# Default proportional gain: 1 / (look_ahead * dt1) with the paper's dt1 = 0.005 s and
-# look_ahead = 2 (the high level commands the pose at (k+2) dt1). See InnerLoopParams.
-_PAPER_DT1 = 0.005
-_PAPER_LOOK_AHEAD = 2
+# The option names of the inner-loop gains, in the order of a study's `gains` tuple
+# (Kp 1/s of "proportional", kp - of "velocity").
+GAIN_OPTIONS = ("proportional_gain", "velocity_gain")
 
 
-@dataclasses.dataclass(frozen=True)
-class InnerLoopParams:
-    """Configuration of the inner loop (static: a hashable Python value, not traced).
+class LawInputs(NamedTuple):
+    """What an inner law may know at the start ``t`` of the inner period [t, t + dt2].
 
-    Attributes:
-        law: one of :data:`LAW_NAMES`.
-        proportional_gain: ``Kp`` [1/s] of the ``"proportional"`` law. Default 100 1/s =
-            ``1 / (look_ahead * dt1)`` for the paper's ``dt1 = 5 ms`` and ``look_ahead = 2``:
-            the order then equals the mean velocity that closes the current error in the time
-            the high level looks ahead, and since a P loop on a first-order actuator follows a
-            ramp of speed ``v`` with a lag of ``v / Kp`` in length, i.e. ``look_ahead * dt1``
-            in time, that lag is what the look-ahead of the command compensates. With
-            ``U = 0.1 s`` the loop is stable but lightly damped (continuous-limit damping
-            ratio ``1 / (2 sqrt(Kp U)) = 0.16``; sampled with ``l0m`` held over ``dt1 = 5 ms``
-            the error contracts by about 0.98 per outer period, so a step settles to 1e-5 in
-            about 3 s). Use :meth:`for_timing` for other ``dt1``.
-        velocity_gain: ``kp`` [-] of the ``"velocity"`` law (>= 0). Default 1: the actuator
-            velocity then approaches ``Vc`` with the apparent time constant ``U / (1 + kp)``
-            (half of ``U``), far from the discrete stability limit
-            ``kp < (1 + a) / (1 - a)``, ``a = exp(-dt2/U)`` (199 for ``dt2/U = 0.01``).
-        target: how the caller computes the time ``T`` to target used by ``"velocity"`` and
-            ``"model_inversion"`` (see :func:`time_to_target`): ``"target_time"`` = time left
-            until the pose time the command was computed for (``(k + look_ahead) dt1``);
-            ``"next_command"`` = time left until the next high-level command arrives.
-        measure_every: ``"outer"`` (paper: ``l0m`` measured at ``k dt1`` and held for the
-            whole outer period) or ``"inner"`` (``l0m`` measured at every inner period).
-        look_ahead: integer number of outer periods between the high level's measurement
-            instant ``k dt1`` and the pose time it commands (paper: 2).
+    Per cable ``(m,)`` unless noted:
+
+    l0c: m, the rest-length command in force (of the high-level period k).
+    l0m: m, the measured rest length (taken at ``t_measure``).
+    vm: m/s, the measured actuator velocity (taken at ``t_measure``).
+    time_constant: s, the actuators' first-order time constant U.
+    t: s (scalar), the start of the period: the instant the order starts acting.
+    t_measure: s (scalar), the instant of the measurement: ``k dt1`` when the measurement is
+        taken every high-level period (``measure_every="outer"``), ``t`` when every inner one.
+    end: s (scalar), the instant the command aims at: the target time ``(k + look_ahead) dt1``
+        (``target="target_time"``) or the next command's ``(k + 1) dt1``
+        (``target="next_command"``).
     """
 
-    law: str = "proportional"
-    proportional_gain: float = 1.0 / (_PAPER_LOOK_AHEAD * _PAPER_DT1)
-    velocity_gain: float = 1.0
-    target: str = "target_time"
-    measure_every: str = "outer"
-    look_ahead: int = _PAPER_LOOK_AHEAD
+    l0c: Array
+    l0m: Array
+    vm: Array
+    time_constant: Array
+    t: Array
+    t_measure: Array
+    end: Array
 
-    def __post_init__(self) -> None:
-        _check_choice("law", self.law, LAW_NAMES)
-        _check_choice("target", self.target, TARGETS)
-        _check_choice("measure_every", self.measure_every, MEASURE_EVERY)
-        kp_big = float(self.proportional_gain)
-        if not (kp_big > 0.0 and kp_big < float("inf")):
-            raise ValueError(
-                f"proportional_gain: must be finite and > 0 [1/s], got {self.proportional_gain}"
-            )
-        kp_small = float(self.velocity_gain)
-        if not (kp_small >= 0.0 and kp_small < float("inf")):
-            raise ValueError(f"velocity_gain: must be finite and >= 0, got {self.velocity_gain}")
-        if isinstance(self.look_ahead, bool) or not isinstance(self.look_ahead, int):
-            raise ValueError(f"look_ahead: must be an int, got {self.look_ahead!r}")
-        if self.look_ahead < 1:
-            raise ValueError(f"look_ahead: must be >= 1, got {self.look_ahead}")
-        object.__setattr__(self, "proportional_gain", kp_big)
-        object.__setattr__(self, "velocity_gain", kp_small)
+
+LAWS: dict[str, type[InnerLaw]] = {}
+
+
+class InnerLaw:
+    """Base of the inner laws (subclass it with a frozen dataclass, see :func:`register_law`).
+
+    A law defines ``order(inputs: LawInputs) -> (m,) m/s`` and the classmethod
+    ``default(settings)`` (the law with its default gains for a ``ControllerSettings``).
+    ``options`` maps the option name of each gain (the name a config and a tuning variable
+    use) to the field that holds it; ``check`` raises ValueError naming the option for gains
+    out of range (on concrete values: the fields may be traced inside a program).
+    """
+
+    name: ClassVar[str]
+    options: ClassVar[Mapping[str, str]] = {}
 
     @classmethod
-    def for_timing(cls, dt1: float, look_ahead: int = _PAPER_LOOK_AHEAD, **kwargs):
-        """Parameters with ``proportional_gain = 1 / (look_ahead * dt1)`` (dt1 in s, > 0)."""
-        if not float(dt1) > 0.0:
-            raise ValueError(f"dt1: must be > 0 [s], got {dt1}")
-        return cls(
-            proportional_gain=1.0 / (look_ahead * float(dt1)), look_ahead=look_ahead, **kwargs
+    def default(cls, settings) -> InnerLaw:
+        raise NotImplementedError(f"{cls.__name__}.default")
+
+    def order(self, inputs: LawInputs) -> Array:
+        raise NotImplementedError(f"{type(self).__name__}.order")
+
+    def check(self) -> None:
+        """Raise ValueError, naming the option, for a gain out of range (none here)."""
+
+    def with_options(self, values: Mapping[str, Any]) -> InnerLaw:
+        """A copy with the gains named in `values` (option names) set; other names (the other
+        laws' gains, other variables) are ignored. The values may be traced."""
+        mine = {field: values[name] for name, field in self.options.items() if name in values}
+        return dataclasses.replace(self, **mine) if mine else self
+
+    def option_values(self) -> dict[str, Any]:
+        """The law's gains by option name."""
+        return {name: getattr(self, field) for name, field in self.options.items()}
+
+
+def register_law(name: str) -> Callable[[type], type]:
+    """Class decorator: register a frozen-dataclass `InnerLaw` under `name` in :data:`LAWS`
+    (so that ``ControlLaws(law=name)`` selects it) and as a JAX pytree whose leaves are its
+    fields (the gains). A name is registered once (ValueError otherwise)."""
+
+    def register(cls: type) -> type:
+        if name in LAWS:
+            raise ValueError(f"law: {name!r} is already registered ({LAWS[name].__name__})")
+        if not (dataclasses.is_dataclass(cls) and issubclass(cls, InnerLaw)):
+            raise TypeError(f"law {name!r}: need a dataclass subclass of InnerLaw, got {cls}")
+        cls.name = name
+        jax.tree_util.register_dataclass(cls)
+        LAWS[name] = cls
+        return cls
+
+    return register
+
+
+def _finite_at_least(option: str, value, low: float, strict: bool) -> None:
+    v = float(value)
+    ok = math.isfinite(v) and (v > low if strict else v >= low)
+    if not ok:
+        raise ValueError(f"{option}: must be finite and {'>' if strict else '>='} {low}, got {v}")
+
+
+@register_law("proportional")
+@dataclasses.dataclass(frozen=True)
+class Proportional(InnerLaw):
+    """The paper's P law (section 5 example): ``order = Kp (l0c - l0m)``.
+
+    gain: ``Kp`` 1/s (> 0). Default ``1 / (look_ahead dt1)`` (100 1/s for the paper's
+    ``dt1 = 5 ms``, ``look_ahead = 2``): the order then equals the mean velocity that closes
+    the current error in the time the high level looks ahead, and since a P loop on a
+    first-order actuator follows a ramp of speed ``v`` with a lag of ``v / Kp`` in length,
+    i.e. ``look_ahead dt1`` in time, that lag is what the look-ahead of the command
+    compensates. With ``U = 0.1 s`` the loop is stable but lightly damped (continuous-limit
+    damping ratio ``1 / (2 sqrt(Kp U)) = 0.16``).
+    """
+
+    gain: ArrayLike
+
+    options: ClassVar[Mapping[str, str]] = {"proportional_gain": "gain"}
+
+    @classmethod
+    def default(cls, settings) -> Proportional:
+        return cls(gain=1.0 / (settings.laws.look_ahead * settings.timing.dt1))
+
+    def check(self) -> None:
+        _finite_at_least("proportional_gain", self.gain, 0.0, strict=True)
+
+    def order(self, inputs: LawInputs) -> Array:
+        # arithmetic only: the NumPy baseline calls it on NumPy arrays
+        return self.gain * (inputs.l0c - inputs.l0m)
+
+
+@register_law("velocity")
+@dataclasses.dataclass(frozen=True)
+class Velocity(InnerLaw):
+    """The paper's velocity law (section 5, first law): ``order = Vc + kp (Vc - vm)``, with
+    the high-level velocity ``Vc = (l0c - l0m) / (end - t_measure)`` that covers the measured
+    error in the time from the measurement to the aim.
+
+    gain: ``kp`` (-, >= 0). Default 1: the actuator velocity then approaches ``Vc`` with the
+    apparent time constant ``U / (1 + kp)`` (half of ``U``), far from the discrete stability
+    limit ``kp < (1 + a) / (1 - a)``, ``a = exp(-dt2/U)`` (199 for ``dt2/U = 0.01``).
+    """
+
+    gain: ArrayLike
+
+    options: ClassVar[Mapping[str, str]] = {"velocity_gain": "gain"}
+
+    @classmethod
+    def default(cls, settings) -> Velocity:
+        del settings
+        return cls(gain=1.0)
+
+    def check(self) -> None:
+        _finite_at_least("velocity_gain", self.gain, 0.0, strict=False)
+
+    def order(self, inputs: LawInputs) -> Array:
+        # arithmetic only: the NumPy baseline calls it on NumPy arrays
+        vc = (inputs.l0c - inputs.l0m) / (inputs.end - inputs.t_measure)
+        return vc + self.gain * (vc - inputs.vm)
+
+
+@register_law("model_inversion")
+@dataclasses.dataclass(frozen=True)
+class ModelInversion(InnerLaw):
+    """The constant order that, by the first-order actuator model started from the measured
+    state ``(l0m, vm)``, brings the rest length to ``l0c`` at ``end`` (no gain).
+
+    The horizon is ``end - t``, from the start of the period (the instant the order starts
+    acting) to the aim, not ``end - t_measure``: the order is held from ``t`` on, and the
+    actuator moves under it only from ``t``. With the measurement taken at ``t``
+    (``measure_every="inner"``) the actuator's closed form from its state at ``t`` under this
+    order held for ``end - t`` reaches ``l0c`` at ``end`` exactly (to round-off); with the
+    measurement held from ``t_measure = k dt1`` the law uses the held ``(l0m, vm)`` as the
+    state at ``t`` (exact on the first inner period of each high-level period).
+    """
+
+    @classmethod
+    def default(cls, settings) -> ModelInversion:
+        del settings
+        return cls()
+
+    def order(self, inputs: LawInputs) -> Array:
+        return model_inversion_order(
+            inputs.l0c, inputs.l0m, inputs.vm, inputs.time_constant, inputs.end - inputs.t
         )
-
-
-def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name}: unknown value {value!r}; expected one of {allowed}")
-
-
-def proportional_order(l0c: ArrayLike, l0m: ArrayLike, gain: ArrayLike) -> Array:
-    """Paper's P law ``order = Kp (l0c - l0m)``.
-
-    Args:
-        l0c: ``(m,)`` m, rest-length command. l0m: ``(m,)`` m, measured rest length.
-        gain: scalar or ``(m,)`` 1/s, ``Kp``.
-
-    Returns:
-        ``(m,)`` m/s.
-    """
-    return jnp.asarray(gain) * (jnp.asarray(l0c) - l0m)
-
-
-def high_level_velocity(l0c: ArrayLike, l0m: ArrayLike, time_to_target: ArrayLike) -> Array:
-    """Velocity ``Vc = (l0c - l0m) / T`` that covers the error in the time ``T`` (> 0).
-
-    ``l0m`` and ``T`` must refer to the same instant: the measurement instant (``k dt1`` when
-    ``measure_every="outer"``, the current inner instant when ``"inner"``).
-
-    Args:
-        l0c: ``(m,)`` m. l0m: ``(m,)`` m. time_to_target: scalar or ``(m,)`` s, > 0.
-
-    Returns:
-        ``(m,)`` m/s.
-    """
-    return (jnp.asarray(l0c) - l0m) / time_to_target
-
-
-def velocity_order(vc: ArrayLike, vm: ArrayLike, gain: ArrayLike) -> Array:
-    """Paper's velocity law ``order = Vc + kp (Vc - Vm)``.
-
-    Args:
-        vc: ``(m,)`` m/s, velocity from the high-level loop. vm: ``(m,)`` m/s, measured
-            actuator velocity. gain: scalar or ``(m,)``, ``kp`` [-].
-
-    Returns:
-        ``(m,)`` m/s; equals ``vc`` when ``vm == vc``.
-    """
-    vc = jnp.asarray(vc)
-    return vc + jnp.asarray(gain) * (vc - vm)
 
 
 def model_inversion_order(
@@ -171,7 +246,7 @@ def model_inversion_order(
 
     with ``1 - exp(-x)`` as ``-expm1(-x)`` and ``phi`` by a series for small ``x``, so that
     ``T << U`` keeps full relative accuracy. Note ``U phi(T/U) ~ T^2 / (2U)`` for ``T << U``:
-    a short horizon asks for very large orders (combine with :func:`clip_order`).
+    a short horizon asks for very large orders (combine with ``clip_order``).
 
     Args:
         l0c: ``(m,)`` m, target rest length. l0m: ``(m,)`` m, current (measured) rest length.
@@ -189,70 +264,24 @@ def model_inversion_order(
     return (jnp.asarray(l0c) - l0m - vm * reach_of_v0) / reach_of_order
 
 
-def time_to_target(
-    params: InnerLoopParams,
-    t_measure: ArrayLike,
-    t_target: ArrayLike,
-    t_next_command: ArrayLike,
-) -> Array:
-    """Time ``T`` (s) used by the ``"velocity"`` and ``"model_inversion"`` laws.
-
-    Args:
-        params: selects ``params.target``.
-        t_measure: s, instant of the measurement ``l0m`` the law uses (``k dt1`` or the
-            current inner instant, per ``params.measure_every``).
-        t_target: s, the pose time the active command was computed for.
-        t_next_command: s, the instant the next high-level command replaces it.
-
-    Returns:
-        ``t_target - t_measure`` for ``"target_time"``, ``t_next_command - t_measure`` for
-        ``"next_command"``; the caller must keep it > 0.
-    """
-    end = t_target if params.target == "target_time" else t_next_command
-    return jnp.asarray(end) - t_measure
+def default_gains(settings) -> tuple[float, float]:
+    """The default gains ``(Kp 1/s, kp -)`` (the order of :data:`GAIN_OPTIONS`): those of
+    ``Proportional.default`` and ``Velocity.default`` for a ``ControllerSettings``."""
+    return (
+        float(Proportional.default(settings).gain),
+        float(Velocity.default(settings).gain),
+    )
 
 
-def _proportional(params, l0c, l0m, vm, time_constant, time_to_target):
-    del vm, time_constant, time_to_target
-    return proportional_order(l0c, l0m, params.proportional_gain)
-
-
-def _velocity(params, l0c, l0m, vm, time_constant, time_to_target):
-    del time_constant
-    vc = high_level_velocity(l0c, l0m, time_to_target)
-    return velocity_order(vc, vm, params.velocity_gain)
-
-
-def _model_inversion(params, l0c, l0m, vm, time_constant, time_to_target):
-    del params
-    return model_inversion_order(l0c, l0m, vm, time_constant, time_to_target)
-
-
-INNER_LAWS: dict[str, Callable[..., Array]] = {
-    "proportional": _proportional,
-    "velocity": _velocity,
-    "model_inversion": _model_inversion,
-}
-
-
-def inner_order(
-    params: InnerLoopParams,
-    l0c: ArrayLike,
-    l0m: ArrayLike,
-    vm: ArrayLike,
-    time_constant: ArrayLike,
-    time_to_target: ArrayLike,
-) -> Array:
-    """Velocity order ``(m,)`` m/s of the law ``params.law`` (dispatch in Python, static).
-
-    Every law receives the same inputs and ignores those it does not use: ``l0c`` ``(m,)`` m,
-    ``l0m`` ``(m,)`` m, ``vm`` ``(m,)`` m/s, ``time_constant`` ``(m,)`` s and
-    ``time_to_target`` scalar or ``(m,)`` s (> 0; see :func:`time_to_target`). No velocity
-    limit is applied here (see :func:`clip_order`).
-
-    >>> import jax.numpy as jnp
-    >>> p = InnerLoopParams(law="proportional", proportional_gain=10.0)
-    >>> float(inner_order(p, jnp.array([1.01]), jnp.array([1.0]), 0.0, 0.1, 0.01)[0])
-    0.1...
-    """
-    return INNER_LAWS[params.law](params, l0c, l0m, vm, time_constant, time_to_target)
+def inner_law(settings, gains: tuple[float, float] | None = None) -> InnerLaw:
+    """The law object of ``settings.laws.law``: its defaults (``default(settings)``), with
+    the gains of ``gains`` ``(Kp 1/s, kp -)`` (:data:`GAIN_OPTIONS`) it has, checked
+    (ValueError naming the option). Its gains are float64 scalar arrays (the engine's
+    per-sample values; ``jax.tree_util.tree_map(float, law)`` for Python floats)."""
+    law = LAWS[settings.laws.law].default(settings)
+    if gains is not None:
+        if len(gains) != len(GAIN_OPTIONS):
+            raise ValueError(f"gains: need {GAIN_OPTIONS}, got {gains!r}")
+        law = law.with_options({n: float(g) for n, g in zip(GAIN_OPTIONS, gains, strict=True)})
+    law.check()
+    return jax.tree_util.tree_map(lambda g: jnp.asarray(float(g)), law)

@@ -35,9 +35,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cdpr_jax.control.laws import GAIN_OPTIONS, inner_law
 from cdpr_jax.control.schedule import CommandSchedule, _tensions, command_schedule
 from cdpr_jax.engine.montecarlo import real_stiffness_nominal
-from cdpr_jax.engine.simulate import default_gains
 from cdpr_jax.engine.step import SampleParams, init_batch, step
 from cdpr_jax.physics.kinematics import Pose, gravity_wrench, wrench_matrix
 from cdpr_jax.physics.linalg import spd_solve
@@ -179,23 +179,19 @@ def draw_samples(study, n_samples: int, key) -> SampleParams:
     """The `SampleParams` of `n_samples` samples of a `Study`, drawn as `run_montecarlo`
     draws them: sample i from `fold_in(key, i)`, its real stiffness (around the study's
     `real_stiffness_nominal`) from fold_in 0, its measurement-error key
-    fold_in 1, its start-pose offset fold_in 2; the study's gains."""
-    kp, kv = default_gains(study.settings) if study.gains is None else study.gains
+    fold_in 1, its start-pose offset fold_in 2; the study's inner law with its gains."""
+    law = inner_law(study.settings, study.gains)
     nominal = jnp.asarray(real_stiffness_nominal(study))
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_samples))
-    return _draw(
-        keys, nominal, float(kp), float(kv), study.stiffness_model, study.initial_pose_error
-    )
+    return _draw(keys, nominal, law, study.stiffness_model, study.initial_pose_error)
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5))
-def _draw(keys, nominal, kp, kv, model, pose_model):
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def _draw(keys, nominal, law, model, pose_model):
     def one(k):
         stiff = sample_stiffness(model, jax.random.fold_in(k, 0), nominal)
         offset = initial_pose_offset(pose_model, jax.random.fold_in(k, 2))
-        return SampleParams(
-            stiff, jax.random.fold_in(k, 1), jnp.asarray(kp), jnp.asarray(kv), offset
-        )
+        return SampleParams(stiff, jax.random.fold_in(k, 1), law, offset)
 
     return jax.vmap(one)(keys)
 
@@ -207,8 +203,7 @@ def _draw(keys, nominal, kp, kv, model, pose_model):
 # i) is added to the real stiffness of cable i of every sample; "error_*" set a parameter of
 # the measurement-error distribution (in its unit).
 CONTROL_VARIABLES = (
-    "proportional_gain",
-    "velocity_gain",
+    *GAIN_OPTIONS,
     "tau_min",
     "stiffness_assumed",
     "velocity_limit",
@@ -321,9 +316,8 @@ def _schedule_with(robot, base: CommandSchedule, targets: _Targets, active, sett
 
 def _params_with(params: SampleParams, values) -> SampleParams:
     n, m = params.stiffness.shape
-    for name in ("proportional_gain", "velocity_gain"):
-        if name in values:
-            params = params._replace(**{name: jnp.broadcast_to(values[name], (n,))})
+    gains = {name: jnp.broadcast_to(values[name], (n,)) for name in GAIN_OPTIONS if name in values}
+    params = params._replace(law=params.law.with_options(gains))
     names = [f"stiffness_offset_{i + 1}" for i in range(m)]
     if any(name in values for name in names):
         offsets = jnp.stack([jnp.asarray(values.get(name, 0.0), jnp.float64) for name in names])

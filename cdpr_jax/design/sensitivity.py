@@ -164,13 +164,8 @@ def _params_from_unit(study, u, key) -> SampleParams:
         )(seeds_p)
     else:
         offsets = jnp.broadcast_to(base.initial_offset, (n, 6))
-    return SampleParams(
-        stiffness,
-        error_keys,
-        jnp.broadcast_to(base.proportional_gain, (n,)),
-        jnp.broadcast_to(base.velocity_gain, (n,)),
-        offsets,
-    )
+    law = jax.tree_util.tree_map(lambda g: jnp.broadcast_to(g, (n,)), base.law)
+    return SampleParams(stiffness, error_keys, law, offsets)
 
 
 def sobol_analyze(names, sample, evaluate, *, seed=0, num_resamples=200, level=0.95):

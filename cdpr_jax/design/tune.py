@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cdpr_jax.control.laws import GAIN_OPTIONS, LAWS, default_gains, inner_law
 from cdpr_jax.control.schedule import WorkspaceError, command_schedule
 from cdpr_jax.design.objective import (
     CONTROL_VARIABLES,
@@ -36,7 +37,6 @@ from cdpr_jax.design.objective import (
     temperatures_for,
 )
 from cdpr_jax.engine.montecarlo import real_stiffness_nominal
-from cdpr_jax.engine.simulate import default_gains
 
 __all__ = [
     "Variable",
@@ -130,14 +130,12 @@ class Variable:
 def study_values(study) -> dict[str, float]:
     """The study's value of every decision variable (NaN where it has none: a gain of the
     other law, an infinite velocity limit, a per-cable assumed stiffness)."""
-    kp, kv = default_gains(study.settings) if study.gains is None else study.gains
-    law = study.settings.laws.law
+    gains = inner_law(study.settings, study.gains).option_values()
     k = study.robot.stiffness if study.stiffness_assumed is None else study.stiffness_assumed
     k = np.broadcast_to(np.asarray(k, float), (study.robot.n_cables,))
     v = float(study.settings.actuator.velocity_limit)
     return {
-        "proportional_gain": float(kp) if law == "proportional" else math.nan,
-        "velocity_gain": float(kv) if law == "velocity" else math.nan,
+        **{name: float(gains.get(name, math.nan)) for name in GAIN_OPTIONS},
         "tau_min": float(study.settings.laws.tau_min),
         "stiffness_assumed": float(k[0]) if np.all(k == k[0]) else math.nan,
         "velocity_limit": v if math.isfinite(v) else math.nan,
@@ -154,10 +152,8 @@ def check_variables(study, variables) -> None:
     law = study.settings.laws.law
     values = study_values(study)
     for v in variables:
-        if v.name == "proportional_gain" and law != "proportional":
-            raise ValueError(f"proportional_gain: the inner law is {law!r}, not 'proportional'")
-        if v.name == "velocity_gain" and law != "velocity":
-            raise ValueError(f"velocity_gain: the inner law is {law!r}, not 'velocity'")
+        if v.name in GAIN_OPTIONS and v.name not in LAWS[law].options:
+            raise ValueError(f"{v.name}: the inner law is {law!r}, which has no {v.name}")
         if v.name == "stiffness_assumed":
             if math.isnan(values["stiffness_assumed"]):
                 raise ValueError(

@@ -26,9 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cdpr_jax.control.laws import inner_law
 from cdpr_jax.control.schedule import ControllerSettings, WorkspaceError, command_schedule
 from cdpr_jax.engine.metrics import finalize_metrics, init_metrics, update_metrics
-from cdpr_jax.engine.simulate import default_gains
 from cdpr_jax.engine.step import (
     LOSS_REASONS,
     FlagThresholds,
@@ -91,7 +91,7 @@ class Study:
     robot: the robot (its stiffness is the controller's assumed K unless stiffness_assumed).
     trajectory: `Circle`, `Line`, `ViaPoints`. settings: `ControllerSettings` (static).
     stiffness_model: how each sample's real stiffness is drawn. error_model: rest-length
-    measurement error. gains: (Kp 1/s, kp -), default `default_gains`. thresholds: flags.
+    measurement error. gains: (Kp 1/s, kp -), default `cdpr_jax.default_gains`. thresholds: flags.
     initial_pose_error: how far from the trajectory's first pose each sample starts.
     stiffness_nominal: N/m, scalar or (m,): the nominal the real stiffness of each sample is
     drawn around (`stiffness_model`); default None: the controller's assumed stiffness
@@ -154,24 +154,19 @@ def sample_keys(key, n_samples: int, first: int = 0):
 
 
 def _params_for(study: Study, keys, settings):
-    kp, kv = default_gains(settings) if study.gains is None else study.gains
+    law = inner_law(settings, study.gains)
     nominal = jnp.asarray(real_stiffness_nominal(study))
     return _sample_params(
-        keys,
-        nominal,
-        jnp.asarray(float(kp)),
-        jnp.asarray(float(kv)),
-        model=study.stiffness_model,
-        pose_model=study.initial_pose_error,
+        keys, nominal, law, model=study.stiffness_model, pose_model=study.initial_pose_error
     )
 
 
 @functools.partial(jax.jit, static_argnames=("model", "pose_model"))
-def _sample_params(keys, nominal, kp, kv, *, model, pose_model):
+def _sample_params(keys, nominal, law, *, model, pose_model):
     def one(k):
         stiff = sample_stiffness(model, jax.random.fold_in(k, 0), nominal)
         offset = initial_pose_offset(pose_model, jax.random.fold_in(k, 2))
-        return SampleParams(stiff, jax.random.fold_in(k, 1), kp, kv, offset)
+        return SampleParams(stiff, jax.random.fold_in(k, 1), law, offset)
 
     return jax.vmap(one)(keys)
 

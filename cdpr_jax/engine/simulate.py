@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cdpr_jax.control.laws import inner_law
 from cdpr_jax.control.schedule import (
     CommandSchedule,
     ControllerSettings,
@@ -24,22 +25,16 @@ from cdpr_jax.physics.statics import apply_increment
 from cdpr_jax.physics.tension import optimal_tensions
 from cdpr_jax.uncertainty.models import MeasurementErrorModel
 
-__all__ = ["SimResult", "simulate", "default_gains", "sample_params"]
-
-
-def default_gains(settings: ControllerSettings) -> tuple[float, float]:
-    """Default inner-loop gains: Kp = 1 / (look_ahead dt1) (1/s) and kp = 1.
-
-    A P loop on a first-order actuator lags a ramp by v / Kp; with Kp = 1 / (look_ahead dt1)
-    that lag equals the look-ahead of the command, which cancels it.
-    """
-    return 1.0 / (settings.laws.look_ahead * settings.timing.dt1), 1.0
+__all__ = ["SimResult", "simulate", "sample_params"]
 
 
 def sample_params(
     robot: Robot, settings, stiffness=None, key=None, gains=None, initial_offset=None
 ) -> SampleParams:
-    kp, kv = default_gains(settings) if gains is None else gains
+    """One sample's `SampleParams` (no sample axis): stiffness (m,) N/m (default the
+    robot's), key of the measurement errors, gains (Kp 1/s, kp -) of the inner law
+    (`cdpr_jax.control.laws.inner_law`; default its `default`), initial_offset (6,)."""
+    law = inner_law(settings, gains)
     k = robot.stiffness if stiffness is None else jnp.asarray(stiffness, jnp.float64)
     if k.shape != (robot.n_cables,) or not bool(jnp.all(k > 0)):
         raise ValueError(f"stiffness: need {robot.n_cables} positive values (N/m), got {k}")
@@ -49,7 +44,7 @@ def sample_params(
         raise ValueError(
             f"initial_offset: need 6 finite values (dp m, dtheta rad), got {initial_offset}"
         )
-    return SampleParams(k, key, jnp.asarray(float(kp)), jnp.asarray(float(kv)), offset)
+    return SampleParams(stiffness=k, error_key=key, law=law, initial_offset=offset)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,7 +101,7 @@ def simulate(
         stiffness: (m,) N/m real cable stiffness (default: the assumed one).
         error_model: rest-length measurement error (default: none).
         key: PRNG key of the measurement errors.
-        gains: (Kp 1/s, kp -) inner-loop gains (default `default_gains`).
+        gains: (Kp 1/s, kp -) inner-loop gains (default `cdpr_jax.default_gains`).
         schedule: a precomputed `command_schedule` (reused across runs).
         initial_offset: (6,) offset (dp m, dtheta rad) of the start pose from the trajectory's
             first pose (see `InitialPoseErrorModel`; default: the platform starts on it).

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from cdpr_jax.control.actuator import actuator_rest_length, actuator_velocity, clip_order
-from cdpr_jax.control.laws import model_inversion_order
+from cdpr_jax.control.laws import InnerLaw, LawInputs
 from cdpr_jax.control.schedule import CommandSchedule, ControllerSettings
 from cdpr_jax.physics.kinematics import Pose, cable_vectors
 from cdpr_jax.physics.linalg import cholesky_solve, spd_factor
@@ -76,15 +76,15 @@ class SampleParams(NamedTuple):
     """Per-sample traced parameters (leading sample axis in a batch).
 
     stiffness (m,) N/m real cable stiffness; error_key: PRNG key of the measurement errors;
-    proportional_gain 1/s, velocity_gain (-): inner-loop gains; initial_offset (6,): offset
-    (dp m, dtheta rad) of the start pose (see `InitialPoseErrorModel`; used only when
-    `init_state` is told the start is perturbed).
+    law: the inner law (an `InnerLaw` of `cdpr_jax.control.laws`, the class that
+    `settings.laws.law` names) whose fields, its gains, are the sample's (leading sample axis
+    in a batch); initial_offset (6,): offset (dp m, dtheta rad) of the start pose (see
+    `InitialPoseErrorModel`; used only when `init_state` is told the start is perturbed).
     """
 
     stiffness: jnp.ndarray
     error_key: jnp.ndarray
-    proportional_gain: jnp.ndarray
-    velocity_gain: jnp.ndarray
+    law: InnerLaw
     initial_offset: jnp.ndarray
 
 
@@ -632,30 +632,74 @@ def step(
     state: SimState,
     l,
 ) -> tuple[SimState, StepOutput]:
-    """Advance a batch of samples (leading axis) over inner period l: [l dt2, (l+1) dt2]."""
-    dt1, dt2, ratio = settings.timing.dt1, settings.timing.dt2, settings.timing.ratio
-    m = robot.n_cables
-    u = jnp.full((m,), settings.actuator.time_constant)
-    k = l // ratio
-    new_cmd = (l % ratio) == 0
-    t = l * dt2
-    l0c = schedule.l0c[k]
-    j = k if settings.laws.measure_every == "outer" else l
+    """Advance a batch of samples (leading axis) over inner period l: [l dt2, (l+1) dt2].
+
+    The period in its order: the measurement errors (`_measure`), the inner law's orders
+    (`_orders`), the equilibrium after a jump of the real rest lengths at the start
+    (`_jump`, where the error model makes them jump), the FK solves and configuration
+    changes of the period (`_substeps`), and the state at its end with the outputs
+    (`_outputs`)."""
+    u = jnp.full((robot.n_cables,), settings.actuator.time_constant)
+    error = _measure(model, settings, params, state, l)
+    order, l0m, vm = _orders(schedule, settings, model, params, state, error, u, l)
+    l0_start = jax.vmap(lambda s, o, e: _rest_lengths(model, s, o, u, 0.0, e))(state, order, error)
+    log = _PeriodLog.empty(state.l0.shape)
+    start, l0_before, log = _jump(robot, settings, model, params, state, l0_start, log, l)
+    solved, log = _substeps(
+        robot, settings, model, params, state, start, order, error, u, l0_start, log, l
+    )
+    return _outputs(
+        schedule,
+        settings,
+        thresholds,
+        state,
+        start,
+        solved,
+        log,
+        order,
+        error,
+        l0m,
+        vm,
+        u,
+        l0_start,
+        l0_before,
+        l,
+    )
+
+
+def _measure(model: MeasurementErrorModel, settings, params: SampleParams, state: SimState, l):
+    """The measurement errors (S, m) m of period l. The error of a measurement is drawn when
+    the measurement is taken (measurement index k = l // ratio when `measure_every` is
+    "outer", l when "inner") and held until the next one: the same value as drawing it again
+    at every period (the draw depends on the measurement index only), without a PRNG call
+    per period."""
+    ratio, m = settings.timing.ratio, state.l0.shape[-1]
+    outer = settings.laws.measure_every == "outer"
+    j = l // ratio if outer else l
 
     def draw(keys):
         return jax.vmap(lambda key: measurement_error(model, key, j, m))(keys)
 
-    # The error of a measurement is drawn when the measurement is taken and held until the
-    # next one: the same value as drawing it again at every period (the draw depends on the
-    # measurement index j only), without a PRNG call per period.
     if model.distribution == "none" or model.mode == "bias":
-        errors = state.error  # zero, or the bias drawn at t = 0
-    elif settings.laws.measure_every == "outer":
-        errors = jax.lax.cond(new_cmd, draw, lambda _: state.error, params.error_key)
-    else:
-        errors = draw(params.error_key)
+        return state.error  # zero, or the bias drawn at t = 0
+    if outer:
+        return jax.lax.cond((l % ratio) == 0, draw, lambda _: state.error, params.error_key)
+    return draw(params.error_key)
 
-    def controller(p: SampleParams, s: SimState, e):
+
+def _orders(schedule, settings, model, params: SampleParams, state: SimState, error, u, l):
+    """The velocity orders (S, m) m/s of period l, held over it, and the measurement (l0m,
+    vm) the law used: the law object `params.law` (per sample) on its `LawInputs`, the order
+    clipped to the velocity limit. With `measure_every` "outer" the measurement of the first
+    period of each high-level period is held over the others."""
+    dt1, dt2, ratio = settings.timing.dt1, settings.timing.dt2, settings.timing.ratio
+    k = l // ratio
+    new_cmd = (l % ratio) == 0
+    t = l * dt2
+    l0c = schedule.l0c[k]
+    end = schedule.target_time[k] if settings.laws.target == "target_time" else (k + 1) * dt1
+
+    def one(p: SampleParams, s: SimState, e):
         l0m_now = measured_rest_length(model, s.l0, e)
         if settings.laws.measure_every == "outer":
             l0m = jnp.where(new_cmd, l0m_now, s.l0m_held)
@@ -663,58 +707,103 @@ def step(
             t_meas = k * dt1
         else:
             l0m, vm, t_meas = l0m_now, s.velocity, t
-        end = schedule.target_time[k] if settings.laws.target == "target_time" else (k + 1) * dt1
-        if settings.laws.law == "proportional":
-            order = p.proportional_gain * (l0c - l0m)
-        elif settings.laws.law == "velocity":
-            vc = (l0c - l0m) / (end - t_meas)
-            order = vc + p.velocity_gain * (vc - vm)
-        else:
-            order = model_inversion_order(l0c, l0m, vm, u, end - t)
-        order = clip_order(order, schedule.velocity_limit)
-        return order, e, l0m, vm
+        order = p.law.order(LawInputs(l0c, l0m, vm, u, t, t_meas, end))
+        return clip_order(order, schedule.velocity_limit), l0m, vm
 
-    order, error, l0m, vm = jax.vmap(controller)(params, state, errors)
-    k_real = params.stiffness
-    n_sub = settings.solver.substeps
-    h = dt2 / n_sub
+    return jax.vmap(one)(params, state, error)
 
-    pose = Pose(state.position, state.rotation)
-    l0_start = jax.vmap(lambda s, o, e: _rest_lengths(model, s, o, u, 0.0, e))(state, order, error)
-    taut_prev = state.taut
-    event_time = jnp.full(state.l0.shape, jnp.nan)
-    event_dir = jnp.zeros(state.l0.shape, jnp.int64)
-    slack_time = jnp.zeros(state.l0.shape)
-    converged = jnp.ones(state.l0.shape[:1], bool)
-    loss_reason = jnp.zeros(state.l0.shape[:1], jnp.int64)
-    loss_distance = jnp.full(state.l0.shape[:1], jnp.nan)
-    rescued = jnp.zeros(state.l0.shape[:1], bool)
-    if real_length_jumps(model):
-        # A fresh error between encoder and cable moves the real rest length at every
-        # measurement: the quasi-static platform jumps with it at t. Solve the equilibrium
-        # after the jump, so that the period starts (and its replay record starts) from a
-        # consistent state; configuration changes of the jump are events at t.
-        l0_before = jax.vmap(lambda s, e: _real_rest_length(model, s, e))(state.l0, state.error)
-        jumped_fk, reason, found, rescued_jump = _solve_batch(
-            robot, l0_start, params.stiffness, pose, settings, jump_from=(l0_before, state.taut)
+
+class _PeriodLog(NamedTuple):
+    """What the FK solves of one period gather, per sample (S,) and per cable (S, m)."""
+
+    event_time: jnp.ndarray  # (S, m) s, first configuration change (nan: none)
+    event_direction: jnp.ndarray  # (S, m) int: +1 slack->taut, -1 taut->slack, 0 none
+    slack_time: jnp.ndarray  # (S, m) s spent slack
+    converged: jnp.ndarray  # (S,) bool: every solve converged
+    loss_reason: jnp.ndarray  # (S,) int (see LOSS_REASONS; 0: not lost)
+    loss_distance: jnp.ndarray  # (S,) m, nearest equilibrium found where lost (nan: none)
+    rescued: jnp.ndarray  # (S,) bool: some solve left the fast path
+
+    @classmethod
+    def empty(cls, shape):
+        n = shape[:1]
+        return cls(
+            jnp.full(shape, jnp.nan),
+            jnp.zeros(shape, jnp.int64),
+            jnp.zeros(shape),
+            jnp.ones(n, bool),
+            jnp.zeros(n, jnp.int64),
+            jnp.full(n, jnp.nan),
+            jnp.zeros(n, bool),
         )
-        pose, terms0, conv0 = jumped_fk.pose, jumped_fk.terms, jumped_fk.converged
-        loss_reason = jnp.maximum(loss_reason, reason)
-        loss_distance = jnp.where(reason > 0, found, loss_distance)
-        rescued = rescued | rescued_jump
-        converged = converged & conv0
-        jump = terms0.taut != taut_prev
-        event_time = jnp.where(jump, t, event_time)
-        event_dir = jnp.where(jump, jnp.where(terms0.taut, 1, -1), event_dir)
-        taut_prev = terms0.taut
-        lengths = terms0.lengths
-    else:
-        lengths = state.lengths  # at the pose where the last period ended
-        l0_before = l0_start
-    g_prev = lengths - l0_start
-    start = state._replace(
-        position=pose.position, rotation=pose.rotation, taut=taut_prev, lengths=lengths
+
+    def solved(self, converged, reason, found, rescued) -> _PeriodLog:
+        """The log after one FK solve of the batch (`_solve_batch`'s outputs)."""
+        return self._replace(
+            converged=self.converged & converged,
+            loss_reason=jnp.maximum(self.loss_reason, reason),
+            loss_distance=jnp.where(reason > 0, found, self.loss_distance),
+            rescued=self.rescued | rescued,
+        )
+
+
+def _jump(robot, settings, model, params: SampleParams, state: SimState, l0_start, log, l):
+    """The state the period's solves start from, the real rest lengths before the jump at its
+    start, and the log.
+
+    A fresh error between encoder and cable moves the real rest length at every measurement:
+    the quasi-static platform jumps with it at t. The equilibrium after the jump is solved
+    first, so that the period starts (and its replay record starts) from a consistent state;
+    configuration changes of the jump are events at t. Where nothing jumps, the period starts
+    from `state` (with the cable lengths where the last period ended)."""
+    if not real_length_jumps(model):
+        return state, l0_start, log
+    t = l * settings.timing.dt2
+    pose = Pose(state.position, state.rotation)
+    l0_before = jax.vmap(lambda s, e: _real_rest_length(model, s, e))(state.l0, state.error)
+    jumped_fk, reason, found, rescued = _solve_batch(
+        robot, l0_start, params.stiffness, pose, settings, jump_from=(l0_before, state.taut)
     )
+    terms = jumped_fk.terms
+    log = log.solved(jumped_fk.converged, reason, found, rescued)
+    jump = terms.taut != state.taut
+    log = log._replace(
+        event_time=jnp.where(jump, t, log.event_time),
+        event_direction=jnp.where(jump, jnp.where(terms.taut, 1, -1), log.event_direction),
+    )
+    start = state._replace(
+        position=jumped_fk.pose.position,
+        rotation=jumped_fk.pose.rotation,
+        taut=terms.taut,
+        lengths=terms.lengths,
+    )
+    return start, l0_before, log
+
+
+class _Solved(NamedTuple):
+    """The last FK solve of a period and what the next period's predictor needs."""
+
+    pose: Pose
+    terms: Any  # StaticTerms at the end pose
+    residual: jnp.ndarray  # (S,) N
+    condition: jnp.ndarray  # (S,)
+    l0_real: jnp.ndarray  # (S, m) m real rest lengths at the end of the period
+    increment: jnp.ndarray  # (S, 6) motion of the last solve
+
+
+def _substeps(
+    robot, settings, model, params: SampleParams, state, start, order, error, u, l0_start, log, l
+):
+    """The `substeps` FK solves of the period from `start` and the configuration changes
+    between them: each change located in time (`_locate`, or the linear interpolation of the
+    event function g = rho - l0 when `locate_events` is False), the time each cable spends
+    slack. Returns (`_Solved` at the period's end, log)."""
+    t = l * settings.timing.dt2
+    n_sub = settings.solver.substeps
+    h = settings.timing.dt2 / n_sub
+    k_real = params.stiffness
+    pose = Pose(start.position, start.rotation)
+    taut_prev, g_prev = start.taut, start.lengths - l0_start
     increment, jumped = state.increment, real_length_jumps(model)
     for sub in range(n_sub):
         s_a, s_b = sub * h, (sub + 1) * h
@@ -729,12 +818,9 @@ def step(
         fk, reason, found, rescued_sub = _solve_batch(
             robot, l0_real, k_real, pose, settings, increment=None if jumped else increment
         )
-        pose, terms, rnorm, conv, cond = fk.pose, fk.terms, fk.residual, fk.converged, fk.condition
-        loss_reason = jnp.maximum(loss_reason, reason)
-        loss_distance = jnp.where(reason > 0, found, loss_distance)
-        rescued = rescued | rescued_sub
+        pose, terms = fk.pose, fk.terms
+        log = log.solved(fk.converged, reason, found, rescued_sub)
         increment = jax.vmap(_increment)(pose_a, pose)
-        converged = converged & conv
         g = terms.lengths - l0_real  # the event function at the end of the sub-interval
         changed = terms.taut != taut_prev
         if settings.solver.locate_events:
@@ -753,15 +839,40 @@ def step(
         else:
             s_ev = s_a + (s_b - s_a) * g_prev / jnp.where(g_prev != g, g_prev - g, 1.0)
             s_ev = jnp.clip(s_ev, s_a, s_b)
-        first = changed & jnp.isnan(event_time)
-        event_time = jnp.where(first, t + s_ev, event_time)
-        event_dir = jnp.where(first, jnp.where(terms.taut, 1, -1), event_dir)
+        first = changed & jnp.isnan(log.event_time)
         slack_here = jnp.where(
             changed, jnp.where(terms.taut, s_ev - s_a, s_b - s_ev), jnp.where(terms.taut, 0.0, h)
         )
-        slack_time = slack_time + slack_here
+        log = log._replace(
+            event_time=jnp.where(first, t + s_ev, log.event_time),
+            event_direction=jnp.where(first, jnp.where(terms.taut, 1, -1), log.event_direction),
+            slack_time=log.slack_time + slack_here,
+        )
         taut_prev, g_prev = terms.taut, g
+    return _Solved(pose, terms, fk.residual, fk.condition, l0_real, increment), log
 
+
+def _outputs(
+    schedule,
+    settings,
+    thresholds: FlagThresholds,
+    state: SimState,
+    start: SimState,
+    solved: _Solved,
+    log: _PeriodLog,
+    order,
+    error,
+    l0m,
+    vm,
+    u,
+    l0_start,
+    l0_before,
+    l,
+) -> tuple[SimState, StepOutput]:
+    """The state at the end of period l (the actuators by their closed form over dt2) and the
+    period's outputs: errors against the desired pose, tension deviations from the optimal
+    tensions, and the flags."""
+    pose, terms, l0_real = solved.pose, solved.terms, solved.l0_real
     pd = schedule.desired_position[l + 1]
     rd = schedule.desired_rotation[l + 1]
     tau_opt = schedule.optimal_tension[l + 1]
@@ -780,13 +891,14 @@ def step(
         ),
         axis=-1,
     )
-    any_change = jnp.any(~jnp.isnan(event_time), axis=-1)
+    any_change = jnp.any(~jnp.isnan(log.event_time), axis=-1)
     flags = (
         jnp.where(any_change, CC_CHANGE, 0)
         | jnp.where(near, NEAR_SLACK, 0)
-        | jnp.where(converged, 0, NOT_CONVERGED)
-        | jnp.where(cond > thresholds.condition, ILL_CONDITIONED, 0)
+        | jnp.where(log.converged, 0, NOT_CONVERGED)
+        | jnp.where(solved.condition > thresholds.condition, ILL_CONDITIONED, 0)
     )
+    dt2 = settings.timing.dt2
     l0_end = actuator_rest_length(state.l0, state.velocity, order, u[None, :], dt2)
     v_end = actuator_velocity(state.velocity, order, u[None, :], dt2)
     new_state = SimState(
@@ -797,7 +909,7 @@ def step(
         l0m,
         vm,
         terms.taut,
-        increment,
+        solved.increment,
         error,
         # the lengths at a lost (NaN) pose are NaN, as an inverse kinematics there would give
         _select(jnp.all(jnp.isfinite(pose.position), axis=-1), terms.lengths, jnp.nan),
@@ -809,23 +921,23 @@ def step(
         taut=terms.taut,
         l0=l0_real,
         l0_start=l0_start,
-        l0c=jnp.broadcast_to(l0c, l0_real.shape),
+        l0c=jnp.broadcast_to(schedule.l0c[l // settings.timing.ratio], l0_real.shape),
         order=order,
-        residual=rnorm,
-        converged=converged,
-        condition=cond,
-        event_time=event_time,
-        event_direction=event_dir,
-        slack_time=slack_time,
+        residual=solved.residual,
+        converged=log.converged,
+        condition=solved.condition,
+        event_time=log.event_time,
+        event_direction=log.event_direction,
+        slack_time=log.slack_time,
         position_error=pos_err,
         orientation_error=ori_err,
         tension_deviation=dev,
         tension_deviation_pct=pct,
         flags=flags,
         start=start,
-        loss_reason=loss_reason,
-        loss_distance=loss_distance,
-        rescued=rescued,
+        loss_reason=log.loss_reason,
+        loss_distance=log.loss_distance,
+        rescued=log.rescued,
         before=state,
         l0_before=l0_before,
     )

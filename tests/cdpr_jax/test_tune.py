@@ -231,7 +231,7 @@ def test_draws_are_the_engines(key):
     np.testing.assert_array_equal(
         jax.random.key_data(mine.error_key), jax.random.key_data(engine.error_key)
     )
-    np.testing.assert_array_equal(mine.velocity_gain, engine.velocity_gain)
+    np.testing.assert_array_equal(mine.law.gain, engine.law.gain)
 
 
 def test_variables_are_checked():
