@@ -23,6 +23,7 @@ from cdpr_jax.control.laws import (
 )
 from tests.helpers import ROBOTS
 
+LAWS_MODULE = "cdpr_jax.control.laws"
 L0 = jnp.array([9.48, 9.1, 0.5, 12.0])
 V0 = jnp.array([0.0, 0.3, -0.2, 1.5])
 U = jnp.array([0.1, 0.05, 0.2, 1.0])
@@ -117,16 +118,18 @@ def test_proportional_law_tracks_a_ramp_with_constant_order():
 
 
 def test_velocity_law_returns_vc_when_measured_velocity_matches():
-    vc = jnp.array([0.1, -0.2, 0.0])
     l0m = jnp.array([9.0, 9.0, 9.0])
-    l0c = l0m + vc * 0.01  # covered in end - t_measure = 0.01 s
+    l0c = l0m + jnp.array([0.1, -0.2, 0.0]) * 0.01
+    t_measure, t, end = 0.005, 0.007, 0.015
+    vc = (l0c - l0m) / (end - t_measure)  # covers the measured error by the aim
+    np.testing.assert_allclose(vc, [0.1, -0.2, 0.0], rtol=1e-11, atol=1e-15)
     for gain in (3.0, 0.0):
-        order = Velocity(jnp.asarray(gain)).order(_inputs(l0c, l0m, vc, U[:3], 0.007, 0.005, 0.015))
-        np.testing.assert_allclose(order, vc, rtol=1e-12, atol=1e-15)
+        order = Velocity(jnp.asarray(gain)).order(_inputs(l0c, l0m, vc, U[:3], t, t_measure, end))
+        np.testing.assert_allclose(order, vc, rtol=1e-14, atol=1e-15)
     at_rest = Velocity(jnp.asarray(1.0)).order(
-        _inputs(l0c, l0m, jnp.zeros(3), U[:3], 0.005, 0.005, 0.015)
+        _inputs(l0c, l0m, jnp.zeros(3), U[:3], t, t_measure, end)
     )
-    np.testing.assert_allclose(at_rest, 2.0 * vc, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(at_rest, 2.0 * vc, rtol=1e-14, atol=1e-15)
 
 
 def test_proportional_order_on_jax_and_numpy():
@@ -150,6 +153,16 @@ def test_registry_is_the_one_list_of_law_names():
         register_law("velocity")(Velocity)
     with pytest.raises(ValueError, match="law"):
         cj.ControlLaws(law="pid")
+
+
+def test_the_schema_names_the_built_in_laws():
+    """The config schema's law names (no JAX import there) are the registry's own laws."""
+    from typing import get_args
+
+    from experiments._schema import ControllerConfig
+
+    built_in = {name for name, cls in LAWS.items() if cls.__module__ == LAWS_MODULE}
+    assert set(get_args(ControllerConfig.model_fields["law"].annotation)) == built_in
 
 
 def test_default_gains_are_the_classes_defaults():

@@ -70,9 +70,7 @@ SMOOTH_NAMES = NAMES[:3]
 # iterations (never needed here: the two iterations reach round-off), a stage less to compile
 # (the cost of the test is the compile). Over 20 periods the orientation figures moved with
 # the gain by too little for the central differences (2e-3 off).
-TINY_STUDY = dataclasses.replace(
-    SMOOTH_STUDY, settings=SETTINGS.replace(newton_extra_iterations=0)
-)
+TINY_STUDY = dataclasses.replace(SMOOTH_STUDY, settings=SETTINGS.replace(newton_extra_iterations=0))
 
 
 @pytest.fixture(scope="module")
