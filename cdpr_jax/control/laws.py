@@ -213,11 +213,14 @@ class ModelInversion(InnerLaw):
 
     The horizon is ``end - t``, from the start of the period (the instant the order starts
     acting) to the aim, not ``end - t_measure``: the order is held from ``t`` on, and the
-    actuator moves under it only from ``t``. With the measurement taken at ``t``
-    (``measure_every="inner"``) the actuator's closed form from its state at ``t`` under this
-    order held for ``end - t`` reaches ``l0c`` at ``end`` exactly (to round-off); with the
-    measurement held from ``t_measure = k dt1`` the law uses the held ``(l0m, vm)`` as the
-    state at ``t`` (exact on the first inner period of each high-level period).
+    actuator moves under it only from ``t``. From the actuator's state at ``t`` this order,
+    held for ``end - t``, brings the rest length to ``l0c`` at ``end`` (the actuator's closed
+    form, to round-off). The law takes the measurement ``(l0m, vm)`` as that state: exact
+    where the measurement is taken at ``t`` (every period with ``measure_every="inner"``, the
+    first period of each high-level period with ``"outer"``); at the other periods of
+    ``"outer"`` it is the measurement held from ``k dt1``, used as it is (not extrapolated to
+    ``t``). (The horizon ``end - t_measure`` would there repeat the order of the measurement
+    instant, constant over the high-level period.)
     """
 
     @classmethod

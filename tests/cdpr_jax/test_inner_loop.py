@@ -201,9 +201,11 @@ def test_laws_are_pytrees_traced_and_differentiable(name):
     eager = law.order(inputs)
     traced = jax.jit(lambda law, inputs: law.order(inputs))(law, inputs)
     np.testing.assert_allclose(traced, eager, rtol=1e-14, atol=1e-14)
-    # a batch of laws (per-sample gains) under vmap
+    # a batch of laws (per-sample gains, with the per-sample inputs) under vmap
     batch = jax.tree_util.tree_map(lambda g: jnp.stack([g, 2.0 * g]), law)
-    orders = jax.vmap(lambda law: law.order(inputs))(batch)
+    inputs2 = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), inputs)
+    orders = jax.vmap(lambda law, inputs: law.order(inputs))(batch, inputs2)
+    np.testing.assert_allclose(orders[0], eager, rtol=1e-14, atol=1e-14)
     assert orders.shape == (2, 4)
     if law.options:  # the order is affine in the P and velocity gains: the derivative exact
 
@@ -214,7 +216,8 @@ def test_laws_are_pytrees_traced_and_differentiable(name):
         np.testing.assert_allclose(d, order_at(1.0) - order_at(0.0), rtol=1e-12, atol=1e-15)
 
 
-@pytest.mark.parametrize("measure_every", ["inner", "outer"])
+# one compile of the simulator each: the second one runs with the slow tests
+@pytest.mark.parametrize("measure_every", ["inner", pytest.param("outer", marks=pytest.mark.slow)])
 def test_engine_model_inversion_reaches_the_command_at_its_target(measure_every):
     # cj.simulate with the model-inversion law: at every period where the measurement is
     # taken (every one for "inner", the first of each high-level period for "outer"), the

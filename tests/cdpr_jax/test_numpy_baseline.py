@@ -20,6 +20,7 @@ from cdpr_jax.baseline.numpy_step import (
     run_full,
     terms,
 )
+from cdpr_jax.control.laws import inner_law
 from cdpr_jax.engine.metrics import finalize_metrics
 from cdpr_jax.engine.simulate import _run, sample_params
 from cdpr_jax.engine.step import SampleParams, _newton_fixed, init_state
@@ -174,13 +175,8 @@ def jump_reading():
         1 + np.random.default_rng(0).uniform(-0.1, 0.1, (n, m))
     )
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(3), i))(jnp.arange(n))
-    params = SampleParams(
-        jnp.asarray(k),
-        keys,
-        jnp.full(n, study.gains[0]),
-        jnp.full(n, study.gains[1]),
-        jnp.zeros((n, 6)),
-    )
+    law = jax.tree_util.tree_map(lambda g: jnp.full(n, g), inner_law(settings, study.gains))
+    params = SampleParams(jnp.asarray(k), keys, law, jnp.zeros((n, 6)))
     sched = bench._schedule(study)
     state0, _, acc, outs = _run(
         study.robot, sched, params, settings, model, study.thresholds, False

@@ -22,7 +22,8 @@ class SaturatedProportional(cj.InnerLaw):
 
     @classmethod
     def default(cls, settings):
-        return cls(gain=1.0 / (settings.laws.look_ahead * settings.timing.dt1), saturation=0.01)
+        # a slow winch (3e-5 m/s): the saturation acts in the first hundredths of a second
+        return cls(gain=1.0 / (settings.laws.look_ahead * settings.timing.dt1), saturation=3e-5)
 
     def order(self, inputs):
         order = self.gain * (inputs.l0c - inputs.l0m)
