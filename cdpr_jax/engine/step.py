@@ -641,29 +641,12 @@ def step(
     (`_outputs`)."""
     u = jnp.full((robot.n_cables,), settings.actuator.time_constant)
     error = _measure(model, settings, params, state, l)
-    order, l0m, vm = _orders(schedule, settings, model, params, state, error, u, l)
-    l0_start = jax.vmap(lambda s, o, e: _rest_lengths(model, s, o, u, 0.0, e))(state, order, error)
+    orders = _orders(schedule, settings, model, params, state, error, u, l)
     log = _PeriodLog.empty(state.l0.shape)
-    start, l0_before, log = _jump(robot, settings, model, params, state, l0_start, log, l)
-    solved, log = _substeps(
-        robot, settings, model, params, state, start, order, error, u, l0_start, log, l
-    )
+    start, l0_before, log = _jump(robot, settings, model, params, state, orders, log, l)
+    solved, log = _substeps(robot, settings, model, params, state, start, orders, u, log, l)
     return _outputs(
-        schedule,
-        settings,
-        thresholds,
-        state,
-        start,
-        solved,
-        log,
-        order,
-        error,
-        l0m,
-        vm,
-        u,
-        l0_start,
-        l0_before,
-        l,
+        schedule, settings, thresholds, state, start, l0_before, orders, solved, log, u, l
     )
 
 
@@ -687,11 +670,21 @@ def _measure(model: MeasurementErrorModel, settings, params: SampleParams, state
     return draw(params.error_key)
 
 
+class _Orders(NamedTuple):
+    """The inner law's work in one period, per sample (S, m)."""
+
+    order: jnp.ndarray  # m/s, the velocity order held over the period
+    error: jnp.ndarray  # m, the measurement error in force
+    l0m: jnp.ndarray  # m, the measured rest length the law used
+    vm: jnp.ndarray  # m/s, the measured velocity the law used
+    l0_start: jnp.ndarray  # m, the real rest lengths at the start of the period
+
+
 def _orders(schedule, settings, model, params: SampleParams, state: SimState, error, u, l):
-    """The velocity orders (S, m) m/s of period l, held over it, and the measurement (l0m,
-    vm) the law used: the law object `params.law` (per sample) on its `LawInputs`, the order
-    clipped to the velocity limit. With `measure_every` "outer" the measurement of the first
-    period of each high-level period is held over the others."""
+    """The velocity orders of period l (`_Orders`): the law object `params.law` (per sample)
+    on its `LawInputs`, the order clipped to the velocity limit. With `measure_every`
+    "outer" the measurement of the first period of each high-level period is held over the
+    others."""
     dt1, dt2, ratio = settings.timing.dt1, settings.timing.dt2, settings.timing.ratio
     k = l // ratio
     new_cmd = (l % ratio) == 0
@@ -710,7 +703,9 @@ def _orders(schedule, settings, model, params: SampleParams, state: SimState, er
         order = p.law.order(LawInputs(l0c, l0m, vm, u, t, t_meas, end))
         return clip_order(order, schedule.velocity_limit), l0m, vm
 
-    return jax.vmap(one)(params, state, error)
+    order, l0m, vm = jax.vmap(one)(params, state, error)
+    l0_start = jax.vmap(lambda s, o, e: _rest_lengths(model, s, o, u, 0.0, e))(state, order, error)
+    return _Orders(order, error, l0m, vm, l0_start)
 
 
 class _PeriodLog(NamedTuple):
@@ -747,7 +742,7 @@ class _PeriodLog(NamedTuple):
         )
 
 
-def _jump(robot, settings, model, params: SampleParams, state: SimState, l0_start, log, l):
+def _jump(robot, settings, model, params: SampleParams, state: SimState, orders, log, l):
     """The state the period's solves start from, the real rest lengths before the jump at its
     start, and the log.
 
@@ -756,6 +751,7 @@ def _jump(robot, settings, model, params: SampleParams, state: SimState, l0_star
     first, so that the period starts (and its replay record starts) from a consistent state;
     configuration changes of the jump are events at t. Where nothing jumps, the period starts
     from `state` (with the cable lengths where the last period ended)."""
+    l0_start = orders.l0_start
     if not real_length_jumps(model):
         return state, l0_start, log
     t = l * settings.timing.dt2
@@ -791,19 +787,18 @@ class _Solved(NamedTuple):
     increment: jnp.ndarray  # (S, 6) motion of the last solve
 
 
-def _substeps(
-    robot, settings, model, params: SampleParams, state, start, order, error, u, l0_start, log, l
-):
+def _substeps(robot, settings, model, params: SampleParams, state, start, orders, u, log, l):
     """The `substeps` FK solves of the period from `start` and the configuration changes
     between them: each change located in time (`_locate`, or the linear interpolation of the
     event function g = rho - l0 when `locate_events` is False), the time each cable spends
     slack. Returns (`_Solved` at the period's end, log)."""
     t = l * settings.timing.dt2
+    order, error = orders.order, orders.error
     n_sub = settings.solver.substeps
     h = settings.timing.dt2 / n_sub
     k_real = params.stiffness
     pose = Pose(start.position, start.rotation)
-    taut_prev, g_prev = start.taut, start.lengths - l0_start
+    taut_prev, g_prev = start.taut, start.lengths - orders.l0_start
     increment, jumped = state.increment, real_length_jumps(model)
     for sub in range(n_sub):
         s_a, s_b = sub * h, (sub + 1) * h
@@ -858,21 +853,18 @@ def _outputs(
     thresholds: FlagThresholds,
     state: SimState,
     start: SimState,
+    l0_before,
+    orders: _Orders,
     solved: _Solved,
     log: _PeriodLog,
-    order,
-    error,
-    l0m,
-    vm,
     u,
-    l0_start,
-    l0_before,
     l,
 ) -> tuple[SimState, StepOutput]:
     """The state at the end of period l (the actuators by their closed form over dt2) and the
     period's outputs: errors against the desired pose, tension deviations from the optimal
     tensions, and the flags."""
     pose, terms, l0_real = solved.pose, solved.terms, solved.l0_real
+    order = orders.order
     pd = schedule.desired_position[l + 1]
     rd = schedule.desired_rotation[l + 1]
     tau_opt = schedule.optimal_tension[l + 1]
@@ -906,11 +898,11 @@ def _outputs(
         pose.rotation,
         l0_end,
         v_end,
-        l0m,
-        vm,
+        orders.l0m,
+        orders.vm,
         terms.taut,
         solved.increment,
-        error,
+        orders.error,
         # the lengths at a lost (NaN) pose are NaN, as an inverse kinematics there would give
         _select(jnp.all(jnp.isfinite(pose.position), axis=-1), terms.lengths, jnp.nan),
     )
@@ -920,7 +912,7 @@ def _outputs(
         tensions=terms.tensions,
         taut=terms.taut,
         l0=l0_real,
-        l0_start=l0_start,
+        l0_start=orders.l0_start,
         l0c=jnp.broadcast_to(schedule.l0c[l // settings.timing.ratio], l0_real.shape),
         order=order,
         residual=solved.residual,

@@ -39,7 +39,7 @@ def test_a_new_law_runs_in_the_simulator():
     outs, schedule = res.outputs, res.schedule
     law = SaturatedProportional.default(settings)
     dt2, ratio = settings.timing.dt2, settings.timing.ratio
-    u = np.full(robot.n_cables, settings.actuator.time_constant)
+    u = np.full((1, robot.n_cables), settings.actuator.time_constant)  # every period, cable
     # the engine sent the law's order: Kp (l0c - l0m) with l0m measured at k dt1, saturated
     l0m = outs.start.l0[::ratio].repeat(ratio, axis=0)  # no measurement error: l0m = l0
     l0c = np.asarray(schedule.l0c).repeat(ratio, axis=0)
