@@ -30,7 +30,10 @@ __all__ = [
     "option",
 ]
 
-LAW_NAMES = ("proportional", "velocity", "model_inversion")
+# The inner-loop laws by name: the built-in ones (`cdpr_jax.control.laws`), and any law
+# registered later by `cdpr_jax.control.laws.register_law`, which appends its name here (a list
+# kept here so that the settings and the config schema need no JAX).
+LAW_NAMES = ["proportional", "velocity", "model_inversion"]
 MEASURE_EVERY = ("outer", "inner")
 TARGETS = ("target_time", "next_command")
 

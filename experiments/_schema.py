@@ -172,7 +172,7 @@ TrajectoryConfig = Annotated[
 def _option_type(kind: type, meta: Any) -> Any:
     """The pydantic type of a settings option from its metadata (`cdpr_jax.settings.option`)."""
     if "choices" in meta:
-        return Literal[meta["choices"]]
+        return Literal[tuple(meta["choices"])]
     if kind is float:
         bounds = {k: meta[k] for k in ("gt", "ge") if k in meta}
         return Annotated[float, Field(allow_inf_nan=meta.get("allow_inf", False), **bounds)]

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cdpr_jax.control.laws import GAIN_OPTIONS
 from cdpr_jax.control.schedule import CommandSchedule, _tensions, command_schedule
 from cdpr_jax.engine.montecarlo import _params_for, sample_keys
 from cdpr_jax.engine.step import SampleParams, init_batch, step
@@ -178,7 +179,7 @@ def draw_samples(study, n_samples: int, key) -> SampleParams:
     """The `SampleParams` of `n_samples` samples of a `Study`, drawn as `run_montecarlo`
     draws them: sample i from `fold_in(key, i)`, its real stiffness (around the study's
     `real_stiffness_nominal`) from fold_in 0, its measurement-error key
-    fold_in 1, its start-pose offset fold_in 2; the study's gains."""
+    fold_in 1, its start-pose offset fold_in 2; the study's inner law with its gains."""
     return _params_for(study, sample_keys(key, n_samples), study.settings)
 
 
@@ -189,8 +190,7 @@ def draw_samples(study, n_samples: int, key) -> SampleParams:
 # i) is added to the real stiffness of cable i of every sample; "error_*" set a parameter of
 # the measurement-error distribution (in its unit).
 CONTROL_VARIABLES = (
-    "proportional_gain",
-    "velocity_gain",
+    *GAIN_OPTIONS,
     "tau_min",
     "stiffness_assumed",
     "velocity_limit",
@@ -303,9 +303,8 @@ def _schedule_with(robot, base: CommandSchedule, targets: _Targets, active, sett
 
 def _params_with(params: SampleParams, values) -> SampleParams:
     n, m = params.stiffness.shape
-    for name in ("proportional_gain", "velocity_gain"):
-        if name in values:
-            params = params._replace(**{name: jnp.broadcast_to(values[name], (n,))})
+    gains = {name: jnp.broadcast_to(values[name], (n,)) for name in GAIN_OPTIONS if name in values}
+    params = params._replace(law=params.law.with_options(gains))
     names = [f"stiffness_offset_{i + 1}" for i in range(m)]
     if any(name in values for name in names):
         offsets = jnp.stack([jnp.asarray(values.get(name, 0.0), jnp.float64) for name in names])
