@@ -156,13 +156,15 @@ def test_registry_is_the_one_list_of_law_names():
 
 
 def test_the_schema_names_the_built_in_laws():
-    """The config schema's law names (no JAX import there) are the registry's own laws."""
+    """The config schema's law names (no JAX import there) are the registered laws: the
+    built-in ones, and those registered before the schema was imported."""
     from typing import get_args
 
     from experiments._schema import ControllerConfig
 
     built_in = {name for name, cls in LAWS.items() if cls.__module__ == LAWS_MODULE}
-    assert set(get_args(ControllerConfig.model_fields["law"].annotation)) == built_in
+    names = set(get_args(ControllerConfig.model_fields["law"].annotation))
+    assert built_in <= names <= set(LAWS)
 
 
 def test_default_gains_are_the_classes_defaults():

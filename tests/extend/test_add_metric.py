@@ -17,7 +17,7 @@ from cdpr_jax.engine.metrics import METRICS, Column, Metric
 from tests.cdpr_jax.test_montecarlo import CIRCLE, ERRORS, ROBOT
 
 SETTINGS = cj.ControllerSettings.build(duration=0.02, locate_events=False)
-STUDY = cj.Study(ROBOT, CIRCLE, SETTINGS, cj.StiffnessModel("uniform_pct", fraction=0.05), ERRORS)
+STUDY = cj.Study(ROBOT, CIRCLE, SETTINGS, cj.stiffness_model("uniform_pct", fraction=0.05), ERRORS)
 
 
 @dataclasses.dataclass(frozen=True)
