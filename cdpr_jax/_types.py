@@ -1,5 +1,6 @@
-"""The NamedTuples that several parts of the engine share: the FK solution of a batch, the
-per-sample state at the start of an inner period, and the per-sample results of a period.
+"""The NamedTuples that several parts of the engine share: the per-sample parameters, the FK
+solution of a batch, the per-sample state at the start of an inner period, and the
+per-sample results of a period.
 
 They are pytrees (JAX traces them field by field) and carry a leading sample axis in a
 batch. A tuple that one module uses alone stays in that module.
@@ -7,14 +8,30 @@ batch. A tuple that one module uses alone stays in that module.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
 from cdpr_jax.physics.kinematics import Pose
 from cdpr_jax.physics.statics import StaticTerms
 
-__all__ = ["FKSolution", "SimState", "StepOutput"]
+__all__ = ["FKSolution", "SampleParams", "SimState", "StepOutput"]
+
+
+class SampleParams(NamedTuple):
+    """Per-sample traced parameters (leading sample axis in a batch).
+
+    stiffness (m,) N/m real cable stiffness; error_key: PRNG key of the measurement errors;
+    law: the inner law (an `InnerLaw` of `cdpr_jax.control.laws`, the class that
+    `settings.laws.law` names) whose fields, its gains, are the sample's (leading sample axis
+    in a batch); initial_offset (6,): offset (dp m, dtheta rad) of the start pose (see
+    `InitialPoseErrorModel`; used only when `init_state` is told the start is perturbed).
+    """
+
+    stiffness: jnp.ndarray
+    error_key: jnp.ndarray
+    law: Any  # an `InnerLaw` (a pytree of the gains)
+    initial_offset: jnp.ndarray
 
 
 class FKSolution(NamedTuple):

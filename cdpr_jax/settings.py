@@ -24,6 +24,7 @@ __all__ = [
     "ActuatorOptions",
     "ControlLaws",
     "ControllerSettings",
+    "FlagThresholds",
     "SolverOptions",
     "Timing",
     "check_options",
@@ -268,3 +269,21 @@ class ControllerSettings:
 OPTIONS: dict[str, str] = {
     f.name: group for group, cls in _GROUPS.items() for f in dataclasses.fields(cls)
 }
+
+
+@dataclasses.dataclass(frozen=True)
+class FlagThresholds:
+    """When a period is flagged for rigorous re-verification (SI units).
+
+    Attributes:
+        near_slack_tension: N, a taut cable under this tension is near slack.
+        near_slack_gap: m, a slack cable with l0 - rho under this gap is near taut.
+        condition: a stiffness-matrix condition estimate above this is ill-conditioned.
+    """
+
+    near_slack_tension: float = option(1e-3, ge=0)
+    near_slack_gap: float = option(1e-6, ge=0)
+    condition: float = option(1e8, gt=0)
+
+    def __post_init__(self) -> None:
+        check_options(self)

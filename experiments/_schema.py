@@ -20,7 +20,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
 import certify  # imports no JAX
-from cdpr_jax.settings import OPTIONS, ControllerSettings  # imports no JAX
+from cdpr_jax.settings import OPTIONS, ControllerSettings, FlagThresholds  # imports no JAX
 
 # Every number is finite unless it says otherwise (PosFloatOrInf: +inf means "no bound").
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -185,19 +185,25 @@ def _option_type(kind: type, meta: Any) -> Any:
 _STUDY_DEFAULTS: dict[str, Any] = {"duration": None}
 
 
+def _fields_of(cls) -> dict[str, Any]:
+    """One schema field per field of a settings dataclass (`cdpr_jax.settings.option`): type,
+    bounds and default from the dataclass."""
+    out: dict[str, Any] = {}
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        kind = _option_type(hints[f.name], f.metadata)
+        if f.name in _STUDY_DEFAULTS:
+            out[f.name] = (kind | None, _STUDY_DEFAULTS[f.name])
+        else:
+            out[f.name] = (kind, f.default)
+    return out
+
+
 def _option_fields() -> dict[str, Any]:
-    """One schema field per option of `cdpr_jax.ControllerSettings`, every group's in order:
-    type, bounds and default from the settings dataclasses."""
+    """One schema field per option of `cdpr_jax.ControllerSettings`, every group's in order."""
     out: dict[str, Any] = {}
     for group in dataclasses.fields(ControllerSettings):
-        cls = typing.get_type_hints(ControllerSettings)[group.name]
-        hints = typing.get_type_hints(cls)
-        for f in dataclasses.fields(cls):
-            kind = _option_type(hints[f.name], f.metadata)
-            if f.name in _STUDY_DEFAULTS:
-                out[f.name] = (kind | None, _STUDY_DEFAULTS[f.name])
-            else:
-                out[f.name] = (kind, f.default)
+        out |= _fields_of(typing.get_type_hints(ControllerSettings)[group.name])
     return out
 
 
@@ -321,12 +327,13 @@ class MonteCarloConfig(_Model):
         return self
 
 
-class FlagsConfig(_Model):
-    """``cdpr_jax.FlagThresholds``: N, m, and a condition number."""
-
-    near_slack_tension: NonNegFloat = 1e-3
-    near_slack_gap: NonNegFloat = 1e-6
-    condition: PosFloat = 1e8
+FlagsConfig = create_model(
+    "FlagsConfig",
+    __base__=_Model,
+    __module__=__name__,
+    __doc__="``cdpr_jax.FlagThresholds`` (its fields, defaults and bounds): N, m, a condition.",
+    **_fields_of(FlagThresholds),
+)
 
 
 class CertificationConfig(_Model):

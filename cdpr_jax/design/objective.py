@@ -35,10 +35,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cdpr_jax._types import SampleParams
 from cdpr_jax.control.laws import GAIN_OPTIONS
 from cdpr_jax.control.schedule import CommandSchedule, _tensions, command_schedule
 from cdpr_jax.engine.montecarlo import _params_for, sample_keys
-from cdpr_jax.engine.step import SampleParams, init_batch, step
+from cdpr_jax.engine.step import init_batch, step
 from cdpr_jax.physics.kinematics import Pose, gravity_wrench, wrench_matrix
 from cdpr_jax.physics.linalg import spd_solve
 from cdpr_jax.physics.tension import rest_length_command

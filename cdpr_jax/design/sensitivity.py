@@ -27,9 +27,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cdpr_jax._types import SampleParams
 from cdpr_jax.design.objective import FIGURE_NAMES, Evaluator, draw_samples, temperatures_for
 from cdpr_jax.engine.montecarlo import real_stiffness_nominal
-from cdpr_jax.engine.step import SampleParams
 from cdpr_jax.uncertainty.models import initial_pose_offset
 
 __all__ = ["gradient_sensitivity", "sobol_inputs", "sobol_indices", "sobol_analyze"]

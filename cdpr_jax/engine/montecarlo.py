@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cdpr_jax._types import SampleParams
 from cdpr_jax.control.laws import inner_law
 from cdpr_jax.control.schedule import ControllerSettings, WorkspaceError, command_schedule
 from cdpr_jax.engine.metrics import (
@@ -36,17 +37,12 @@ from cdpr_jax.engine.metrics import (
     per_sample_columns,
     update_all,
 )
-from cdpr_jax.engine.step import (
-    FlagThresholds,
-    SampleParams,
-    init_batch,
-    real_length_jumps,
-    step,
-)
+from cdpr_jax.engine.step import init_batch, real_length_jumps, step
 from cdpr_jax.physics.kinematics import Pose
 from cdpr_jax.physics.robot import Robot
 from cdpr_jax.physics.statics import apply_increment
 from cdpr_jax.physics.tension import optimal_tensions
+from cdpr_jax.settings import FlagThresholds
 from cdpr_jax.uncertainty.models import (
     InitialPoseErrorModel,
     MeasurementErrorModel,

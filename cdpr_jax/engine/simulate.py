@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cdpr_jax._types import SampleParams
 from cdpr_jax.control.laws import inner_law
 from cdpr_jax.control.schedule import (
     CommandSchedule,
@@ -18,11 +19,12 @@ from cdpr_jax.control.schedule import (
     command_schedule,
 )
 from cdpr_jax.engine.metrics import Metric, check_metrics, finalize_all, init_all, update_all
-from cdpr_jax.engine.step import FlagThresholds, SampleParams, init_batch, step
+from cdpr_jax.engine.step import init_batch, step
 from cdpr_jax.physics.kinematics import Pose
 from cdpr_jax.physics.robot import Robot
 from cdpr_jax.physics.statics import apply_increment
 from cdpr_jax.physics.tension import optimal_tensions
+from cdpr_jax.settings import FlagThresholds
 from cdpr_jax.uncertainty.models import MeasurementErrorModel
 
 __all__ = ["SimResult", "simulate", "sample_params"]

@@ -9,7 +9,6 @@ sample of the batch needs it (a `lax.cond` on the whole batch), not on every per
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import functools
 from typing import Any, NamedTuple
@@ -17,10 +16,10 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from cdpr_jax._types import FKSolution, SimState, StepOutput
+from cdpr_jax._types import FKSolution, SampleParams, SimState, StepOutput
 from cdpr_jax.control.actuator import actuator_rest_length, actuator_velocity, clip_order
-from cdpr_jax.control.laws import InnerLaw, LawInputs
-from cdpr_jax.control.schedule import CommandSchedule, ControllerSettings
+from cdpr_jax.control.laws import LawInputs
+from cdpr_jax.control.schedule import CommandSchedule
 from cdpr_jax.physics.kinematics import Pose, cable_vectors
 from cdpr_jax.physics.linalg import cholesky_solve, spd_factor
 from cdpr_jax.physics.newton_rows import newton_rows, safeguarded_rows
@@ -33,6 +32,7 @@ from cdpr_jax.physics.statics import (
     static_terms,
 )
 from cdpr_jax.physics.tension import optimal_tensions, rest_length_command
+from cdpr_jax.settings import ControllerSettings, FlagThresholds
 from cdpr_jax.uncertainty.models import (
     MeasurementErrorModel,
     measured_rest_length,
@@ -59,36 +59,6 @@ EXTRA_GROUP = 32
 RESCUE_GROUP = 4
 # Iteration limit of the damped FK inside a period (its trust region: `_damped_max_step`).
 DAMPED_ITERATIONS = 60
-
-
-@dataclasses.dataclass(frozen=True)
-class FlagThresholds:
-    """When a period is flagged for rigorous re-verification (SI units).
-
-    near_slack_tension: N, a taut cable under this tension is near slack.
-    near_slack_gap: m, a slack cable with l0 - rho under this gap is near taut.
-    condition: a stiffness-matrix condition estimate above this is ill-conditioned.
-    """
-
-    near_slack_tension: float = 1e-3
-    near_slack_gap: float = 1e-6
-    condition: float = 1e8
-
-
-class SampleParams(NamedTuple):
-    """Per-sample traced parameters (leading sample axis in a batch).
-
-    stiffness (m,) N/m real cable stiffness; error_key: PRNG key of the measurement errors;
-    law: the inner law (an `InnerLaw` of `cdpr_jax.control.laws`, the class that
-    `settings.laws.law` names) whose fields, its gains, are the sample's (leading sample axis
-    in a batch); initial_offset (6,): offset (dp m, dtheta rad) of the start pose (see
-    `InitialPoseErrorModel`; used only when `init_state` is told the start is perturbed).
-    """
-
-    stiffness: jnp.ndarray
-    error_key: jnp.ndarray
-    law: InnerLaw
-    initial_offset: jnp.ndarray
 
 
 def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol) -> FKSolution:

@@ -10,6 +10,7 @@ import yaml
 
 import cdpr_jax as cj
 from cdpr_jax import bench
+from cdpr_jax._types import SampleParams
 from cdpr_jax.baseline import numpy_fk as _numpy_fk
 from cdpr_jax.baseline.numpy_step import (
     FullState,
@@ -23,7 +24,7 @@ from cdpr_jax.baseline.numpy_step import (
 from cdpr_jax.control.laws import inner_law
 from cdpr_jax.engine.metrics import METRICS, finalize_all
 from cdpr_jax.engine.simulate import _run, sample_params
-from cdpr_jax.engine.step import SampleParams, _newton_fixed, init_state
+from cdpr_jax.engine.step import _newton_fixed, init_state
 from cdpr_jax.uncertainty.models import measurement_error
 from experiments._config import build, load_config
 from tests.cdpr_jax.test_montecarlo import CIRCLE, ROBOT, SETTINGS

@@ -45,3 +45,16 @@ def test_unknown_option_and_wrong_group_are_refused():
         cj.ControllerSettings(timing=cj.SolverOptions())
     with pytest.raises(ValueError, match="jump_pieces: must be an integer >= 1"):
         cj.SolverOptions(jump_pieces=1.5)
+
+
+def test_flag_thresholds_are_checked_and_are_the_schemas_flags():
+    from experiments._schema import FlagsConfig
+
+    with pytest.raises(ValueError, match="condition: must be positive"):
+        cj.FlagThresholds(condition=0.0)
+    with pytest.raises(ValueError, match="near_slack_gap: must be >= 0"):
+        cj.FlagThresholds(near_slack_gap=-1e-9)
+    # the config's flags section is made from the dataclass: same fields, same defaults
+    default = cj.FlagThresholds()
+    assert list(FlagsConfig.model_fields) == [f.name for f in dataclasses.fields(default)]
+    assert cj.FlagThresholds(**FlagsConfig().model_dump()) == default
