@@ -381,6 +381,7 @@ def test_main_job_values_equal_the_shipped_config():
     assert study.settings.replace(duration=0.5) == bench.main_job_study(0.5).settings
 
 
+@pytest.mark.slow  # runs `cdpr-mc bench` itself (about 80 s of compilation on 2 cores)
 def test_bench_figures_have_the_documented_keys():
     fig = bench.measure(
         sample_counts=(4,),
