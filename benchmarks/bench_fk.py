@@ -6,12 +6,15 @@ Run: python benchmarks/bench_fk.py
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-
 import cdpr_jax as cj
-from cdpr_jax.baseline.numpy_step import terms
+
+cj.disable_ynn_fusions()  # before jax is imported: jaxlib reads XLA_FLAGS when it loads
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cdpr_jax.baseline.numpy_step import terms  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

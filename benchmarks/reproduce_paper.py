@@ -35,13 +35,16 @@ import sys
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-
 import cdpr_jax as cj
-from cdpr_jax.control.trajectory import Circle
-from cdpr_jax.uncertainty.models import MeasurementErrorModel
+
+cj.disable_ynn_fusions()  # before jax is imported: jaxlib reads XLA_FLAGS when it loads
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cdpr_jax.control.trajectory import Circle  # noqa: E402
+from cdpr_jax.uncertainty.models import MeasurementErrorModel  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CENTRE, RADIUS = (0.0, 0.0, 2.0), 1.0

@@ -3,17 +3,26 @@
 The public names load on first use (PEP 562): ``import cdpr_jax`` imports no JAX, so that
 ``cdpr_jax.settings`` and the other JAX-free parts serve tools that never simulate. The
 first name that needs JAX imports it through `cdpr_jax._jax`, which switches float64 on
-(the physics needs it) and turns YNNPACK fusions off on CPU unless XLA_FLAGS says otherwise
-(see `cdpr_jax._xla_flags`), before any JAX array of cdpr_jax exists.
+(the physics needs it) before any JAX array of cdpr_jax exists.
+
+``import cdpr_jax`` does set one environment variable: it turns XLA's YNNPACK fusions off on
+CPU (they slow the simulator down) unless XLA_FLAGS already names them. XLA reads the
+variable when jax is imported, so import cdpr_jax before jax; the other way round, it warns
+(see `cdpr_jax._xla_flags`).
 """
 
 from __future__ import annotations
 
 import importlib
 
+from cdpr_jax._xla_flags import disable_ynn_fusions
+
+disable_ynn_fusions()
+
 # public name -> the module that defines it (one name a line)
 _EXPORTS = {
     "use_compilation_cache": "cdpr_jax._cache",
+    "disable_ynn_fusions": "cdpr_jax._xla_flags",
     "use_host_devices": "cdpr_jax._xla_flags",
     "FKSolution": "cdpr_jax._types",
     "SimState": "cdpr_jax._types",

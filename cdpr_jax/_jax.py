@@ -1,19 +1,16 @@
 """JAX as cdpr_jax uses it: imported once, before any cdpr_jax module computes anything.
 
 Every subpackage that uses JAX imports this module first (in its ``__init__``), so float64
-is switched on before cdpr_jax creates a JAX array, and YNNPACK fusions are turned off
-unless XLA_FLAGS says otherwise (see `cdpr_jax._xla_flags`; the flag counts only if it is
-set before JAX starts its backend, at the first computation). `import cdpr_jax` alone does
-neither: it imports no JAX (the settings and the package's names load on first use).
+is switched on before cdpr_jax creates a JAX array. YNNPACK fusions are turned off by
+``import cdpr_jax`` itself, before this module imports jax (`cdpr_jax._xla_flags`: XLA
+reads XLA_FLAGS when jax is imported; a script that imports jax first gets a warning).
+`import cdpr_jax` alone imports no JAX (the settings and the package's names load on first
+use).
 """
 
 from __future__ import annotations
 
-from cdpr_jax._xla_flags import disable_ynn_fusions
-
-disable_ynn_fusions()
-
-import jax  # noqa: E402
+import jax
 
 jax.config.update("jax_enable_x64", True)
 

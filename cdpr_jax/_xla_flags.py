@@ -1,44 +1,68 @@
-"""XLA settings that make the simulator fast on CPU, applied before JAX starts its backend.
+"""XLA settings that make the simulator fast on CPU, applied before JAX is imported.
 
 docs/performance.md ("What was done, with its measured effect") has the measurements.
 
 - YNNPACK fusions (on by default in jaxlib 0.10 on CPU) slow this kernel down;
-  `--xla_cpu_experimental_ynn_fusion_type=` turns them off. `import cdpr_jax` adds it to
-  XLA_FLAGS unless the variable already names that flag.
+  `--xla_cpu_experimental_ynn_fusion_type=` turns them off. `import cdpr_jax` (its first
+  JAX-using name) adds it to XLA_FLAGS unless the variable already names that flag.
 - Splitting the CPU into one XLA host device per core and sharding the samples over them
   makes it faster again (XLA's own intra-op threading gives much less). This changes
   `jax.devices()` for the whole process, so the library does not do it on import; the
   `cdpr-mc` command line does (`use_host_devices()`), and so can a user script, before it
-  computes anything with JAX.
+  imports JAX.
 
-Both only take effect if set before JAX initialises its CPU backend (the first computation).
+Both only take effect if set **before `import jax`**: jaxlib reads XLA_FLAGS once, when it
+loads (jax 0.10; measured: a flag set after `import jax` but before the first computation
+changes nothing). A script that imports jax first keeps YNNPACK fusions on: it runs slower,
+and its results can differ from those of `cdpr-mc` in the last digits (about 1e-13 relative
+in event times), because the programs XLA makes differ. Both functions warn in that case.
 """
 
 from __future__ import annotations
 
 import os
+import sys
+import warnings
 
-__all__ = ["disable_ynn_fusions", "use_host_devices"]
+__all__ = ["disable_ynn_fusions", "use_host_devices", "jax_was_imported"]
 
 _YNN = "--xla_cpu_experimental_ynn_fusion_type"
 _DEVICES = "--xla_force_host_platform_device_count"
 
 
-def _add_flag(name: str, value: str) -> bool:
+def jax_was_imported() -> bool:
+    """True once JAX is imported in this process: XLA_FLAGS set later has no effect."""
+    return "jax" in sys.modules
+
+
+def _add_flag(name: str, value: str, what: str) -> bool:
     flags = os.environ.get("XLA_FLAGS", "")
     if name in flags:
         return False
+    if jax_was_imported():
+        warnings.warn(
+            f"cdpr_jax: JAX was imported before {what} was set, so XLA has already read "
+            f"XLA_FLAGS and {name}={value} has no effect in this process (the simulator runs "
+            "slower, and its results can differ from those of `cdpr-mc` in the last digits). "
+            "Import cdpr_jax before jax, or start Python with "
+            f"XLA_FLAGS='{name}={value}'.",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    # set even then: processes started from this one (workers) inherit it
     os.environ["XLA_FLAGS"] = f"{flags} {name}={value}".strip()
     return True
 
 
 def disable_ynn_fusions() -> bool:
-    """Turn YNNPACK fusions off (unless XLA_FLAGS already sets them); True if changed."""
-    return _add_flag(_YNN, "")
+    """Turn YNNPACK fusions off (unless XLA_FLAGS already sets them); True if changed.
+    Call it before `import jax` (it warns otherwise)."""
+    return _add_flag(_YNN, "", "the flag that turns YNNPACK fusions off")
 
 
 def use_host_devices(n: int | None = None) -> bool:
-    """Expose n XLA host devices (default: the number of CPU cores available to us)."""
+    """Expose n XLA host devices (default: the number of CPU cores available to us).
+    Call it before `import jax` (it warns otherwise)."""
     if n is None:
         n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return _add_flag(_DEVICES, str(max(1, int(n or 1))))
+    return _add_flag(_DEVICES, str(max(1, int(n or 1))), "the number of host devices")

@@ -31,6 +31,7 @@ __all__ = [
     "open_cluster",
     "JaxWorkerSetup",
     "certify_on_cluster",
+    "check_submit_command",
     "n_workers",
 ]
 
@@ -86,9 +87,14 @@ class JaxWorkerSetup(WorkerPlugin):
         import time
 
         t0 = time.perf_counter()
-        if "jax" not in sys.modules:  # flags count only before JAX starts
+        if "jax" not in sys.modules:  # XLA_FLAGS counts only before `import jax`
             if self.xla_flags is not None:
                 os.environ["XLA_FLAGS"] = self.xla_flags
+                # the calling process may not have imported cdpr_jax yet (its flags lack
+                # this one): the worker's programs are those of `cdpr-mc` all the same
+                from cdpr_jax._xla_flags import disable_ynn_fusions
+
+                disable_ynn_fusions()
             else:
                 from .cli import _cpu_flags
 
@@ -110,13 +116,49 @@ class JaxWorkerSetup(WorkerPlugin):
         pass
 
 
-def _jobqueue_cluster(name: str, cfg) -> Any:
+# the command each batch system submits jobs with
+SUBMIT_COMMANDS = {"slurm": "sbatch", "pbs": "qsub", "lsf": "bsub"}
+
+
+def check_submit_command(name: str, cfg) -> None:
+    """Raise `ClusterSpecError` if the batch system of section ``name`` cannot be reached
+    from here: its submit command (sbatch, qsub, bsub) is not on PATH."""
+    import shutil
+
+    command = SUBMIT_COMMANDS[cfg.kind]
+    if shutil.which(command) is None:
+        raise ClusterSpecError(
+            f"--cluster {name}: clusters.{name}.kind is {cfg.kind}, but its submit command "
+            f"{command!r} is not on PATH: run from a {cfg.kind} login node, or use "
+            "--cluster local:N or a scheduler address"
+        )
+
+
+def _lsf_walltime(walltime: str) -> str:
+    """HH:MM:SS as LSF's ``bsub -W`` takes it: [hours:]minutes (seconds rounded up to a
+    minute); other forms are passed as written."""
+    parts = walltime.split(":")
+    if len(parts) != 3:
+        return walltime
+    hours, minutes, seconds = (int(p) for p in parts)
+    minutes += hours * 60 + (seconds > 0)
+    return f"{minutes // 60:02d}:{minutes % 60:02d}"
+
+
+def _jobqueue_cluster(name: str, cfg, *, submit: bool = True) -> Any:
+    """The dask-jobqueue cluster of the config section ``name`` (`ClusterConfig`); with
+    ``submit``, its ``jobs`` jobs are asked for (the batch system's submit command must be on
+    PATH: checked first, so that a machine without it fails at once, not after a wait for
+    workers). ``submit=False`` builds the cluster only (its ``job_script()`` is what would be
+    submitted)."""
     try:
         import dask_jobqueue
     except ImportError:  # pragma: no cover - a declared dependency
         raise ClusterSpecError(
             f"--cluster {name}: needs dask-jobqueue (pip install dask-jobqueue)"
         ) from None
+    if submit:
+        check_submit_command(name, cfg)
     cls = {
         "slurm": dask_jobqueue.SLURMCluster,
         "pbs": dask_jobqueue.PBSCluster,
@@ -126,7 +168,7 @@ def _jobqueue_cluster(name: str, cfg) -> Any:
         "cores": cfg.cores,
         "memory": cfg.memory,
         "processes": cfg.processes,
-        "walltime": cfg.walltime,
+        "walltime": _lsf_walltime(cfg.walltime) if cfg.kind == "lsf" else cfg.walltime,
         "job_extra_directives": list(cfg.job_extra_directives),
         "job_script_prologue": list(cfg.job_script_prologue),
         # one thread per worker process: JAX uses the cores of its process itself
@@ -135,9 +177,11 @@ def _jobqueue_cluster(name: str, cfg) -> Any:
     for field in ("queue", "account", "local_directory", "interface"):
         value = getattr(cfg, field)
         if value is not None:
-            kw[field] = value
+            # LSF names the account a project (bsub -P)
+            kw["project" if (field, cfg.kind) == ("account", "lsf") else field] = value
     cluster = cls(**kw)
-    cluster.scale(jobs=cfg.jobs)
+    if submit:
+        cluster.scale(jobs=cfg.jobs)
     return cluster
 
 

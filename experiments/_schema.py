@@ -410,6 +410,7 @@ class ClusterConfig(_Model):
     kind: Literal["slurm", "pbs", "lsf"]
     cores: Annotated[int, Field(ge=1)]
     memory: Annotated[str, Field(min_length=1)]
+    # HH:MM:SS as SLURM and PBS take it; LSF gets [hours:]minutes, the seconds rounded up
     walltime: Annotated[str, Field(pattern=r"^\d+(:\d{1,2}){0,3}$")] = "01:00:00"
     queue: str | None = None
     account: str | None = None

@@ -233,10 +233,12 @@ def _check_cluster(spec: str | None, clusters=None) -> None:
     config is read), or also the name among the config's clusters."""
     if spec is None:
         return
-    from ._cluster import ClusterSpecError, parse_cluster  # deferred: Dask
+    from ._cluster import ClusterSpecError, check_submit_command, parse_cluster  # Dask
 
     try:
-        parse_cluster(spec, clusters)
+        kind, value = parse_cluster(spec, clusters)
+        if kind == "jobqueue":
+            check_submit_command(*value)
     except ClusterSpecError as exc:
         if clusters is not None or spec.startswith("local") or "://" in spec:
             _fail(str(exc), EXIT_USAGE)

@@ -3,6 +3,11 @@
 import os
 
 os.environ.setdefault("XLA_FLAGS", "")
+# before `import jax` (jaxlib reads XLA_FLAGS when it loads): the programs the tests compile
+# are then those of `cdpr-mc` (YNNPACK fusions off), figure for figure
+from cdpr_jax._xla_flags import disable_ynn_fusions  # noqa: E402  (imports no JAX)
+
+disable_ynn_fusions()
 # certify's time budget per step (5 s by default) would make the tests' verdicts depend on the
 # speed of the machine (a loaded CI runner turns certified steps into "time budget"): the
 # tests give it 120 s, and test the budget itself with explicit values.

@@ -29,7 +29,8 @@ def test_the_top_level_imports_no_jax_and_loads_names_on_use():
         import cdpr_jax as cj
         from cdpr_jax.settings import ControllerSettings
         assert "jax" not in sys.modules
-        assert "XLA_FLAGS" in os.environ and os.environ["XLA_FLAGS"] == ""
+        # the flag is set by the import itself, before jax loads and reads XLA_FLAGS
+        assert os.environ["XLA_FLAGS"] == "--xla_cpu_experimental_ynn_fusion_type="
         assert set(cj.__all__) <= set(dir(cj)) and "simulate" in cj.__all__
         assert cj.ControllerSettings is ControllerSettings
         simulate = cj.simulate
@@ -72,3 +73,30 @@ def test_the_ynn_flag_is_left_alone_when_xla_flags_names_it():
         env_flags="--xla_cpu_experimental_ynn_fusion_type=fusion",
     )
     assert done.returncode == 0, done.stderr
+
+
+def test_importing_jax_first_warns_that_the_flags_come_too_late():
+    # jaxlib reads XLA_FLAGS when it loads: a flag set after `import jax` has no effect
+    done = _python("""\
+        import warnings
+        import jax
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            import cdpr_jax
+            cdpr_jax.use_host_devices(2)
+        texts = [str(w.message) for w in seen if issubclass(w.category, RuntimeWarning)]
+        assert len(texts) == 2, texts
+        assert all("JAX was imported before" in t and "no effect" in t for t in texts), texts
+        assert "YNNPACK" in texts[0] and "host devices" in texts[1], texts
+        """)
+    assert done.returncode == 0, done.stderr
+    quiet = _python("""\
+        import warnings
+        warnings.simplefilter("error")
+        import cdpr_jax
+        cdpr_jax.use_host_devices(2)
+        import jax
+        assert len(jax.devices()) == 2
+        cdpr_jax.simulate
+        """)
+    assert quiet.returncode == 0, quiet.stderr

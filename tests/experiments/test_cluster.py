@@ -125,6 +125,98 @@ def test_cli_refuses_a_bad_cluster_before_any_work(tmp_path):
     assert not out.exists()
 
 
+def _section(tmp_path, text: str):
+    path = tmp_path / "c.yaml"
+    path.write_text(GOOD + "clusters:\n" + text)
+    return load_config(path, workspace=False)
+
+
+@pytest.mark.parametrize(
+    ("kind", "expected"),
+    [
+        (
+            "slurm",
+            [
+                "#SBATCH -p normal",
+                "#SBATCH -A proj7",
+                "#SBATCH -t 02:29:30",
+                "#SBATCH --cpus-per-task=8",
+                "#SBATCH --mem=15G",
+                "#SBATCH --exclusive",
+            ],
+        ),
+        (
+            "pbs",
+            [
+                "#PBS -q normal",
+                "#PBS -A proj7",
+                "#PBS -l walltime=02:29:30",
+                "#PBS -l select=1:ncpus=8:mem=15GB",
+                "#PBS --exclusive",
+            ],
+        ),
+        (
+            "lsf",
+            [
+                "#BSUB -q normal",
+                '#BSUB -P "proj7"',
+                "#BSUB -W 02:30",  # LSF's [hours:]minutes
+                "#BSUB -M 16000000",
+                "#BSUB -n 8",
+                "#BSUB --exclusive",
+            ],
+        ),
+    ],
+)
+def test_a_jobqueue_section_becomes_the_batch_job_script(tmp_path, kind, expected):
+    """What dask-jobqueue would submit for a config section (built, never submitted: there
+    is no batch system here): the section's resources as the batch system's directives,
+    the prologue before the workers, one thread per worker process."""
+    from experiments._cluster import _jobqueue_cluster
+
+    cfg = _section(
+        tmp_path,
+        f"  big: {{kind: {kind}, cores: 8, memory: 16GB, walltime: '02:29:30', queue: normal,"
+        " account: proj7, processes: 2, jobs: 3, job_extra_directives: ['--exclusive'],"
+        " job_script_prologue: ['export CDPR_JAX_CACHE_DIR=/shared/jax']}\n",
+    )
+    cluster = _jobqueue_cluster("big", cfg.clusters["big"], submit=False)
+    try:
+        script = cluster.job_script()
+    finally:
+        cluster.close()
+    lines = [line.strip() for line in script.splitlines()]
+    for directive in expected:
+        assert directive in lines, (directive, script)
+    prologue = lines.index("export CDPR_JAX_CACHE_DIR=/shared/jax")
+    worker = next(i for i, line in enumerate(lines) if "distributed.cli.dask_worker" in line)
+    assert prologue < worker
+    command = lines[worker]
+    assert "--nworkers 2" in command and "--nthreads 1" in command, command
+    assert "--memory-limit 7.45GiB" in command, command  # 16 GB over 2 worker processes
+
+
+def test_a_jobqueue_cluster_without_its_batch_system_is_refused_before_any_work(
+    tmp_path, monkeypatch
+):
+    from typer.testing import CliRunner
+
+    from experiments._cluster import check_submit_command
+    from experiments.cli import app
+
+    monkeypatch.setenv("PATH", str(tmp_path / "no-batch-system"))
+    cfg = _section(tmp_path, "  big: {kind: slurm, cores: 8, memory: 16GB}\n")
+    with pytest.raises(ClusterSpecError, match=r"'sbatch' is not on PATH"):
+        check_submit_command("big", cfg.clusters["big"])
+    path = tmp_path / "s.yaml"
+    path.write_text(SWEEP + "clusters:\n  big: {kind: slurm, cores: 8, memory: 16GB}\n")
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["sweep", str(path), "--out", str(out), "--cluster", "big"])
+    assert res.exit_code == 2, res.output
+    assert "clusters.big.kind is slurm" in res.output and "'sbatch'" in res.output
+    assert not out.exists()
+
+
 # ------------------------------------------------------------------ sweeps on a local cluster
 
 
@@ -221,17 +313,6 @@ def local2():
         yield client
 
 
-# Observed twice (with and without a compilation cache shared by the workers): p000 equal
-# in every table; p001's per-sample table differs at sample 5's slack_fraction_3,
-# 0.3241540060145208 serial against 0.3241540060145401 on a worker (2e-14 relative), where
-# the comparison stops. The cause is not established (docs/scaling.md).
-NOT_BIT_IDENTICAL = pytest.mark.xfail(
-    reason="one figure of one point differs by 2e-14 relative from the serial sweep "
-    "(cause not established, docs/scaling.md)",
-    strict=False,
-)
-
-
 def _die_once(cfg, folder, *, flag: str, point_seed: int, fraction: float):
     """A point's run that kills its worker process once, in the middle of the point (its
     results written into the temporary folder, its markers not yet)."""
@@ -244,7 +325,6 @@ def _die_once(cfg, folder, *, flag: str, point_seed: int, fraction: float):
 
 
 @pytest.mark.slow
-@NOT_BIT_IDENTICAL
 def test_sweep_on_local_cluster_equals_serial(sweep_setup, local2):
     tmp, cfg, raw, serial = sweep_setup
     out = tmp / "local2"
@@ -261,7 +341,6 @@ def test_sweep_on_local_cluster_equals_serial(sweep_setup, local2):
 
 
 @pytest.mark.slow
-@NOT_BIT_IDENTICAL
 def test_worker_killed_mid_point_sweep_completes_identical(sweep_setup, local2):
     tmp, cfg, raw, serial = sweep_setup
     out = tmp / "killed"
