@@ -44,6 +44,21 @@ def _uptime() -> str:
         return "uptime: unavailable"
 
 
+def _same(serial: Path, other: Path) -> str:
+    """Whether every point's per-sample table, bands and summary equal the serial sweep's."""
+    import experiments
+
+    names = sorted(p.name for p in serial.iterdir() if p.name.startswith("p"))
+    differ = []
+    for name in names:
+        a, b = experiments.load(serial / name), experiments.load(other / name)
+        if not all(a[t].equals(b[t]) for t in ("per_sample", "bands", "summary")):
+            differ.append(name)
+    if differ:
+        return f"DIFFERENT from the serial sweep at {', '.join(differ)}"
+    return f"all {len(names)} points bit-identical to the serial sweep"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--points", type=int, default=8)
@@ -111,7 +126,8 @@ def main() -> None:
             run_sweep(extra_cfg, extra_raw, tmp / f"local{n}-extra", run, echo=quiet, client=client)
             more = time.perf_counter() - t0
         rows.append((f"local:{n}", (start, max(warm)), wall, more))
-        print(f"local:{n}: start {start:.1f} s, sweep {wall:.1f} s; load {_uptime()}")
+        same = "" if args.no_serial else f"; {_same(tmp / 'serial', tmp / f'local{n}')}"
+        print(f"local:{n}: start {start:.1f} s, sweep {wall:.1f} s{same}; load {_uptime()}")
     ref = next((r[2] for r in rows if r[0] == "local:1"), None)
     print()
     print(
