@@ -7,6 +7,9 @@ and where it enters. This script runs a grid of those readings with `cdpr_jax.si
 prints one Markdown table (paper rows first), optionally also as JSON:
 
     python benchmarks/reproduce_paper.py [--json PATH] [--seeds 1 2 3]
+        [--case2-settings LABEL ...] [--readings UNIT/MODE/LOCATION ...]
+
+(`--case2-settings` and `--readings` rerun some case-2 rows only, without case 1.)
 
 Case 1 (no uncertainty) is about the controller alone: proportional law Kp in {50, 100, 200}
 1/s x period {10, 30, 60} s x time law {quintic, constant}, and the "velocity" and
@@ -328,7 +331,42 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--case1-only", action="store_true", help="skip case 2")
     ap.add_argument("--render", type=Path, help="only print the table of a saved --json file")
+    ap.add_argument(
+        "--case2-settings",
+        nargs="+",
+        metavar="LABEL",
+        help="only case 2, at these settings (labels as in the table, e.g. 'velocity kp=2, l0m "
+        "inner, 60 s quintic'); case 1 is not run",
+    )
+    ap.add_argument(
+        "--readings",
+        nargs="+",
+        metavar="UNIT/MODE/LOCATION",
+        help="only these case-2 readings, e.g. cm/fresh/encoder (default: all 12)",
+    )
     args = ap.parse_args(argv)
+    readings = [
+        (unit, mode, location)
+        for unit in ("mm", "cm", "m")
+        for mode in ("fresh", "bias")
+        for location in ("feedback", "encoder")
+    ]
+    if args.readings:
+        asked = [tuple(r.split("/")) for r in args.readings]
+        unknown = [r for r, a in zip(args.readings, asked, strict=True) if a not in readings]
+        if unknown:
+            ap.error(
+                f"--readings: unknown {unknown}; UNIT in mm cm m, MODE fresh bias, "
+                "LOCATION feedback encoder"
+            )
+        readings = [r for r in readings if r in asked]
+    case2_settings = None
+    if args.case2_settings:
+        known = {x.label(): x for x in [DEFAULT, *case1_grid()]}
+        unknown = [label for label in args.case2_settings if label not in known]
+        if unknown:
+            ap.error(f"--case2-settings: unknown {unknown}; known: {sorted(known)}")
+        case2_settings = [known[label] for label in args.case2_settings]
     if args.render:
         saved = json.loads(args.render.read_text())
         rows = []
@@ -359,9 +397,8 @@ def main(argv=None) -> int:
         }
 
     # ---- case 1: the controller alone
-    rows.append(paper_row(1))
     case1 = []
-    for s in case1_grid():
+    for s in case1_grid() if case2_settings is None else []:
         t = time.perf_counter()
         res = runner.run(s)
         fig = runner.figures(res)
@@ -370,50 +407,53 @@ def main(argv=None) -> int:
         row["_result"] = res
         case1.append(row)
         print(f"# {s.label()}: {time.perf_counter() - t:.1f} s", file=sys.stderr)
-    best = min(case1, key=lambda r: r["score"])
-    best_setting = best["_setting"]
-    for row in case1:
-        rows.append(row)
-    for s in dict.fromkeys([DEFAULT, best_setting, CONSTANT_SPEED]):
-        res = next(r["_result"] for r in case1 if r["_setting"] == s)
-        rows.extend(definition_rows(runner, res, s))
+    if case1:
+        rows.append(paper_row(1))
+        best = min(case1, key=lambda r: r["score"])
+        best_setting = best["_setting"]
+        for row in case1:
+            rows.append(row)
+        for s in dict.fromkeys([DEFAULT, best_setting, CONSTANT_SPEED]):
+            res = next(r["_result"] for r in case1 if r["_setting"] == s)
+            rows.extend(definition_rows(runner, res, s))
+        case2_settings = [best_setting, DEFAULT]
 
     # ---- case 2: uncertainties, at the best case-1 setting and at our default
     if not args.case1_only:
         rows.append(paper_row(2))
-        for s in dict.fromkeys([best_setting, DEFAULT]):
-            for unit in ("mm", "cm", "m"):
-                for mode in ("fresh", "bias"):
-                    for location in ("feedback", "encoder"):
-                        t = time.perf_counter()
-                        model = error_model(unit, mode, location)
-                        figs = [
-                            runner.figures(runner.run(s, model, K_REAL, seed))
-                            for seed in args.seeds
-                        ]
-                        summ = summarise(figs)
-                        rows.append(
-                            {
-                                "case": "ours 2",
-                                "setting": s.label(),
-                                "unit": unit,
-                                "mode": mode,
-                                "location": location,
-                                **summ,
-                                "score": case2_score(figs),
-                            }
-                        )
-                        print(
-                            f"# case 2 {s.label()} {unit} {mode} {location}:"
-                            f" {time.perf_counter() - t:.1f} s",
-                            file=sys.stderr,
-                        )
+        for s in dict.fromkeys(case2_settings):
+            for unit, mode, location in readings:
+                t = time.perf_counter()
+                model = error_model(unit, mode, location)
+                figs = [runner.figures(runner.run(s, model, K_REAL, seed)) for seed in args.seeds]
+                summ = summarise(figs)
+                rows.append(
+                    {
+                        "case": "ours 2",
+                        "setting": s.label(),
+                        "unit": unit,
+                        "mode": mode,
+                        "location": location,
+                        **summ,
+                        "score": case2_score(figs),
+                    }
+                )
+                print(
+                    f"# case 2 {s.label()} {unit} {mode} {location}:"
+                    f" {time.perf_counter() - t:.1f} s",
+                    file=sys.stderr,
+                )
 
     elapsed = time.perf_counter() - t_start
     table = markdown(rows)
     print(table)
+    best_text = (
+        f"Best case-1 reading: {best_setting.label()} (log10 dist. {best['score']:.2f}). "
+        if case1
+        else "Case 1 not run (--case2-settings). "
+    )
     print(
-        f"\nBest case-1 reading: {best_setting.label()} (log10 dist. {best['score']:.2f}). "
+        f"\n{best_text}"
         f"Seeds {args.seeds}; case-2 cells are min-max over them, log10 dist. of the median. "
         f"Run time {elapsed:.0f} s."
     )
@@ -421,7 +461,7 @@ def main(argv=None) -> int:
         clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
         payload = {
             "rows": clean,
-            "best_case1_setting": dataclasses.asdict(best_setting),
+            "best_case1_setting": dataclasses.asdict(best_setting) if case1 else None,
             "seeds": args.seeds,
             "case1_error_components": runner.components,
             "run_time_s": elapsed,
