@@ -3,8 +3,8 @@
 docs/performance.md ("What was done, with its measured effect") has the measurements.
 
 - YNNPACK fusions (on by default in jaxlib 0.10 on CPU) slow this kernel down;
-  `--xla_cpu_experimental_ynn_fusion_type=` turns them off. `import cdpr_jax` (its first
-  JAX-using name) adds it to XLA_FLAGS unless the variable already names that flag.
+  `--xla_cpu_experimental_ynn_fusion_type=` turns them off. `import cdpr_jax` itself adds
+  it to XLA_FLAGS (it imports no JAX) unless the variable already names that flag.
 - Splitting the CPU into one XLA host device per core and sharding the samples over them
   makes it faster again (XLA's own intra-op threading gives much less). This changes
   `jax.devices()` for the whole process, so the library does not do it on import; the

@@ -83,17 +83,17 @@ class JaxWorkerSetup(WorkerPlugin):
         self.cache_dir = cache_dir
 
     def setup(self, worker=None) -> None:
-        import sys
         import time
 
         t0 = time.perf_counter()
-        if "jax" not in sys.modules:  # XLA_FLAGS counts only before `import jax`
+        from cdpr_jax._xla_flags import disable_ynn_fusions, jax_was_imported
+
+        if not jax_was_imported():  # XLA_FLAGS counts only before `import jax`
             if self.xla_flags is not None:
                 os.environ["XLA_FLAGS"] = self.xla_flags
-                # the calling process may not have imported cdpr_jax yet (its flags lack
-                # this one): the worker's programs are those of `cdpr-mc` all the same
-                from cdpr_jax._xla_flags import disable_ynn_fusions
-
+                # the calling process's flags may lack this one (it had not imported
+                # cdpr_jax), and this worker's `import cdpr_jax` may have run before they
+                # replaced its own: the worker's programs are those of `cdpr-mc` all the same
                 disable_ynn_fusions()
             else:
                 from .cli import _cpu_flags
