@@ -272,9 +272,7 @@ def _full_step(robot_np, schedule, cfg, state, k, l, fresh_error):
         s_a, s_b = sub * h, (sub + 1) * h
         l0_real = _real(cfg, _actuator(state.l0, state.velocity, order, u, s_b)[0], error)
         p_a, r_a = p, rot
-        sol, reason, found, resc = _solve(
-            robot_np, cfg, l0_real, k, p, rot, increment=None if cfg.jumps else increment
-        )
+        sol, reason, found, resc = _solve(robot_np, cfg, l0_real, k, p, rot, increment=increment)
         p, rot = sol.position, sol.rotation
         loss_reason = np.maximum(loss_reason, reason)
         loss_distance = np.where(reason > 0, found, loss_distance)

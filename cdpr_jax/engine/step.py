@@ -732,7 +732,7 @@ def _substeps(robot, settings, model, params: SampleParams, state, start, orders
     k_real = params.stiffness
     pose = Pose(start.position, start.rotation)
     taut_prev, g_prev = start.taut, start.lengths - orders.l0_start
-    increment, jumped = state.increment, real_length_jumps(model)
+    increment = state.increment
     for sub in range(n_sub):
         s_a, s_b = sub * h, (sub + 1) * h
         l0_real = jax.vmap(lambda s, o, e: _rest_lengths(model, s, o, u, s_b, e))(
@@ -742,9 +742,14 @@ def _substeps(robot, settings, model, params: SampleParams, state, start, orders
         # warm start: the previous pose moved by the increment of the last solve (a secant
         # predictor). Near-singular stiffness (a soft rotation mode of a light platform) makes
         # the plain Newton step from the previous pose overshoot by metres; from the
-        # predicted pose the residual is O(dt^2) and two iterations reach round-off.
+        # predicted pose the residual is O(dt^2) and two iterations reach round-off. Where
+        # the rest lengths jumped at the period's start, `start` is the equilibrium after
+        # the jump and the increment that of the last period's own solve (from its
+        # equilibrium after its jump to its end), so the jump is not predicted twice; without
+        # the predictor, one Newton iteration missed `newton_tol` in 92 % of the period solves
+        # of the main job's reading over the 60 s circle (docs/performance.md).
         fk, reason, found, rescued_sub = _solve_batch(
-            robot, l0_real, k_real, pose, settings, increment=None if jumped else increment
+            robot, l0_real, k_real, pose, settings, increment=increment
         )
         pose, terms = fk.pose, fk.terms
         log = log.solved(fk.converged, reason, found, rescued_sub)

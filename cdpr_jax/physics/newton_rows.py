@@ -309,8 +309,10 @@ def safeguarded_rows(
     gravity); shortened to the trust region (|dp| <= max_step m, |dtheta| <= max_rotation
     rad); then the first of the steps s = 1, 1/2, 1/4, 1/8 of it that decreases the potential
     energy (Armijo), else the one of least energy. A full step that needs none of this is the
-    plain Newton iteration, bit for bit. l0, stiffness: (S, m); origin (S, 3): where the reach
-    is measured from. Returns the new `FKSolution`."""
+    plain Newton iteration, bit for bit. The shifted solve and the shorter trials are computed
+    only when some sample of the rows needs them (each behind a `lax.cond`; a sample's result
+    is the same either way). l0, stiffness: (S, m); origin (S, 3): where the reach is measured
+    from. Returns the new `FKSolution`."""
     l0_rows, k_rows = l0.T, stiffness.T
     p = sol.pose.position.T
     rot = jnp.transpose(sol.pose.rotation, (1, 2, 0))
@@ -318,12 +320,18 @@ def safeguarded_rows(
     pred = l0_rows[0, 0] == l0_rows[0, 0]
     res, h, _, _, _ = _terms(robot, l0_rows, k_rows, p, rot, pred)
     dx, ok, diag = _cholesky_step(h, res)
-    r_norm = jnp.sqrt(sum(x * x for x in res))
-    trace = sum(jnp.abs(h[i][i]) for i in range(6))
-    mu = trace / 6.0 + r_norm / max_step
-    shifted = [[h[i][j] + mu if i == j else h[i][j] for j in range(6)] for i in range(6)]
-    dx_s, ok_s, _ = _cholesky_step(shifted, res)
-    dx = [jnp.where(ok, x, jnp.where(ok_s, y, 0.0)) for x, y in zip(dx, dx_s, strict=True)]
+
+    def shifted_step(dx):
+        # where H is not positive definite: the step of H + mu I (rarely needed: only when
+        # some sample of the rows needs it, a `lax.cond`; the others keep their Newton step)
+        r_norm = jnp.sqrt(sum(x * x for x in res))
+        trace = sum(jnp.abs(h[i][i]) for i in range(6))
+        mu = trace / 6.0 + r_norm / max_step
+        shifted = [[h[i][j] + mu if i == j else h[i][j] for j in range(6)] for i in range(6)]
+        dx_s, ok_s, _ = _cholesky_step(shifted, res)
+        return [jnp.where(ok, x, jnp.where(ok_s, y, 0.0)) for x, y in zip(dx, dx_s, strict=True)]
+
+    dx = jax.lax.cond(jnp.all(ok), lambda d: d, shifted_step, dx)
     t_norm = jnp.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
     r_step = jnp.sqrt(dx[3] * dx[3] + dx[4] * dx[4] + dx[5] * dx[5])
     shrink = jnp.minimum(
@@ -336,28 +344,43 @@ def safeguarded_rows(
     dx, ok, diag = _fence((dx, ok, diag), pred)
     e0 = _energy(robot, l0_rows, k_rows, p, rot)
     slope = sum(r * x for r, x in zip(res, dx, strict=True))  # -dE/ds at s = 0
-    trials = []
-    for s in _TRIALS:
+
+    def trial(s):
         step = dx if s == 1.0 else [s * x for x in dx]
         pt = jnp.stack([p[i] + step[i] for i in range(3)])
         rt = _rotate(step[3:], rot, pred)
         pt, rt = _fence((pt, rt), pred)
-        trials.append((pt, rt, _energy(robot, l0_rows, k_rows, pt, rt)))
-    # the first trial that decreases the energy enough; else the one of least energy
-    best_p, best_r, best_e = trials[-1]
-    for _s, (pt, rt, e) in reversed(list(zip(_TRIALS[:-1], trials[:-1], strict=True))):
-        better = e < best_e
-        best_p = jnp.where(better[None], pt, best_p)
-        best_r = jnp.where(better[None, None], rt, best_r)
-        best_e = jnp.where(better, e, best_e)
-    chosen_p, chosen_r, found = best_p, best_r, jnp.zeros_like(e0, dtype=bool)
-    for s, (pt, rt, e) in zip(_TRIALS, trials, strict=True):
+        return pt, rt, _energy(robot, l0_rows, k_rows, pt, rt)
+
+    def armijo(s, e):
         # Armijo, with a slack of 1e-12 J (relative to the energy) under which the energy's own
         # round-off decides nothing: near the equilibrium the full Newton step is taken
-        take = ~found & (e <= e0 - 1e-4 * s * slope + 1e-12 * (1.0 + jnp.abs(e0)))
-        chosen_p = jnp.where(take[None], pt, chosen_p)
-        chosen_r = jnp.where(take[None, None], rt, chosen_r)
-        found = found | take
+        return e <= e0 - 1e-4 * s * slope + 1e-12 * (1.0 + jnp.abs(e0))
+
+    full = trial(1.0)
+
+    def backtrack(full):
+        # some sample's full step does not decrease the energy enough: the shorter trials
+        # (only then, a `lax.cond`; a sample whose full step passes keeps it)
+        trials = [full] + [trial(s) for s in _TRIALS[1:]]
+        # the first trial that decreases the energy enough; else the one of least energy
+        best_p, best_r, best_e = trials[-1]
+        for pt, rt, e in reversed(trials[:-1]):
+            better = e < best_e
+            best_p = jnp.where(better[None], pt, best_p)
+            best_r = jnp.where(better[None, None], rt, best_r)
+            best_e = jnp.where(better, e, best_e)
+        chosen_p, chosen_r, found = best_p, best_r, jnp.zeros_like(e0, dtype=bool)
+        for s, (pt, rt, e) in zip(_TRIALS, trials, strict=True):
+            take = ~found & armijo(s, e)
+            chosen_p = jnp.where(take[None], pt, chosen_p)
+            chosen_r = jnp.where(take[None, None], rt, chosen_r)
+            found = found | take
+        return chosen_p, chosen_r
+
+    chosen_p, chosen_r = jax.lax.cond(
+        jnp.all(armijo(1.0, full[2])), lambda f: f[:2], backtrack, full
+    )
     p, rot = _fence((chosen_p, chosen_r), pred)
     dist = jnp.sqrt(sum((p[i] - o[i]) * (p[i] - o[i]) for i in range(3)))
     return _solution(
