@@ -39,7 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 from cdpr_jax.engine.step import DAMPED_ITERATIONS, LossReason
-from cdpr_jax.physics.newton_rows import cable_rows, cholesky_rows
+from cdpr_jax.physics.newton_rows import _TRIALS, cable_rows, cholesky_rows, choose_trial
 from cdpr_jax.physics.statics import MAX_ROTATION
 
 __all__ = ["RobotArrays", "Solve", "robot_arrays", "terms", "rotate", "equilibrium", "solve"]
@@ -249,9 +249,6 @@ def newton(robot_np, l0, k, p, rot, n_iter, tol, increment=None, frozen=None, l0
     return _finish(robot_np, l0, k, p, rot, ok, diag, tol, reach)
 
 
-_TRIALS = (1.0, 0.5, 0.25, 0.125)
-
-
 def _energy(robot_np, l0, k, p, rot):
     """Potential energy (S,) J at the poses (rows), as `newton_rows._energy`."""
     _, _, rho = cable_rows(robot_np, p, rot, np)
@@ -289,20 +286,7 @@ def safeguarded(robot_np, l0, k, sol: Solve, tol, max_step, max_rotation, origin
     for s in _TRIALS:
         pt, rt = _step_pose(p, rot, dx if s == 1.0 else [s * x for x in dx])
         trials.append((pt, rt, _energy(robot_np, l0, k, pt, rt)))
-    best_p, best_r, best_e = trials[-1]
-    for pt, rt, e in reversed(trials[:-1]):
-        better = e < best_e
-        best_p = np.where(better[None], pt, best_p)
-        best_r = np.where(better[None, None], rt, best_r)
-        best_e = np.where(better, e, best_e)
-    chosen_p, chosen_r = best_p, best_r
-    found = np.zeros(e0.shape, bool)
-    for s, (pt, rt, e) in zip(_TRIALS, trials, strict=True):
-        # Armijo with the engine's slack of 1e-12 J relative to the energy
-        take = ~found & (e <= e0 - 1e-4 * s * slope + 1e-12 * (1.0 + np.abs(e0)))
-        chosen_p = np.where(take[None], pt, chosen_p)
-        chosen_r = np.where(take[None, None], rt, chosen_r)
-        found = found | take
+    chosen_p, chosen_r = choose_trial(trials, e0, slope, np)
     reach = np.maximum(sol.reach, _distance(chosen_p, origin))
     return _finish(robot_np, l0, k, chosen_p, chosen_r, ok, diag, tol, reach)
 

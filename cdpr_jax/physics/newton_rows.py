@@ -288,6 +288,33 @@ def _solution(robot, l0_rows, k_rows, p, rot, pred, ok, diag, tol, reach) -> FKS
 _TRIALS = (1.0, 0.5, 0.25, 0.125)
 
 
+def sufficient_decrease(s, e, e0, slope, xp=jnp):
+    """Armijo's test of the trial step s (energy e) from the energy e0 with slope -dE/ds at
+    s = 0, with a slack of 1e-12 J (relative to the energy) under which the energy's own
+    round-off decides nothing: near the equilibrium the full Newton step is taken."""
+    return e <= e0 - 1e-4 * s * slope + 1e-12 * (1.0 + xp.abs(e0))
+
+
+def choose_trial(trials, e0, slope, xp=jnp):
+    """The backtracking's choice among `trials`, one (positions (3, S), rotations (3, 3, S),
+    energies (S,)) for each s of _TRIALS: per sample the first that passes
+    `sufficient_decrease`, else the one of least energy. xp: the array namespace (numpy for the
+    NumPy baseline). Returns (positions, rotations)."""
+    best_p, best_r, best_e = trials[-1]
+    for pt, rt, e in reversed(trials[:-1]):
+        better = e < best_e
+        best_p = xp.where(better[None], pt, best_p)
+        best_r = xp.where(better[None, None], rt, best_r)
+        best_e = xp.where(better, e, best_e)
+    chosen_p, chosen_r, found = best_p, best_r, xp.zeros(e0.shape, dtype=bool)
+    for s, (pt, rt, e) in zip(_TRIALS, trials, strict=True):
+        take = ~found & sufficient_decrease(s, e, e0, slope, xp)
+        chosen_p = xp.where(take[None], pt, chosen_p)
+        chosen_r = xp.where(take[None, None], rt, chosen_r)
+        found = found | take
+    return chosen_p, chosen_r
+
+
 def _energy(robot: Robot, l0, stiffness, p, rot):
     """Potential energy (S,) J at the poses (rows), as `statics.potential_energy`."""
     _, _, rho = cable_rows(robot, p, rot)
@@ -352,34 +379,15 @@ def safeguarded_rows(
         pt, rt = _fence((pt, rt), pred)
         return pt, rt, _energy(robot, l0_rows, k_rows, pt, rt)
 
-    def armijo(s, e):
-        # Armijo, with a slack of 1e-12 J (relative to the energy) under which the energy's own
-        # round-off decides nothing: near the equilibrium the full Newton step is taken
-        return e <= e0 - 1e-4 * s * slope + 1e-12 * (1.0 + jnp.abs(e0))
-
     full = trial(1.0)
 
     def backtrack(full):
         # some sample's full step does not decrease the energy enough: the shorter trials
         # (only then, a `lax.cond`; a sample whose full step passes keeps it)
-        trials = [full] + [trial(s) for s in _TRIALS[1:]]
-        # the first trial that decreases the energy enough; else the one of least energy
-        best_p, best_r, best_e = trials[-1]
-        for pt, rt, e in reversed(trials[:-1]):
-            better = e < best_e
-            best_p = jnp.where(better[None], pt, best_p)
-            best_r = jnp.where(better[None, None], rt, best_r)
-            best_e = jnp.where(better, e, best_e)
-        chosen_p, chosen_r, found = best_p, best_r, jnp.zeros_like(e0, dtype=bool)
-        for s, (pt, rt, e) in zip(_TRIALS, trials, strict=True):
-            take = ~found & armijo(s, e)
-            chosen_p = jnp.where(take[None], pt, chosen_p)
-            chosen_r = jnp.where(take[None, None], rt, chosen_r)
-            found = found | take
-        return chosen_p, chosen_r
+        return choose_trial([full] + [trial(s) for s in _TRIALS[1:]], e0, slope)
 
     chosen_p, chosen_r = jax.lax.cond(
-        jnp.all(armijo(1.0, full[2])), lambda f: f[:2], backtrack, full
+        jnp.all(sufficient_decrease(1.0, full[2], e0, slope)), lambda f: f[:2], backtrack, full
     )
     p, rot = _fence((chosen_p, chosen_r), pred)
     dist = jnp.sqrt(sum((p[i] - o[i]) * (p[i] - o[i]) for i in range(3)))
