@@ -145,3 +145,36 @@ def test_safeguarded_iteration(batch):
     moved = np.linalg.norm(np.asarray(safe.pose.position - pose.position), axis=-1)
     np.testing.assert_allclose(np.asarray(safe.reach)[:5], moved[:5], rtol=1e-12, atol=0)
     assert np.isnan(np.asarray(safe.pose.position[5])).all() and not bool(safe.converged[5])
+
+
+def test_safeguarded_iteration_does_not_depend_on_the_other_rows(batch):
+    """The shifted solve and the shorter trials of `safeguarded_rows` run only when some
+    sample of the rows needs them (a `lax.cond` on the whole rows): a sample's result must be
+    the same, bit for bit, whether its rows hold a sample that needs them (the all-slack
+    sample 4, the lost sample 5) or not (each of the four near-equilibrium starts alone, and
+    the four together), and the all-slack sample's alone as in the batch."""
+    from cdpr_jax.physics.newton_rows import safeguarded_rows
+
+    l0, k, pose = batch
+    max_step, max_rot = 0.0125, 0.5
+
+    @jax.jit
+    def safe(a, b, p):
+        start = newton_rows(ROBOT, a, b, p, 1, TOL)._replace(pose=p, reach=jnp.zeros(a.shape[0]))
+        return safeguarded_rows(ROBOT, a, b, start, TOL, max_step, max_rot, p.position)
+
+    def rows(idx):
+        idx = np.asarray(idx)
+        return safe(l0[idx], k[idx], jax.tree_util.tree_map(lambda x: x[idx], pose))
+
+    whole = rows(range(6))
+    four = rows(range(4))
+    for i in range(5):
+        alone = rows([i])
+        for got in [alone] + ([four] if i < 4 else []):
+            j = 0 if got is alone else i
+            np.testing.assert_array_equal(got.pose.position[j], whole.pose.position[i])
+            np.testing.assert_array_equal(got.pose.rotation[j], whole.pose.rotation[i])
+            assert bool(got.converged[j]) == bool(whole.converged[i])
+    # the all-slack sample did need the shifted solve: it moved (down) where plain Newton cannot
+    assert float(pose.position[4, 2] - whole.pose.position[4, 2]) > 0.0
