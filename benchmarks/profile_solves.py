@@ -36,8 +36,8 @@ def _wrap(radius):
 
     def counted_newton_rows(robot, l0, k, pose, n_iter, tol, increment=None, **kw):
         sol = newton_rows(robot, l0, k, pose, n_iter, tol, increment, **kw)
-        if n_iter == step.INIT_NEWTON and increment is None and "frozen" not in kw:
-            return sol  # the start equilibria (init_batch)
+        if increment is None and "frozen" not in kw:
+            return sol  # the start equilibria (init_batch): every period's solve has a predictor
         kind = "jump" if kw.get("frozen") is not None else "period"
         finite = jnp.all(jnp.isfinite(pose.position), axis=-1)
         missed = jnp.sum(~(sol.converged & (sol.reach <= radius)) & finite)

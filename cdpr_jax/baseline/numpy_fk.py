@@ -39,7 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 from cdpr_jax.engine.step import DAMPED_ITERATIONS, LossReason
-from cdpr_jax.physics.newton_rows import _TRIALS, cable_rows, cholesky_rows, choose_trial
+from cdpr_jax.physics.newton_rows import BACKTRACK_STEPS, cable_rows, cholesky_rows, choose_trial
 from cdpr_jax.physics.statics import MAX_ROTATION
 
 __all__ = ["RobotArrays", "Solve", "robot_arrays", "terms", "rotate", "equilibrium", "solve"]
@@ -283,7 +283,7 @@ def safeguarded(robot_np, l0, k, sol: Solve, tol, max_step, max_rotation, origin
     e0 = _energy(robot_np, l0, k, p, rot)
     slope = sum(r * x for r, x in zip(res, dx, strict=True))  # -dE/ds at s = 0
     trials = []
-    for s in _TRIALS:
+    for s in BACKTRACK_STEPS:
         pt, rt = _step_pose(p, rot, dx if s == 1.0 else [s * x for x in dx])
         trials.append((pt, rt, _energy(robot_np, l0, k, pt, rt)))
     chosen_p, chosen_r = choose_trial(trials, e0, slope, np)

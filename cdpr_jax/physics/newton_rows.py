@@ -285,7 +285,8 @@ def _solution(robot, l0_rows, k_rows, p, rot, pred, ok, diag, tol, reach) -> FKS
     )
 
 
-_TRIALS = (1.0, 0.5, 0.25, 0.125)
+#: the fractions of the Newton step the safeguarded iteration tries, in order
+BACKTRACK_STEPS = (1.0, 0.5, 0.25, 0.125)
 
 
 def sufficient_decrease(s, e, e0, slope, xp=jnp):
@@ -297,7 +298,7 @@ def sufficient_decrease(s, e, e0, slope, xp=jnp):
 
 def choose_trial(trials, e0, slope, xp=jnp):
     """The backtracking's choice among `trials`, one (positions (3, S), rotations (3, 3, S),
-    energies (S,)) for each s of _TRIALS: per sample the first that passes
+    energies (S,)) for each s of BACKTRACK_STEPS: per sample the first that passes
     `sufficient_decrease`, else the one of least energy. xp: the array namespace (numpy for the
     NumPy baseline). Returns (positions, rotations)."""
     best_p, best_r, best_e = trials[-1]
@@ -307,7 +308,7 @@ def choose_trial(trials, e0, slope, xp=jnp):
         best_r = xp.where(better[None, None], rt, best_r)
         best_e = xp.where(better, e, best_e)
     chosen_p, chosen_r, found = best_p, best_r, xp.zeros(e0.shape, dtype=bool)
-    for s, (pt, rt, e) in zip(_TRIALS, trials, strict=True):
+    for s, (pt, rt, e) in zip(BACKTRACK_STEPS, trials, strict=True):
         take = ~found & sufficient_decrease(s, e, e0, slope, xp)
         chosen_p = xp.where(take[None], pt, chosen_p)
         chosen_r = xp.where(take[None, None], rt, chosen_r)
@@ -384,7 +385,7 @@ def safeguarded_rows(
     def backtrack(full):
         # some sample's full step does not decrease the energy enough: the shorter trials
         # (only then, a `lax.cond`; a sample whose full step passes keeps it)
-        return choose_trial([full] + [trial(s) for s in _TRIALS[1:]], e0, slope)
+        return choose_trial([full] + [trial(s) for s in BACKTRACK_STEPS[1:]], e0, slope)
 
     chosen_p, chosen_r = jax.lax.cond(
         jnp.all(sufficient_decrease(1.0, full[2], e0, slope)), lambda f: f[:2], backtrack, full
