@@ -33,11 +33,11 @@ import dataclasses
 import numpy as np
 
 from ._alloc import tune_allocator
-from ._fastevents import narrow, search, slope
+from ._fastevents import float_root, narrow, search, slope
 from ._fastiv import Iv, dn, up
 from ._fastpaths import JumpPathV, TimePathV
 from ._fastpieces import Pieces, contract, krawczyk_pieces, point_box, quadratic, safe_pieces
-from ._fastsys import make_consts, pose_point, psi, rotation
+from ._fastsys import make_consts, newton, pose_point, psi, rotation
 from ._verify import Event
 
 CERTIFIED_CODE, REFUTED_CODE, UNDECIDED_CODE = 0, 1, 2
@@ -58,9 +58,36 @@ def _nan_iv(shape) -> Iv:
     return Iv(np.full(shape, np.nan), np.full(shape, np.nan))
 
 
-def _cover(cons, path, taut, z_guess, a, need, opts):
+def _predict_event(cons, path, taut, z_guess, a) -> np.ndarray:
+    """A float guess (n,) of where the first cable leaves its configuration's sign on
+    [a, path.end] (NaN: none predicted): float Newton at the path's end in the configuration
+    taut, then the root of each event function interpolated linearly between a and the end.
+    It only sizes the first piece of a cover (`_cover`'s first_len); nothing is proven by it."""
+    b = np.asarray(path.end, dtype=float)
+    l0a, l0b = path.float(a), path.float(b)
+    zb, conv = newton(cons, l0b, z_guess, taut, iters=3, tol=1e-6)
+    psa, psb = psi(cons, z_guess, l0a), psi(cons, zb, l0b)
+    leaves = np.where(taut, psb < 0, psb > 0) & np.where(taut, psa > 0, psa < 0)
+    leaves &= conv[:, None]
+    with np.errstate(all="ignore"):
+        at = a[:, None] + (b - a)[:, None] * (psa / (psa - psb))
+    return np.min(np.where(leaves & np.isfinite(at), at, np.inf), axis=1)
+
+
+def _first_lengths(path, a, lam, opts) -> np.ndarray | None:
+    """The first piece's length per row: past the predicted event by `event_margin` of the
+    distance to it (the cover then stops there, `stop_at_float_event`), else the whole path."""
+    if lam is None:
+        return None
+    b = np.asarray(path.end, dtype=float)
+    h = (lam - a) * (1.0 + opts["event_margin"])
+    return np.where(np.isfinite(h) & (h > 0), np.minimum(h, b - a), b - a)
+
+
+def _cover(cons, path, taut, z_guess, a, need, opts, first_len=None):
     """Pieces covering [a, path.end] for every row, sized per row as in `_verify._cover`:
-    the first tries the whole path, the next a length aimed from the last piece's bound of
+    the first tries the whole path (or first_len (n,), `_first_lengths`: a float-predicted
+    event's distance with a margin), the next a length aimed from the last piece's bound of
     ||I - R J(Y)|| (about proportional to the length; between half and twice the last); a
     piece that fails (or passes with that bound over max_contraction while it may still be
     shortened) is shortened, down to path.end * 2**-max_halvings.
@@ -78,7 +105,7 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
     failed = ~np.all(np.isfinite(z_guess), axis=1)
     z_cur = z_guess.copy()
     cur = np.asarray(a, dtype=float).copy()
-    h = b - cur
+    h = b - cur if first_len is None else np.maximum(np.asarray(first_len, float), min_len)
     nd_lo = np.full((n_rec, n), np.inf) if need is None else need.lo.copy()
     nd_hi = np.full((n_rec, n), -np.inf) if need is None else need.hi.copy()
     have_first = np.zeros(n_rec, dtype=bool)
@@ -118,6 +145,7 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
         edge = _edges(c_t, p_t, tt, pc, hi, good, opts["chain_rounds"])
         good &= np.all(edge.lo <= edge.hi, axis=1) & np.all(np.isfinite(edge.lo), axis=1)
         first_now = good & ~have_first[act]
+        pc.box_b = edge
         if np.any(first_now):
             # the start box: the configuration check at a and start_gap
             fi = np.flatnonzero(first_now)
@@ -126,6 +154,8 @@ def _cover(cons, path, taut, z_guess, a, need, opts):
             )
             start.lo[act[fi]], start.hi[act[fi]] = sb.lo, sb.hi
             have_first[act[fi]] = True
+            pc.box_a = Iv(pc.box_a.lo.copy(), pc.box_a.hi.copy())
+            pc.box_a.lo[fi], pc.box_a.hi[fi] = sb.lo, sb.hi
         win = np.flatnonzero(good)
         if win.size:
             rows = act[win]
@@ -192,7 +222,7 @@ def _tight_end(cons, path, taut, pc: Pieces, last_piece) -> Iv:
     piece's C contracts slowly) of the branch's zero at the end of the path, for rows whose
     last piece is pc row last_piece (all >= 0); it is compared with the float pose."""
     sub = pc.take(last_piece)
-    return point_box(cons, path.at(path.end), taut, sub.zb, sub)
+    return point_box(cons, path.at(path.end), taut, sub.zb, sub, more=12)
 
 
 def _window(cons, path, taut, pc: Pieces, first, cable, rising, t_hi):
@@ -250,9 +280,13 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
             break
         c_a, p_a, t_a = cons.take(active), path.take(active), taut[active]
         nd = Iv(need_lo[active], need_hi[active])
+        lam = None
+        if opts["predict_events"] and path.kind == "jump":
+            lam = _predict_event(c_a, p_a, t_a, guess[active], a[active])
         ok, pc, first, start, end, z_end, last_piece, stopped, reach = _cover(
-            c_a, p_a, t_a, guess[active], a[active], nd, opts
-        )
+            c_a, p_a, t_a, guess[active], a[active], nd, opts,
+            _first_lengths(p_a, a[active], lam, opts),
+        )  # fmt: skip
         pc_all = pc
         finite = np.all(np.isfinite(guess[active]), axis=1)
         why[active[~ok & finite]] = "Krawczyk failed (near-singular, or too much motion)"
@@ -308,10 +342,11 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
         if cr.piece.size:
             sp_all = pc.take(cr.piece)
             rows_all = sp_all.rec
+            c_x, p_x = c_a.take(rows_all), p_a.take(rows_all)
+            root = float_root(c_x, p_x, sp_all, cr.cable, cr.lo, cr.hi)
             cr.lo, cr.hi = narrow(
-                c_a.take(rows_all), p_a.take(rows_all), t_a[rows_all], sp_all, cr.cable,
-                cr.lo, cr.hi,
-            )  # fmt: skip
+                c_x, p_x, t_a[rows_all], sp_all, cr.cable, cr.lo, cr.hi, guess=root
+            )
         # per row: the earliest crossing, and whether a second one meets it
         cross_rec = pc.rec[cr.piece]
         has = np.zeros(active.size, dtype=bool)
@@ -454,10 +489,12 @@ DEFAULT_FAST = {
     "max_halvings": 10,
     "max_pieces": 64,
     "max_events": 4,
-    "max_contraction": 0.1,
+    "max_contraction": 0.2,
     "retry_contraction": 0.02,
     "chain_rounds": 3,
     "stop_at_float_event": True,
+    "predict_events": True,
+    "event_margin": 0.1,
 }
 
 
@@ -480,11 +517,13 @@ def fast_pass(batch, pose_tolerance: float = 1e-9, **opts) -> FastResult:
     max_halvings (the shortest piece is the path's length / 2**max_halvings, 10), max_pieces
     (most pieces per path, 64), max_events
     (configuration changes per path, 4), max_contraction (a piece with a larger bound of
-    ||I - R J(Y)|| is shortened while it may be, 0.1), retry_contraction (the records left
+    ||I - R J(Y)|| is shortened while it may be, 0.2), retry_contraction (the records left
     are run again with this bound, 0.02; None: no second run), chain_rounds (contraction
     rounds with the piece's C for the box that chains a piece to the next, 3),
     stop_at_float_event (end a cover where a float event function leaves its sign, True;
-    docs/certify.md); tune_allocator (raise
+    docs/certify.md), predict_events (on a jump, size the first piece of a cover by a float
+    prediction of the first configuration change, True), event_margin (that piece ends this
+    fraction of the distance past the prediction, 0.1); tune_allocator (raise
     glibc's malloc thresholds once per process, `_alloc`, True: results are the same, the
     pass about twice as fast)."""
     if opts.pop("tune_allocator", True):

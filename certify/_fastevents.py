@@ -106,6 +106,16 @@ def search(cons, path, taut, pc: Pieces, slices: int, max_depth: int, closed=Non
     # next piece of the row. Either piece's enclosure of the branch's zero there is valid
     # (consecutive pieces are chained: that zero is the unique one in both Y).
     cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+    # ... and at the ends of a piece it comes from the cover's boxes there (`Pieces.box_a`,
+    # `box_b`: enclosures of the same zero), where they were made
+    ends: dict[tuple[int, float], tuple[bool, int]] = {}  # made at the first use
+
+    def end_boxes():
+        for at_b, s_end, box in ((True, pc.b, pc.box_b), (False, pc.a, pc.box_a)):
+            have = np.flatnonzero(np.all(np.isfinite(box.lo) & (box.lo <= box.hi), axis=1))
+            keys = zip(pc.rec[have].tolist(), s_end[have].tolist(), strict=True)
+            for i, key in zip(have.tolist(), keys, strict=True):
+                ends.setdefault(key, (at_b, i))
 
     def psi_cached(c_s, p_s, t_s, sp, local, s_vals):
         keys = list(zip(pc.rec[pid[local]].tolist(), s_vals.tolist(), strict=True))
@@ -113,6 +123,20 @@ def search(cons, path, taut, pc: Pieces, slices: int, max_depth: int, closed=Non
         for i, key in enumerate(keys):
             if key not in cache and key not in todo:
                 todo[key] = i
+        if todo and not ends:
+            end_boxes()
+        boxed = [key for key in todo if key in ends]
+        if boxed:
+            pieces_b = np.array([ends[k][1] for k in boxed])
+            from_b = np.array([ends[k][0] for k in boxed])
+            lo_b = np.where(from_b[:, None], pc.box_b.lo[pieces_b], pc.box_a.lo[pieces_b])
+            hi_b = np.where(from_b[:, None], pc.box_b.hi[pieces_b], pc.box_a.hi[pieces_b])
+            rows_b = pc.rec[pieces_b]
+            s_b = np.array([k[1] for k in boxed])
+            val = psi(cons.take(rows_b), Iv(lo_b, hi_b), path.take(rows_b).at(s_b))
+            for j, key in enumerate(boxed):
+                cache[key] = (val.lo[j], val.hi[j])
+                del todo[key]
         if todo:
             first = np.fromiter(todo.values(), dtype=int, count=len(todo))
             rows = local[first]
@@ -206,17 +230,55 @@ def search(cons, path, taut, pc: Pieces, slices: int, max_depth: int, closed=Non
     return fail, cr
 
 
-def narrow(cons, path_rows, taut, pc: Pieces, cable, lo, hi, iters: int = 8):
+def float_root(cons, path_rows, pc: Pieces, cable, lo, hi, iters: int = 8) -> np.ndarray:
+    """A float guess of the zero of phi_k (k = cable[i]) on [lo[i], hi[i]] of piece row i:
+    the Illinois variant of regula falsi on psi_k along the pieces' quadratic interpolation
+    of the branch (`quadratic`). Only an expansion point for `narrow` (any point of the
+    slice is valid there); NaN-free: the slice's middle where the ends do not bracket."""
+    ar = np.arange(lo.size)
+
+    def g(t):
+        return psi(cons, quadratic(pc, t), path_rows.float(t))[ar, cable]
+
+    a, b = lo.copy(), hi.copy()
+    fa, fb = g(a), g(b)
+    ok = np.isfinite(fa) & np.isfinite(fb) & (np.sign(fa) * np.sign(fb) < 0)
+    side = np.zeros(lo.size)
+    for _ in range(iters):
+        with np.errstate(all="ignore"):
+            c = np.clip((a * fb - b * fa) / (fb - fa), a, b)
+        c = np.where(ok & np.isfinite(c), c, 0.5 * a + 0.5 * b)
+        fc = g(c)
+        left = np.sign(fc) == np.sign(fa)  # the zero lies in [c, b]
+        a, fa, b, fb = (
+            np.where(left, c, a), np.where(left, fc, fa), np.where(left, b, c),
+            np.where(left, fb, fc),
+        )  # fmt: skip
+        # Illinois: halve the value kept twice in a row at the same end
+        fb = np.where(left & (side > 0), 0.5 * fb, fb)
+        fa = np.where(~left & (side < 0), 0.5 * fa, fa)
+        side = np.where(left, 1.0, -1.0)
+    with np.errstate(all="ignore"):
+        c = (a * fb - b * fa) / (fb - fa)
+    inside = ok & np.isfinite(c) & (c >= lo) & (c <= hi)
+    return np.where(inside, c, 0.5 * lo + 0.5 * hi)
+
+
+def narrow(cons, path_rows, taut, pc: Pieces, cable, lo, hi, iters: int = 8, guess=None):
     """Interval Newton on crossings (row i: cable[i] on [lo[i], hi[i]] of piece row i of pc):
-    the narrowed enclosures, still holding the zero."""
+    the narrowed enclosures, still holding the zero. guess: optional float points (rows,)
+    inside the slices, the first expansion point (`float_root`: near the zero, one step
+    then narrows about as far as interval Newton goes); else the slices' middles."""
     lo, hi = lo.copy(), hi.copy()
     rows = np.arange(lo.size)
-    for _ in range(iters):
+    for it in range(iters):
         if rows.size == 0:
             break
         c_r, p_r, t_r, s_r = cons.take(rows), path_rows.take(rows), taut[rows], pc.take(rows)
         a, b = lo[rows], hi[rows]
         mid = 0.5 * a + 0.5 * b
+        if it == 0 and guess is not None:
+            mid = np.clip(guess, a, b)
         e = contract(c_r, p_r.over(a, b), t_r, quadratic(s_r, mid), s_r.outer(), s_r, 3)
         ar, k = np.arange(rows.size), cable[rows]
         d = slope(c_r, p_r, t_r, s_r, e, a, b)[ar, k]
@@ -229,6 +291,12 @@ def narrow(cons, path_rows, taut, pc: Pieces, cable, lo, hi, iters: int = 8):
         ok = mono & (new_lo <= new_hi)
         lo[rows] = np.where(ok, new_lo, a)
         hi[rows] = np.where(ok, new_hi, b)
-        # on while it converges (interval Newton: quadratically, then it stalls)
-        rows = rows[ok & ((new_hi - new_lo) < 0.25 * (b - a))]
+        # on while it converges (interval Newton: quadratically, then it stalls); after a
+        # step from a float zero, only where it narrowed little (the guess was poor): from
+        # there a step gains next to nothing (the width is set by that of phi_k(m) / D)
+        width = new_hi - new_lo
+        on = ok & (width < 0.25 * (b - a))
+        if it == 0 and guess is not None:
+            on &= width >= 1e-3 * (b - a)
+        rows = rows[on]
     return lo, hi

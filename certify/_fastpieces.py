@@ -38,6 +38,11 @@ class Pieces:
     cm: np.ndarray  # I - R J(Y, L) over the piece, in [cm - cr, cm + cr]
     cr: np.ndarray
     enc: Iv  # K(Y): the branch over the whole piece
+    # enclosures of the branch's zero at a and at b for the point rest lengths there (the
+    # cover's start box and chaining box; NaN where not made): the event search's values of
+    # the event functions at the ends of a piece come from them
+    box_a: Iv
+    box_b: Iv
 
     def take(self, idx) -> Pieces:
         return Pieces(*(getattr(self, f.name)[idx] for f in dataclasses.fields(self)))
@@ -157,15 +162,21 @@ def krawczyk_pieces(cons, path, taut, z_guess, a, b, need, max_iter: int = 6):
         keep = ~good & np.all(np.isfinite(k.lo) & np.isfinite(k.hi), axis=1)
         mag[active[keep]] = k.mag()[keep]
         active = active[keep]
-    pieces = Pieces(np.arange(n_rec), a, b, za, zm, zb, y_out, r, c_m, c_r, Iv(e_lo, e_hi))
+    none = np.full((n_rec, n), np.nan)
+    pieces = Pieces(
+        np.arange(n_rec), a, b, za, zm, zb, y_out, r, c_m, c_r, Iv(e_lo, e_hi),
+        Iv(none, none), Iv(none, none),
+    )  # fmt: skip
     return done, pieces
 
 
-def contract(cons, l0: Iv, taut, center, box: Iv, pc: Pieces, rounds: int, c=None):
+def contract(cons, l0: Iv, taut, center, box: Iv, pc: Pieces, rounds: int, c=None, more=0):
     """Krawczyk contraction rounds E <- K(E) & E inside the pieces' boxes Y: every zero in
     box for the rest lengths l0 stays inside. The centre is moved into Y (the mean-value
     argument needs the segment from it to the zero inside the box where J is enclosed).
-    c: (cm, cr) of another valid I - R J (default: the pieces')."""
+    c: (cm, cr) of another valid I - R J (default: the pieces'). more: up to that many
+    further rounds on the rows still wider than 1e-12 (relative), while a round at least
+    halves the widest component."""
     lo, hi = pc.inner()
     center = np.minimum(np.maximum(center, lo), hi)
     cm, cr = (pc.cm, pc.cr) if c is None else c
@@ -174,16 +185,39 @@ def contract(cons, l0: Iv, taut, center, box: Iv, pc: Pieces, rounds: int, c=Non
     for _ in range(rounds):
         k = (mr_times(cm, cr, (e - center)[..., None])[..., 0] - rf) + center
         e = k.intersect(e)
+    if more > 0:
+        # more rounds where the box is still wide and each round at least halves it
+        e = Iv(e.lo.copy(), e.hi.copy())
+        rows = np.flatnonzero(_wide(e, center) & np.all(e.lo <= e.hi, axis=1))
+        for _ in range(more):
+            if rows.size == 0:
+                break
+            sub, cen = e[rows], center[rows]
+            k = (mr_times(cm[rows], cr[rows], (sub - cen)[..., None])[..., 0] - rf[rows]) + cen
+            nxt = k.intersect(sub)
+            e.lo[rows], e.hi[rows] = nxt.lo, nxt.hi
+            shrunk = np.max(nxt.width(), axis=1) <= 0.5 * np.max(sub.width(), axis=1)
+            rows = rows[_wide(nxt, cen) & shrunk & np.all(nxt.lo <= nxt.hi, axis=1)]
     return e
 
 
-def point_box(cons, l0: Iv, taut, center, pieces: Pieces, rounds: int = 8, first: int = 3):
+def _wide(e: Iv, center) -> np.ndarray:
+    """Rows of a box still wider than 1e-12 (relative to the centre, at least absolute)."""
+    return np.any(e.width() > 1e-12 * np.maximum(1.0, np.abs(center)), axis=1)
+
+
+def point_box(
+    cons, l0: Iv, taut, center, pieces: Pieces, rounds: int = 8, first: int = 3, more: int = 0
+):
     """Tight enclosure of the piece's zero for the point rest lengths l0 (rows of pieces).
 
-    `first` rounds with the piece's C; where that contracts slowly, C is formed again on the
-    small box for `rounds` more (rounds=0: no second stage)."""
-    e = contract(cons, l0, taut, center, pieces.outer(), pieces, first)
-    slow = np.any(e.width() > 1e-12 * np.maximum(1.0, np.abs(center)), axis=1)
+    `first` rounds with the piece's C; then, where the box is still wide, up to `more`
+    rounds with the same C while each at least halves the widest component (cheap: no new
+    Jacobian and no new residual; with a point l0 a round shrinks the box by about the
+    piece's contraction factor); where it is still wide, C is formed again on the small box
+    for `rounds` more (rounds=0: no second stage)."""
+    e = contract(cons, l0, taut, center, pieces.outer(), pieces, first, more=more)
+    slow = _wide(e, center)
     slow &= rounds > 0
     slow &= np.all(e.lo <= e.hi, axis=1)
     if np.any(slow):
@@ -235,4 +269,6 @@ def safe_pieces(pc: Pieces, good: np.ndarray) -> Pieces:
         cm,
         cr,
         enc,
+        pc.box_a,
+        pc.box_b,
     )

@@ -10,9 +10,10 @@ drops those of samples lost before the step (NaN start pose), draws `n` of them 
 (seed 0) and stores them as a `certify.RecordBatch` (.npz). The default test run reads the
 stored file; the slow test draws 1,000 records with `real_records`.
 
---jumps: jump records made from the stored records (the engine does not write the jump
-fields yet): the rest lengths before the jump are l0_start + U(-1.1, 1.1) mm per cable (the
-difference of two fresh measurement errors of the study, U(-0.1, 1) mm each) and the pose and
+--jumps: jump records made from the stored records (stored before the engine wrote the jump
+fields; `real_records` now gives records with their real jump): the rest lengths before the
+jump are l0_start + U(-1.1, 1.1) mm per cable (the difference of two fresh measurement
+errors of the study, U(-0.1, 1) mm each) and the pose and
 configuration before it are reached from the record's start by continuation in l0 backwards
 (`certify._float_fk.continue_in_l0`); the model's continuation from there leads back to the
 record's start.

@@ -197,7 +197,7 @@ def _overlap(e, f) -> bool:
 
 
 @pytest.mark.parametrize("kind", [("taut->slack", 0), ("slack->taut", 1)])
-def test_jump_with_event_certified_by_both_with_the_true_parameter(jumps, kind):
+def test_jump_with_event_certified_by_both_with_the_true_parameter(jumps, kind, monkeypatch):
     rec, float_events, _ = jumps[kind]
     assert [(e[0], e[2]) for e in float_events] == [(1, kind[0])]
     c = certify.verify_step(rec, kantorovich=False)
@@ -206,11 +206,23 @@ def test_jump_with_event_certified_by_both_with_the_true_parameter(jumps, kind):
     assert (ev.cable, ev.direction) == (1, kind[0])
     assert 0 < ev.t_lo <= ev.t_hi < 1 and ev.t_hi - ev.t_lo < 1e-12
     assert abs(float_events[0][1] - 0.5 * (ev.t_lo + ev.t_hi)) < 1e-8  # the float bisection
+    true_lam = 0.5 * (ev.t_lo + ev.t_hi)  # within 1e-12 of the zero
     fast, decided, reasons, fr = _fast([rec])
     assert decided[0] and fast[0] == "certified", reasons[0]
     (fe,) = fr.jump_events[0]
     assert _overlap(fe, ev) and fe.t_hi - fe.t_lo < 1e-5
+    assert fe.t_lo <= true_lam <= fe.t_hi
     assert fr.events[0] == ()
+    # the narrowing's first expansion point is a float guess of the zero; any point of the
+    # slice is valid: from the slice's ends, and with no predicted first piece, the
+    # enclosure still holds the zero
+    worst = [lambda *a: a[4], lambda *a: a[5]]  # float_root(cons, path, pc, cable, lo, hi)
+    for guess in worst:
+        monkeypatch.setattr(certify._fast, "float_root", guess)
+        fr = certify.fast_pass(certify.RecordBatch.from_records([rec]), predict_events=False)
+        assert fr.decided[0] and fr.status[0] == certify._fast.CERTIFIED_CODE, fr.reason[0]
+        (fe,) = fr.jump_events[0]
+        assert (fe.cable, fe.direction) == (1, kind[0]) and fe.t_lo <= true_lam <= fe.t_hi
 
 
 def _psi_mp(rec, s, taut, cable):
