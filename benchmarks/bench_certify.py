@@ -5,9 +5,11 @@
 
 First, the two passes side by side on the same records: the fast float64 interval pass
 (`certify.fast_pass`, whole batches) and the ball-arithmetic path (`certify.verify_step`),
-on real flagged steps of the main job's study (tests/data/certify_case2_records.npz, tiled to
---fast-n records for the fast pass) and on synthetic ones: time per step in one process and
-with --jobs worker processes, the ratio, and whether the statuses agree.
+first on real flagged steps of the main job as it certifies them, each with its jump of the
+rest lengths (tests/data/certify_case2_main_job.npz, tiled to 1024 records for the fast
+pass), then on the same study's steps without their jump (certify_case2_records.npz, tiled
+to --fast-n) and on synthetic ones: time per step in one process and with --jobs worker
+processes, the ratio, and whether the statuses agree.
 
 --main-job S: the main job (configs/study_case2_quick.yaml) scaled down to S samples (3 s),
 run with its streamed certification (every flagged step, beside the simulation, --jobs
@@ -110,6 +112,7 @@ def _largest_dt(rec, test: str, max_doublings: int = 12) -> tuple[float, int]:
 
 REAL = Path(__file__).resolve().parents[1] / "tests" / "data" / "certify_case2_records.npz"
 JUMPS = REAL.with_name("certify_case2_jumps.npz")
+MAIN_JOB = REAL.with_name("certify_case2_main_job.npz")
 
 
 def _best(fn, repeat: int = 3, clock=time.perf_counter) -> float:
@@ -254,9 +257,15 @@ def main() -> None:
         return
     plain, events, wrong = _records(args.n)
     print("\n== fast pass vs arb path, same records ==")
+    if MAIN_JOB.exists():
+        _side_by_side(
+            "the main job's flagged steps as it certifies them (case 2, each with its real "
+            "jump of the rest lengths at the measurement, continuation certified)",
+            certify.RecordBatch.load(MAIN_JOB), min(args.fast_n, 1024), 4, args.jobs,
+        )  # fmt: skip
     if REAL.exists():
         _side_by_side(
-            "main job's flagged steps (case 2, jumps at every measurement)",
+            "main job's flagged steps, their period alone (stored without their jump)",
             certify.RecordBatch.load(REAL), args.fast_n, 20, args.jobs,
         )  # fmt: skip
     _side_by_side(

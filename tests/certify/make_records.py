@@ -2,13 +2,17 @@
 
     python tests/certify/make_records.py [--n 48] [--out tests/data/certify_case2_records.npz]
     python tests/certify/make_records.py --jumps 12 [--out tests/data/certify_case2_jumps.npz]
+    python tests/certify/make_records.py --n 48 --out tests/data/certify_case2_main_job.npz
 
 Runs configs/study_case2_quick.yaml with fewer samples, a shorter duration and short time
 chunks (the engine, its jumps of the real rest lengths and its flags unchanged), keeps the
 flagged records (the engine keeps up to 256 per block and chunk),
 drops those of samples lost before the step (NaN start pose), draws `n` of them at random
 (seed 0) and stores them as a `certify.RecordBatch` (.npz). The default test run reads the
-stored file; the slow test draws 1,000 records with `real_records`.
+stored files; the slow test draws 1,000 records with `real_records`.
+tests/data/certify_case2_records.npz was made before the engine wrote the jump fields: its
+records are the periods alone. tests/data/certify_case2_main_job.npz (the third command) holds
+48 records as the main job certifies them, each with its real jump of the rest lengths.
 
 --jumps: jump records made from the stored records (stored before the engine wrote the jump
 fields; `real_records` now gives records with their real jump): the rest lengths before the
@@ -33,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "configs" / "study_case2_quick.yaml"
 DATA = ROOT / "tests" / "data" / "certify_case2_records.npz"
 JUMPS = ROOT / "tests" / "data" / "certify_case2_jumps.npz"
+MAIN_JOB = ROOT / "tests" / "data" / "certify_case2_main_job.npz"
 
 
 def real_records(n: int, samples: int = 64, duration: float = 1.0, seed: int = 0):

@@ -27,6 +27,7 @@ from certify._float_fk import (
 
 DATA = pathlib.Path(__file__).resolve().parents[1] / "data" / "certify_case2_records.npz"
 JUMPS = DATA.with_name("certify_case2_jumps.npz")
+MAIN_JOB = DATA.with_name("certify_case2_main_job.npz")
 
 
 def _fast(records):
@@ -286,6 +287,27 @@ def test_main_job_like_jumps_by_both():
         c = certify.verify_step(batch.record(i), kantorovich=False, time_budget=30.0)
         assert c.status == certify.CERTIFIED, c.reason
         assert len(c.jump_events) == len(fr.jump_events[i])
+        assert all(_overlap(e, f) for e, f in zip(c.jump_events, fr.jump_events[i], strict=True))
+
+
+def test_main_job_records_with_their_real_jump_by_both():
+    """48 flagged steps as the main job certifies them (its engine's records, each with the
+    real jump of the rest lengths at its measurement, 1 mm or so; all 48 change
+    configuration across it): the fast pass certifies every one, each configuration change
+    on the way of the parity the record shows; the arb path agrees on two of them."""
+    batch = certify.RecordBatch.load(MAIN_JOB)
+    assert np.all(batch.has_jump) and len(batch) == 48
+    fr = certify.fast_pass(batch)
+    assert np.all(fr.decided) and np.all(fr.status == 0), list(fr.reason)
+    for i in range(len(batch)):
+        flips = np.zeros(batch.n_cables, dtype=int)
+        for ev in fr.jump_events[i]:
+            flips[ev.cable] += 1
+        np.testing.assert_array_equal(flips % 2 == 1, batch.taut_before[i] != batch.taut_start[i])
+    assert np.max(fr.gap_upper) < 1e-12 and np.max(fr.jump_gap) < 1e-11
+    for i in (0, 1):
+        c = certify.verify_step(batch.record(i), kantorovich=False, time_budget=60.0)
+        assert c.status == certify.CERTIFIED, c.reason
         assert all(_overlap(e, f) for e, f in zip(c.jump_events, fr.jump_events[i], strict=True))
 
 
