@@ -490,7 +490,7 @@ DEFAULT_FAST = {
     "max_pieces": 64,
     "max_events": 4,
     "max_contraction": 0.2,
-    "retry_contraction": 0.02,
+    "retry_contraction": (0.05, 0.02),
     "chain_rounds": 3,
     "stop_at_float_event": True,
     "predict_events": True,
@@ -518,7 +518,8 @@ def fast_pass(batch, pose_tolerance: float = 1e-9, **opts) -> FastResult:
     (most pieces per path, 64), max_events
     (configuration changes per path, 4), max_contraction (a piece with a larger bound of
     ||I - R J(Y)|| is shortened while it may be, 0.2), retry_contraction (the records left
-    are run again with this bound, 0.02; None: no second run), chain_rounds (contraction
+    are run again with this bound, then what that leaves with the next: (0.05, 0.02); a
+    number: one run; None: none), chain_rounds (contraction
     rounds with the piece's C for the box that chains a piece to the next, 3),
     stop_at_float_event (end a cover where a float event function leaves its sign, True;
     docs/certify.md), predict_events (on a jump, size the first piece of a cover by a float
@@ -531,12 +532,15 @@ def fast_pass(batch, pose_tolerance: float = 1e-9, **opts) -> FastResult:
     opts = {**DEFAULT_FAST, **opts}
     with np.errstate(all="ignore"):  # inf / NaN are data here: they fail every test
         out = _fast_pass(batch, float(pose_tolerance), opts)
-        retry = np.flatnonzero(~out.decided & np.array([_retry(r) for r in out.reason], bool))
         tight = opts["retry_contraction"]
-        if retry.size and tight is not None and tight < opts["max_contraction"]:
-            # shorter pieces (tighter boxes and slopes) for what the first run left
+        steps = () if tight is None else (tight,) if np.isscalar(tight) else tuple(tight)
+        for cap in steps:
+            # shorter pieces (tighter boxes and slopes) for what the runs before left
+            retry = np.flatnonzero(~out.decided & np.array([_retry(r) for r in out.reason], bool))
+            if retry.size == 0 or not cap < opts["max_contraction"]:
+                continue
             again = _fast_pass(
-                batch.take(retry), float(pose_tolerance), {**opts, "max_contraction": tight}
+                batch.take(retry), float(pose_tolerance), {**opts, "max_contraction": cap}
             )
             for f in dataclasses.fields(FastResult):
                 getattr(out, f.name)[retry] = getattr(again, f.name)
