@@ -193,6 +193,11 @@ def test_a_jobqueue_section_becomes_the_batch_job_script(tmp_path, kind, expecte
     assert prologue < worker
     command = lines[worker]
     assert "--nworkers 2" in command and "--nthreads 1" in command, command
+    # dask-jobqueue writes --nthreads cores/processes first; the worker's argument parser
+    # keeps the last one given, ours: one thread per worker process
+    words = command.split()
+    last = len(words) - 1 - words[::-1].index("--nthreads")
+    assert words[last + 1] == "1", command
     assert "--memory-limit 7.45GiB" in command, command  # 16 GB over 2 worker processes
 
 
