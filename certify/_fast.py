@@ -58,6 +58,11 @@ def _nan_iv(shape) -> Iv:
     return Iv(np.full(shape, np.nan), np.full(shape, np.nan))
 
 
+def _left_sign(taut, ps) -> np.ndarray:
+    """Where a float event function has left its configuration's sign (taut: psi > 0)."""
+    return np.where(taut, ps < 0, ps > 0)
+
+
 def _predict_event(cons, path, taut, z_guess, a) -> np.ndarray:
     """A float guess (n,) of where the first cable leaves its configuration's sign on
     [a, path.end] (NaN: none predicted): float Newton at the path's end in the configuration
@@ -67,7 +72,7 @@ def _predict_event(cons, path, taut, z_guess, a) -> np.ndarray:
     l0a, l0b = path.float(a), path.float(b)
     zb, conv = newton(cons, l0b, z_guess, taut, iters=3, tol=1e-6)
     psa, psb = psi(cons, z_guess, l0a), psi(cons, zb, l0b)
-    leaves = np.where(taut, psb < 0, psb > 0) & np.where(taut, psa > 0, psa < 0)
+    leaves = _left_sign(taut, psb) & _left_sign(~taut, psa)  # in its sign at a, not at b
     leaves &= conv[:, None]
     with np.errstate(all="ignore"):
         at = a[:, None] + (b - a)[:, None] * (psa / (psa - psb))
@@ -177,7 +182,7 @@ def _cover(cons, path, taut, z_guess, a, need, opts, first_len=None):
                 # the piece's end: the configuration changes on the way, the path will go on
                 # from that event; covering on in this configuration would be wasted work
                 ps = psi(c_t.take(win), pc.zb[win], p_t.take(win).float(hi[win]))
-                flip = np.any(np.where(tt[win], ps < 0, ps > 0), axis=1) & ~fin
+                flip = np.any(_left_sign(tt[win], ps), axis=1) & ~fin
                 stopped[rows[flip]] = True
                 reach[rows[flip]] = hi[win][flip]
                 fin = fin | flip
