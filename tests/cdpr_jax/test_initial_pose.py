@@ -60,6 +60,7 @@ def test_start_is_the_equilibrium_at_the_offset_pose():
     np.testing.assert_allclose(terms.tensions, tau, atol=1e-7)
 
 
+@pytest.mark.heavy
 def test_engine_equals_simulate_and_the_error_decays():
     res = cj.run_montecarlo(STUDY, 6, jax.random.key(5), chunk_steps=100, progress=False)
     i = 4
@@ -92,6 +93,7 @@ def test_start_outside_the_workspace_is_refused():
         cj.simulate(ROBOT, CIRCLE, SETTINGS, initial_offset=[50.0, 0, 0, 0, 0, 0])
 
 
+@pytest.mark.heavy
 def test_batched_start_equals_the_damped_fk():
     """init_batch (plain Newton from the start pose where it converges to a stable equilibrium
     nearby, the damped FK elsewhere) gives init_state's start states: a +-5 % stiffness spread,

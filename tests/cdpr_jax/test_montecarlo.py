@@ -94,6 +94,7 @@ def test_one_sample_equals_simulate(base):
     )
 
 
+@pytest.mark.heavy
 def test_chunk_and_block_invariance(base):
     other = cj.run_montecarlo(
         STUDY,
@@ -138,6 +139,7 @@ print(json.dumps(r.per_sample.drop(columns="loss_reason").to_numpy(float).tolist
 """
 
 
+@pytest.mark.heavy
 def test_two_host_devices_give_the_same_numbers(base, tmp_path):
     env = {
         **os.environ,
@@ -207,6 +209,7 @@ def test_record_buffer_is_bounded_but_counts_are_complete(base):
     assert small.flag_counts["records_dropped"] == base.flag_counts["flagged_steps"] - 3
 
 
+@pytest.mark.heavy
 def test_memory_does_not_grow_with_the_trajectory():
     """A compiled chunk holds the per-sample state and one chunk of signals: a trajectory three
     times longer needs the same temporaries and outputs; only the (sample-independent) command

@@ -70,6 +70,7 @@ def test_slack_metrics_are_consistent(slack_run):
     assert ts["residual_N"].max() < 1e-9
 
 
+@pytest.mark.heavy
 def test_substeps_do_not_change_results_without_events():
     base = cj.ControllerSettings.build(duration=0.05, locate_events=False)
     sub = cj.ControllerSettings.build(duration=0.05, locate_events=False, substeps=3)
@@ -203,6 +204,7 @@ def test_extra_newton_iterations_go_only_to_the_samples_that_missed():
     np.testing.assert_allclose(pose2.position[1], eq.position, atol=1e-11)
 
 
+@pytest.mark.heavy
 def test_velocity_limit_of_the_schedule_bounds_the_orders():
     """The actuators' velocity limit is an array of the command schedule (traceable, so
     tunable): a schedule with a limit gives orders within it, attained, where the same

@@ -211,6 +211,7 @@ def test_records_of_lost_samples_are_counted_not_verified(tmp_path):
     not hasattr(__import__("cdpr_jax"), "run_montecarlo"),
     reason="cdpr_jax.run_montecarlo is not written yet (the lead's cdpr_jax/engine/montecarlo.py)",
 )
+@pytest.mark.heavy
 def test_mc_study_with_events_end_to_end(tmp_path):
     # 10 cm of fresh measurement error: cables go slack and taut again, so steps are flagged.
     cfg = tmp_path / "mc.yaml"

@@ -9,6 +9,7 @@ import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import cdpr_jax as cj
 from tests.helpers import ROBOTS
@@ -30,6 +31,7 @@ class SaturatedProportional(cj.InnerLaw):
         return jnp.clip(order, -self.saturation, self.saturation)
 
 
+@pytest.mark.heavy
 def test_a_new_law_runs_in_the_simulator():
     robot = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
     circle = cj.Circle(centre=(0.0, 0.0, 2.0), radius=1.0, period=10.0, time_law="quintic")

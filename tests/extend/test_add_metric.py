@@ -11,6 +11,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import cdpr_jax as cj
 from cdpr_jax.engine.metrics import METRICS, Column, Metric
@@ -53,6 +54,7 @@ class TimeAboveTension(Metric):
         return {"time_above_tension_s": duration * acc["above"] / acc["periods"][:, None]}
 
 
+@pytest.mark.heavy
 def test_a_new_metric_reaches_per_sample():
     metric = TimeAboveTension(threshold_N=0.4)
     key = jax.random.key(5)

@@ -41,6 +41,7 @@ class TwoPointStiffness(cj.StiffnessModel):
         return nominal * jnp.where(u < 0.5, 1.0 - self.delta, 1.0 + self.delta)
 
 
+@pytest.mark.heavy
 def test_a_new_stiffness_distribution_runs_through_the_engine():
     assert cj.STIFFNESS_KINDS["two_point"] is TwoPointStiffness
     model = cj.stiffness_model("two_point", delta=0.1)
