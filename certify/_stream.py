@@ -21,6 +21,7 @@ the timing of the workers:
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from collections import deque
 
@@ -86,6 +87,19 @@ class StreamResult:
 
     def counts_by_sample(self) -> dict[str, np.ndarray]:
         return count_by_sample(self.status_codes(), np.asarray(self.columns["sample_id"]))
+
+
+# The thread counts of the libraries under NumPy (OpenBLAS, MKL, OpenMP) in a worker: one.
+# The workers are the parallelism; a second BLAS thread per worker only competes with the
+# other workers and the simulation for the cores (the main job's certification measured 7 %
+# faster per step with one, docs/certify.md). A count the user set is kept.
+WORKER_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def worker_env() -> dict[str, str]:
+    """The environment variables a certification worker starts with: `WORKER_THREAD_VARS`
+    at 1, except those already set in this process's environment (kept as they are)."""
+    return {name: os.environ.get(name, "1") for name in WORKER_THREAD_VARS}
 
 
 def _run_chunk(batch: RecordBatch, options: dict) -> BatchResult:
@@ -185,7 +199,7 @@ class StreamCertifier:
             # Parallel expects to have made itself), shut down by finish()
             from joblib.externals.loky import ProcessPoolExecutor
 
-            self._executor = ProcessPoolExecutor(max_workers=self.n_jobs)
+            self._executor = ProcessPoolExecutor(max_workers=self.n_jobs, env=worker_env())
         return self._executor
 
     def _collect_oldest(self) -> None:

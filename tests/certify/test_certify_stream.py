@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -68,6 +69,25 @@ def test_stream_in_worker_processes_equals_inline(mixed):
         else:
             assert list(v) == list(w), k
     assert workers.records.sample_id.tolist() == inline.records.sample_id.tolist()
+
+
+def test_workers_run_one_blas_thread_unless_the_user_set_a_count(monkeypatch):
+    """The workers are the parallelism: each starts with OpenBLAS / MKL / OpenMP at one
+    thread, except where the user's environment names a count (kept)."""
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")
+    sink = certify.StreamCertifier(n_jobs=1)
+    pool = sink._pool()
+    try:
+        seen = {
+            v: pool.submit(os.getenv, v).result()
+            for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+        }
+    finally:
+        pool.shutdown()
+    assert seen == {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "3"}
+    assert "OPENBLAS_NUM_THREADS" not in os.environ  # the caller's own environment is left alone
 
 
 def test_stream_refuses_bad_options_and_late_batches(mixed):
