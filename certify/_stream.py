@@ -91,8 +91,9 @@ class StreamResult:
 
 # The thread counts of the libraries under NumPy (OpenBLAS, MKL, OpenMP) in a worker: one.
 # The workers are the parallelism; a second BLAS thread per worker only competes with the
-# other workers and the simulation for the cores (the main job's certification measured 7 %
-# faster per step with one, docs/certify.md). A count the user set is kept.
+# other workers and the simulation for the cores (measured in docs/certify.md, "Streaming").
+# A count the user set is kept. (joblib's `Parallel` and Dask's nanny limit their workers'
+# threads themselves; this pool is made here, so it is set here.)
 WORKER_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS")
 
 
