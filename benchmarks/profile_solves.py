@@ -35,15 +35,16 @@ def _wrap(radius):
     newton_rows, safeguarded_rows = step.newton_rows, step.safeguarded_rows
 
     def counted_newton_rows(robot, l0, k, pose, n_iter, tol, increment=None, **kw):
-        sol = newton_rows(robot, l0, k, pose, n_iter, tol, increment, **kw)
+        out = newton_rows(robot, l0, k, pose, n_iter, tol, increment, **kw)
         if increment is None and "frozen" not in kw:
-            return sol  # the start equilibria (init_batch): every period's solve has a predictor
+            return out  # the start equilibria (init_batch): every period's solve has a predictor
+        sol = out[0] if kw.get("with_factor") else out
         kind = "jump" if kw.get("frozen") is not None else "period"
         finite = jnp.all(jnp.isfinite(pose.position), axis=-1)
         missed = jnp.sum(~(sol.converged & (sol.reach <= radius)) & finite)
         jax.debug.callback(_count, f"{kind}_solves", l0.shape[0])
         jax.debug.callback(_count, f"{kind}_missed", missed)
-        return sol
+        return out
 
     def counted_safeguarded_rows(robot, l0, *args):
         jax.debug.callback(_count, "group_iterations", 1)

@@ -69,6 +69,11 @@ class SimState(NamedTuple):
     # (m,) m cable lengths rho at the pose: the event function's rho at the start of the next
     # period, carried so that a period does not start with an inverse kinematics
     lengths: jnp.ndarray
+    # (21,) the lower Cholesky factor (row by row) of the stiffness matrix of the last Newton
+    # iteration that reached the pose, where the real rest lengths jump at measurements: the
+    # next jump's tangent predictor reuses it instead of forming the matrix again (zeros, and
+    # unused, for the readings where nothing jumps)
+    factor: jnp.ndarray
 
 
 class StepOutput(NamedTuple):

@@ -240,8 +240,12 @@ def numpy_full_start(study, n_samples, seed=0, schedule=None):
     cfg = full_settings(settings, model, study.gains, study.thresholds)
     zeros = np.zeros_like(l0)
     increment = np.zeros((n_samples, 6))
+    if cfg.jumps:  # the first jump's tangent predictor, as the engine's start state
+        factor = _numpy_fk.factor_at(robot_np, l0_real, k, eq.position, eq.rotation)
+    else:
+        factor = np.zeros((n_samples, 21))
     state = FullState(
-        eq.position, eq.rotation, l0, zeros, l0, zeros, eq.taut, increment, e0, eq.lengths
+        eq.position, eq.rotation, l0, zeros, l0, zeros, eq.taut, increment, e0, eq.lengths, factor
     )
     return robot_np, schedule, cfg, state, k, draw
 

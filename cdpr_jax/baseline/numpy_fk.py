@@ -39,7 +39,18 @@ from typing import NamedTuple
 import numpy as np
 
 from cdpr_jax.engine.step import DAMPED_ITERATIONS, LossReason
-from cdpr_jax.physics.newton_rows import BACKTRACK_STEPS, cable_rows, cholesky_rows, choose_trial
+from cdpr_jax.physics.newton_rows import (
+    BACKTRACK_STEPS,
+    cable_rows,
+    cholesky_factor_rows,
+    cholesky_rows,
+    cholesky_rows_factor,
+    cholesky_solve_rows,
+    choose_trial,
+    factor_ok,
+    pack_factor,
+    unpack_factor,
+)
 from cdpr_jax.physics.statics import MAX_ROTATION
 
 __all__ = ["RobotArrays", "Solve", "robot_arrays", "terms", "rotate", "equilibrium", "solve"]
@@ -226,27 +237,65 @@ def _step_pose(p, rot, dx):
     return np.stack([p[i] + dx[i] for i in range(3)]), _rotate(dx[3:], rot)
 
 
-def newton(robot_np, l0, k, p, rot, n_iter, tol, increment=None, frozen=None, l0_before=None):
+def newton(
+    robot_np,
+    l0,
+    k,
+    p,
+    rot,
+    n_iter,
+    tol,
+    increment=None,
+    frozen=None,
+    l0_before=None,
+    factor_before=None,
+    with_factor=False,
+):
     """`n_iter` (>= 1) Newton iterations on rows from the pose (p (3, S), rot (3, 3, S)),
     moved first by `increment` (6, S) if given (the secant predictor); with `frozen` and
-    `l0_before` ((m, S) each) the first iteration is the jump's tangent predictor (see
-    `newton_rows.newton_rows`). The reach is measured from p."""
+    `l0_before` ((m, S) each), or `frozen` and `factor_before` ((S, 21), the carried Cholesky
+    factor), the first iteration is the jump's tangent predictor (see
+    `newton_rows.newton_rows`). The reach is measured from p. With `with_factor`: (Solve,
+    the packed factor (S, 21) of the last iteration's matrix)."""
     origin = p
     reach = np.zeros(p.shape[1])
     if increment is not None:
         p, rot = _step_pose(p, rot, increment)
         reach = np.maximum(reach, _distance(p, origin))
-    ok = diag = None
+    ok = diag = factor = None
     for it in range(n_iter):
+        if frozen is not None and it == 0 and factor_before is not None:
+            res, _, _, _, _ = _terms(robot_np, l0, k, p, rot, frozen=frozen, with_matrix=False)
+            carried = unpack_factor(factor_before)
+            ok = factor_ok(carried)
+            dx = cholesky_solve_rows(carried, res)
+            diag = [np.abs(carried[j][j]) for j in range(6)]
+            p, rot = _step_pose(p, rot, [np.where(ok, x, 0.0) for x in dx])
+            reach = np.maximum(reach, _distance(p, origin))
+            continue
         if frozen is not None and it == 0:
             _, h, _, _, _ = _terms(robot_np, l0_before, k, p, rot, frozen=frozen)
             res, _, _, _, _ = _terms(robot_np, l0, k, p, rot, frozen=frozen, with_matrix=False)
         else:
             res, h, _, _, _ = _terms(robot_np, l0, k, p, rot)
-        dx, ok, diag = cholesky_step(h, res)
+        if with_factor and it == n_iter - 1:
+            dx, ok, factor = cholesky_rows_factor(h, res, np)
+            diag = [np.abs(factor[j][j]) for j in range(6)]
+        else:
+            dx, ok, diag = cholesky_step(h, res)
         p, rot = _step_pose(p, rot, [np.where(ok, x, 0.0) for x in dx])
         reach = np.maximum(reach, _distance(p, origin))  # NaN (a lost pose) propagates
-    return _finish(robot_np, l0, k, p, rot, ok, diag, tol, reach)
+    sol = _finish(robot_np, l0, k, p, rot, ok, diag, tol, reach)
+    if not with_factor:
+        return sol
+    return sol, (factor_before if factor is None else pack_factor(factor, np))
+
+
+def factor_at(robot_np, l0, k, p, rot):
+    """`newton_rows.factor_at` in NumPy, sample-first arrays: the packed Cholesky factor
+    (S, 21) of the stiffness matrix at the poses (p (S, 3), rot (S, 3, 3))."""
+    _, h, _, _, _ = _terms(robot_np, _rows(l0), _rows(k), _rows(p), _rows(rot))
+    return pack_factor(cholesky_factor_rows(h, np)[0], np)
 
 
 def _energy(robot_np, l0, k, p, rot):
@@ -410,12 +459,15 @@ def solve(
     jump_pieces,
     increment=None,
     jump_from=None,
+    with_factor=False,
 ):
     """The engine's `step._solve_batch` in NumPy: (Solve, loss reason (S,), found (S,) m,
     rescued (S,) bool), sample-first arrays in and out (l0, k (S, m), p_prev (S, 3), r_prev
     (S, 3, 3), increment (S, 6)). `jump_from` = (l0_before, taut_before) (S, m) each: the rest
     lengths jumped from l0_before, whose equilibrium (with the cables taut_before taut) the
-    previous pose is.
+    previous pose is; a third entry, the carried Cholesky factor (S, 21), makes it the tangent
+    predictor's matrix. `with_factor`: also the packed factor (S, 21) of stage 1's last
+    iteration (the next jump's).
 
     Stage 1 and stage 2 are the engine's; stage 3, the rescue of the samples still not
     accepted, is the baseline's simpler one (module docstring). A sample none accepts is lost
@@ -424,10 +476,13 @@ def solve(
     finite = np.all(np.isfinite(p_prev), axis=0)
     if jump_from is None:
         inc = None if increment is None else list(_rows(increment))
-        sol = newton(robot_np, l0, k, p_prev, r_prev, newton_iterations, tol, inc)
+        first = newton(
+            robot_np, l0, k, p_prev, r_prev, newton_iterations, tol, inc, with_factor=with_factor
+        )
     else:
         before, frozen = _rows(jump_from[0]), _rows(jump_from[1])
-        sol = newton(
+        carried = jump_from[2] if len(jump_from) > 2 else None
+        first = newton(
             robot_np,
             l0,
             k,
@@ -436,8 +491,11 @@ def solve(
             1 + newton_iterations,
             tol,
             frozen=frozen,
-            l0_before=before,
+            l0_before=None if carried is not None else before,
+            factor_before=carried,
+            with_factor=with_factor,
         )
+    sol, factor = first if with_factor else (first, None)
     ok = accepted(sol, radius)
     if newton_extra_iterations > 0:
         _more_iterations(
@@ -467,4 +525,5 @@ def solve(
     sol.rotation[:, :, lost] = np.nan
     sol.tensions[:, lost] = np.nan
     sol.converged[lost] = False
-    return sol.by_sample(), reason, found, rescued
+    out = sol.by_sample(), reason, found, rescued
+    return (*out, factor) if with_factor else out

@@ -90,6 +90,7 @@ class FullState(NamedTuple):
     increment: np.ndarray  # (S, 6) last solve's motion: the predictor
     error: np.ndarray  # (S, m) m error of the last measurement
     lengths: np.ndarray  # (S, m) m cable lengths at the pose (the event function's rho)
+    factor: np.ndarray  # (S, 21) the last iteration's Cholesky factor (the next jump's predictor)
 
 
 class FullSettings(NamedTuple):
@@ -250,7 +251,7 @@ def _full_step(robot_np, schedule, cfg, state, k, l, fresh_error):
         # the real rest lengths jump at t: the equilibrium after the jump first
         l0_before = _real(cfg, state.l0, state.error)
         sol, reason, found, resc = _solve(
-            robot_np, cfg, l0_start, k, p, rot, jump_from=(l0_before, state.taut)
+            robot_np, cfg, l0_start, k, p, rot, jump_from=(l0_before, state.taut, state.factor)
         )
         p, rot = sol.position, sol.rotation
         loss_reason = np.maximum(loss_reason, reason)
@@ -272,7 +273,11 @@ def _full_step(robot_np, schedule, cfg, state, k, l, fresh_error):
         s_a, s_b = sub * h, (sub + 1) * h
         l0_real = _real(cfg, _actuator(state.l0, state.velocity, order, u, s_b)[0], error)
         p_a, r_a = p, rot
-        sol, reason, found, resc = _solve(robot_np, cfg, l0_real, k, p, rot, increment=increment)
+        carry = cfg.jumps and sub == cfg.substeps - 1
+        sol, reason, found, resc, *carried = _solve(
+            robot_np, cfg, l0_real, k, p, rot, increment=increment, with_factor=carry
+        )
+        factor = carried[0] if carried else state.factor
         p, rot = sol.position, sol.rotation
         loss_reason = np.maximum(loss_reason, reason)
         loss_distance = np.where(reason > 0, found, loss_distance)
@@ -325,6 +330,7 @@ def _full_step(robot_np, schedule, cfg, state, k, l, fresh_error):
         increment,
         error,
         np.where(finite[:, None], sol.lengths, np.nan),  # NaN when lost
+        factor,
     )
     out = {
         "position": p,

@@ -22,7 +22,7 @@ from cdpr_jax.control.laws import LawInputs
 from cdpr_jax.control.schedule import CommandSchedule
 from cdpr_jax.physics.kinematics import Pose, cable_vectors
 from cdpr_jax.physics.linalg import cholesky_solve, spd_factor
-from cdpr_jax.physics.newton_rows import newton_rows, safeguarded_rows
+from cdpr_jax.physics.newton_rows import factor_at, newton_rows, safeguarded_rows
 from cdpr_jax.physics.robot import Robot
 from cdpr_jax.physics.statics import (
     MAX_ROTATION,
@@ -194,8 +194,11 @@ def _solve_batch(
     settings: ControllerSettings,
     increment=None,
     jump_from=None,
+    with_factor=False,
 ):
-    """FK for a batch: (FKSolution, loss_reason (S,) int, found (S,) m, rescued (S,) bool).
+    """FK for a batch: (FKSolution, loss_reason (S,) int, found (S,) m, rescued (S,) bool),
+    and with `with_factor` the packed Cholesky factor (S, 21) of stage 1's last iteration
+    (the next jump's tangent predictor: `newton_rows`' factor_before).
 
     `pose`: the previous equilibrium. Three stages, each only for the samples the one before
     did not settle:
@@ -205,7 +208,10 @@ def _solve_batch(
        `jump_from` = (l0_before, taut_before) (the rest lengths jumped at the start of the
        period from l0_before, whose equilibrium `pose` is, with the cables taut_before taut),
        after a first iteration that is the tangent predictor of the continuation in the rest
-       lengths (the Newton step of the smooth system of that configuration).
+       lengths (the Newton step of the smooth system of that configuration). With
+       jump_from = (l0_before, taut_before, factor_before), the predictor's stiffness matrix
+       is the one whose Cholesky factor the solve that found `pose` carried out
+       (`with_factor`), instead of the matrix formed again at `pose`.
     2. the samples not accepted, gathered in groups of EXTRA_GROUP: up to
        `newton_extra_iterations` more iterations, each sample stopping when accepted.
     3. those still not accepted, in groups of RESCUE_GROUP: the damped energy-decreasing FK
@@ -224,10 +230,20 @@ def _solve_batch(
     previous = pose
     finite = jnp.all(jnp.isfinite(previous.position), axis=-1)
     if jump_from is None:
-        solved = newton_rows(robot, l0, k, pose, settings.solver.newton_iterations, tol, increment)
+        first = newton_rows(
+            robot,
+            l0,
+            k,
+            pose,
+            settings.solver.newton_iterations,
+            tol,
+            increment,
+            with_factor=with_factor,
+        )
     else:
-        l0_before, taut_before = jump_from
-        solved = newton_rows(
+        l0_before, taut_before, *factor_before = jump_from
+        carried = factor_before[0] if factor_before else None
+        first = newton_rows(
             robot,
             l0,
             k,
@@ -235,8 +251,11 @@ def _solve_batch(
             1 + settings.solver.newton_iterations,
             tol,
             frozen=taut_before,
-            l0_before=l0_before,
+            l0_before=None if carried is not None else l0_before,
+            factor_before=carried,
+            with_factor=with_factor,
         )
+    solved, factor = first if with_factor else (first, None)
     accepted = _accepted(solved, radius)
     if settings.solver.newton_extra_iterations > 0:
         solved, accepted = jax.lax.cond(
@@ -283,7 +302,8 @@ def _solve_batch(
     newly_lost = ~accepted & finite
     no_eq, fold = int(LossReason.NO_EQUILIBRIUM), int(LossReason.FOLD)
     reason = jnp.where(newly_lost, jnp.where(jnp.isnan(found), no_eq, fold), 0)
-    return _lose(solved, ~accepted), reason.astype(jnp.int64), found, rescued
+    out = _lose(solved, ~accepted), reason.astype(jnp.int64), found, rescued
+    return (*out, factor) if with_factor else out
 
 
 def _accepted(solved: FKSolution, radius):
@@ -451,13 +471,21 @@ def _start_conditions(robot, schedule, params: SampleParams, model, settings, pe
     return pose0, l0_state, e0, _real_rest_length(model, l0_state, e0), admissible
 
 
-def _start_state(position, rotation, taut, lengths, l0_state, e0):
+def _start_state(position, rotation, taut, lengths, l0_state, e0, factor):
     """The state at t = 0: actuators at rest on l0_state, the platform at the equilibrium."""
     zeros = jnp.zeros_like(l0_state)
     increment = jnp.zeros(position.shape[:-1] + (6,))
     return SimState(
-        position, rotation, l0_state, zeros, l0_state, zeros, taut, increment, e0, lengths
+        position, rotation, l0_state, zeros, l0_state, zeros, taut, increment, e0, lengths, factor
     )
+
+
+def _start_factor(robot, model, l0_real, stiffness, position, rotation):
+    """The stiffness matrix's factor a batch starts with (leading sample axis): at the start
+    equilibrium where the real rest lengths jump (the first jump's predictor), else zeros."""
+    if not real_length_jumps(model):
+        return jnp.zeros(position.shape[:-1] + (21,))
+    return factor_at(robot, l0_real, stiffness, Pose(position, rotation))
 
 
 def init_state(
@@ -482,7 +510,10 @@ def init_state(
     eq = solve_equilibrium(
         robot, l0_real, pose0, params.stiffness, tol=settings.solver.newton_tol, rtol=0.0
     )
-    state = _start_state(eq.position, eq.rotation, eq.taut, eq.lengths, l0_state, e0)
+    factor = _start_factor(
+        robot, model, l0_real[None], params.stiffness[None], eq.position[None], eq.rotation[None]
+    )[0]
+    state = _start_state(eq.position, eq.rotation, eq.taut, eq.lengths, l0_state, e0, factor)
     return state, admissible
 
 
@@ -527,7 +558,8 @@ def init_batch(
         return tuple(_select(fast, x, y) for x, y in zip(found, slow, strict=True))
 
     found = jax.lax.cond(jnp.all(fast), lambda f: f, damped, found)
-    return _start_state(*found, l0_state, e0), admissible
+    factor = _start_factor(robot, model, l0_real, params.stiffness, found[0], found[1])
+    return _start_state(*found, l0_state, e0, factor), admissible
 
 
 def _increment(before: Pose, after: Pose):
@@ -691,7 +723,12 @@ def _jump(robot, settings, model, params: SampleParams, state: SimState, orders,
     pose = Pose(state.position, state.rotation)
     l0_before = jax.vmap(lambda s, e: _real_rest_length(model, s, e))(state.l0, state.error)
     jumped_fk, reason, found, rescued = _solve_batch(
-        robot, l0_start, params.stiffness, pose, settings, jump_from=(l0_before, state.taut)
+        robot,
+        l0_start,
+        params.stiffness,
+        pose,
+        settings,
+        jump_from=(l0_before, state.taut, state.factor),
     )
     terms = jumped_fk.terms
     log = log.solved(jumped_fk.converged, reason, found, rescued)
@@ -718,6 +755,7 @@ class _Solved(NamedTuple):
     condition: jnp.ndarray  # (S,)
     l0_real: jnp.ndarray  # (S, m) m real rest lengths at the end of the period
     increment: jnp.ndarray  # (S, 6) motion of the last solve
+    factor: jnp.ndarray  # (S, 21) its last iteration's Cholesky factor (SimState.factor)
 
 
 def _substeps(robot, settings, model, params: SampleParams, state, start, orders, u, log, l):
@@ -748,8 +786,10 @@ def _substeps(robot, settings, model, params: SampleParams, state, start, orders
         # equilibrium after its jump to its end), so the jump is not predicted twice; without
         # the predictor, one Newton iteration missed `newton_tol` in 92 % of the period solves
         # of the main job's reading over the 60 s circle (docs/performance.md).
-        fk, reason, found, rescued_sub = _solve_batch(
-            robot, l0_real, k_real, pose, settings, increment=increment
+        # where the rest lengths jump, the last solve's factor goes on to the next jump
+        carry = real_length_jumps(model) and sub == n_sub - 1
+        fk, reason, found, rescued_sub, *factor = _solve_batch(
+            robot, l0_real, k_real, pose, settings, increment=increment, with_factor=carry
         )
         pose, terms = fk.pose, fk.terms
         log = log.solved(fk.converged, reason, found, rescued_sub)
@@ -782,7 +822,8 @@ def _substeps(robot, settings, model, params: SampleParams, state, start, orders
             slack_time=log.slack_time + slack_here,
         )
         taut_prev, g_prev = terms.taut, g
-    return _Solved(pose, terms, fk.residual, fk.condition, l0_real, increment), log
+    factor = factor[0] if factor else state.factor
+    return _Solved(pose, terms, fk.residual, fk.condition, l0_real, increment, factor), log
 
 
 def _outputs(
@@ -843,6 +884,7 @@ def _outputs(
         orders.error,
         # the lengths at a lost (NaN) pose are NaN, as an inverse kinematics there would give
         _select(jnp.all(jnp.isfinite(pose.position), axis=-1), terms.lengths, jnp.nan),
+        solved.factor,
     )
     out = StepOutput(
         position=pose.position,

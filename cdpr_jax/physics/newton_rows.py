@@ -34,7 +34,7 @@ from cdpr_jax.physics.kinematics import Pose
 from cdpr_jax.physics.robot import Robot
 from cdpr_jax.physics.statics import StaticTerms
 
-__all__ = ["newton_rows", "safeguarded_rows"]
+__all__ = ["newton_rows", "safeguarded_rows", "factor_at", "pack_factor"]
 
 
 def _fence(tree, pred):
@@ -121,13 +121,14 @@ def _terms(robot: Robot, l0, stiffness, p, rot, pred, with_matrix=True, frozen=N
     return res, h, rho, tension, taut
 
 
-def cholesky_rows(h, r, xp=jnp):
-    """Newton step x = H^-1 r by the Cholesky factor of H (6 x 6 rows of samples, 6 rows),
-    whether H is positive definite, and the factor's diagonal (as `spd_factor` and
-    `cholesky_solve`); where H is not positive definite, x is not meaningful. xp: the array
-    namespace (numpy for the NumPy baseline)."""
+def cholesky_factor_rows(h, xp=jnp):
+    """The Cholesky factor of H (6 x 6 rows of samples): its lower triangle (a list of rows,
+    factor[i][j] for j <= i) and whether H is positive definite (as `spd_factor`). Where H is
+    not positive definite the factor is not meaningful, and some diagonal entry of it is not
+    positive (the pivot itself is kept there), so that `factor_ok` reads the same test back
+    from a stored factor. xp: the array namespace (numpy for the NumPy baseline)."""
     n = 6
-    factor = [[None] * n for _ in range(n)]
+    factor = [[None] * (i + 1) for i in range(n)]
     inv = [None] * n
     ok = None
     for j in range(n):
@@ -142,6 +143,12 @@ def cholesky_rows(h, r, xp=jnp):
             for k in range(j):
                 v = v - factor[i][k] * factor[j][k]
             factor[i][j] = v * inv[j]
+    return factor, ok
+
+
+def cholesky_solve_rows(factor, r):
+    """x = H^-1 r from the lower Cholesky factor of H (`cholesky_factor_rows`), 6 rows."""
+    n = 6
     y = [None] * n
     for i in range(n):
         s = r[i]
@@ -154,10 +161,50 @@ def cholesky_rows(h, r, xp=jnp):
         for k in range(i + 1, n):
             s = s - factor[k][i] * x[k]
         x[i] = s / factor[i][i]
-    return x, ok, [factor[j][j] for j in range(n)]
+    return x
+
+
+def pack_factor(factor, xp=jnp):
+    """A factor's lower triangle as one (S, 21) array (row by row), to carry in a state."""
+    return xp.stack([x for row in factor for x in row], axis=1)
+
+
+def unpack_factor(packed):
+    """The lower triangle (list of rows of (S,) arrays) of a `pack_factor` array."""
+    rows, at = [], 0
+    for i in range(6):
+        rows.append([packed[:, at + j] for j in range(i + 1)])
+        at += i + 1
+    return rows
+
+
+def factor_ok(factor):
+    """Whether the matrix of a factor from `cholesky_factor_rows` is positive definite."""
+    ok = factor[0][0] > 0
+    for j in range(1, 6):
+        ok = ok & (factor[j][j] > 0)
+    return ok
+
+
+def cholesky_rows(h, r, xp=jnp):
+    """Newton step x = H^-1 r by the Cholesky factor of H (6 x 6 rows of samples, 6 rows),
+    whether H is positive definite, and the factor's diagonal (as `spd_factor` and
+    `cholesky_solve`); where H is not positive definite, x is not meaningful. xp: the array
+    namespace (numpy for the NumPy baseline)."""
+    x, ok, factor = cholesky_rows_factor(h, r, xp)
+    return x, ok, [factor[j][j] for j in range(6)]
+
+
+def cholesky_rows_factor(h, r, xp=jnp):
+    """`cholesky_rows` that also returns the whole factor (for the state's carried factor)
+    instead of its diagonal: (x, ok, factor)."""
+    factor, ok = cholesky_factor_rows(h, xp)
+    return cholesky_solve_rows(factor, r), ok, factor
 
 
 _cholesky_step = jax.jit(cholesky_rows)
+_cholesky_step_factor = jax.jit(cholesky_rows_factor)
+_cholesky_solve = jax.jit(cholesky_solve_rows)
 
 
 @jax.jit
@@ -203,7 +250,9 @@ def newton_rows(
     l0_before=None,
     origin=None,
     reach=None,
-) -> FKSolution:
+    factor_before=None,
+    with_factor=False,
+):
     """`jax.vmap` of `step._newton_fixed` over a batch, computed on rows of samples.
 
     l0, stiffness: (S, m); pose: positions (S, 3), rotations (S, 3, 3); n_iter >= 1;
@@ -216,9 +265,15 @@ def newton_rows(
     smooth system of that configuration (signed tensions: see `_terms`), which is linear in
     the rest lengths. origin (S, 3), optional: where the reach is measured from
     (default: `pose`'s positions); reach (S,), optional: the reach so far (of earlier
-    iterations of the same solve).
+    iterations of the same solve). factor_before (S, 21), optional, with `frozen` instead of
+    l0_before: the tangent predictor's matrix is given by its Cholesky factor (`pack_factor`),
+    that of the last Newton iteration of the solve that found `pose` (the engine carries it
+    in the state: the matrix at a pose one Newton step, the error of that solve's
+    predictor, from `pose`, at the same rest lengths), so the predictor forms no stiffness
+    matrix.
     Returns an `FKSolution` shaped as the vmapped kernel's, except that terms.hessian is None
-    (the end pose's stiffness matrix is never formed).
+    (the end pose's stiffness matrix is never formed); with `with_factor`, (that
+    `FKSolution`, the packed Cholesky factor (S, 21) of the last iteration's matrix).
     """
     if n_iter < 1:
         raise ValueError(f"n_iter: must be >= 1, got {n_iter}")
@@ -239,7 +294,23 @@ def newton_rows(
         rot = _rotate([inc[3], inc[4], inc[5]], rot, pred)
         p, rot = _fence((p, rot), pred)
         far = jnp.maximum(far, distance(p))
+    factor = None
     for it in range(n_iter):
+        if frozen is not None and it == 0 and factor_before is not None:
+            # the tangent predictor from the carried factor: only the residual after the jump
+            res, _, _, _, _ = _terms(
+                robot, l0_rows, k_rows, p, rot, pred, with_matrix=False, frozen=frozen.T
+            )
+            carried = unpack_factor(factor_before)
+            ok = factor_ok(carried)
+            dx = [jnp.where(ok, x, 0.0) for x in _cholesky_solve(carried, res)]
+            diag = [carried[j][j] for j in range(6)]
+            dx, ok, diag = _fence((dx, ok, diag), pred)
+            p = jnp.stack([p[i] + dx[i] for i in range(3)])
+            rot = _rotate(dx[3:], rot, pred)
+            p, rot = _fence((p, rot), pred)
+            far = jnp.maximum(far, distance(p))
+            continue
         if frozen is not None and it == 0 and l0_before is None:
             res, h, _, _, _ = _terms(robot, l0_rows, k_rows, p, rot, pred, frozen=frozen.T)
         elif frozen is not None and it == 0:
@@ -253,14 +324,36 @@ def newton_rows(
             )
         else:
             res, h, _, _, _ = _terms(robot, l0_rows, k_rows, p, rot, pred)
-        dx, ok, diag = _cholesky_step(h, res)
-        dx = [jnp.where(ok, x, 0.0) for x in dx]
-        dx, ok, diag = _fence((dx, ok, diag), pred)
+        if with_factor and it == n_iter - 1:
+            dx, ok, factor = _cholesky_step_factor(h, res)
+            diag = [factor[j][j] for j in range(6)]
+            dx = [jnp.where(ok, x, 0.0) for x in dx]
+            dx, ok, diag, factor = _fence((dx, ok, diag, factor), pred)
+        else:
+            dx, ok, diag = _cholesky_step(h, res)
+            dx = [jnp.where(ok, x, 0.0) for x in dx]
+            dx, ok, diag = _fence((dx, ok, diag), pred)
         p = jnp.stack([p[i] + dx[i] for i in range(3)])
         rot = _rotate(dx[3:], rot, pred)
         p, rot = _fence((p, rot), pred)
         far = jnp.maximum(far, distance(p))  # NaN (a lost pose) propagates
-    return _solution(robot, l0_rows, k_rows, p, rot, pred, ok, diag, tol, far)
+    solved = _solution(robot, l0_rows, k_rows, p, rot, pred, ok, diag, tol, far)
+    if not with_factor:
+        return solved
+    if factor is None:  # the only iteration was the predictor: its factor goes on
+        return solved, factor_before
+    return solved, pack_factor(factor)
+
+
+@jax.jit
+def factor_at(robot: Robot, l0, stiffness, pose: Pose):
+    """The packed Cholesky factor (S, 21) of the stiffness matrix at `pose` (l0, stiffness
+    (S, m)): the factor a state starts with, for the first jump's tangent predictor."""
+    l0_rows = l0.T
+    p, rot = pose.position.T, jnp.transpose(pose.rotation, (1, 2, 0))
+    pred = l0_rows[0, 0] == l0_rows[0, 0]
+    _, h, _, _, _ = _terms(robot, l0_rows, stiffness.T, p, rot, pred)
+    return pack_factor(cholesky_factor_rows(h)[0])
 
 
 def _solution(robot, l0_rows, k_rows, p, rot, pred, ok, diag, tol, reach) -> FKSolution:

@@ -184,3 +184,62 @@ def test_a_real_loss_is_reported_with_when_why_and_how_far():
     assert (folds.loss_distance_m > settings.solver.branch_radius).all()
     assert p.max_position_error_m.isna().all()  # its figures are not silently finite
     assert (r.bands.n_alive == 0).all() or (r.bands.groupby("t_s").n_alive.max().iloc[-1] == 0)
+
+
+def test_the_carried_factor_gives_the_jumps_of_a_freshly_formed_matrix():
+    """The jump's tangent predictor reuses the Cholesky factor of the stiffness matrix the
+    previous period's last Newton iteration formed (`SimState.factor`) instead of forming the
+    matrix again at the pose before the jump. That factor is the stiffness matrix of the
+    pose before the jump up to the last Newton step, which is small (relative difference
+    under 1e-6; 8e-11 measured), and the equilibria after the jumps are those the predictor
+    of a freshly formed matrix reaches: within 1e-11 m (both are equilibria to `newton_tol`,
+    whose poses differ by at most about the residual over the smallest stiffness eigenvalue,
+    1e-9 N / 300 N/m; 6e-15 m measured), with the same cable configurations, over 300
+    periods of 16 samples of the main job."""
+    from cdpr_jax.physics.newton_rows import unpack_factor
+
+    n = 16
+    keys = mc.sample_keys(jax.random.key(0), n)
+    params = mc._params_for(STUDY, keys, SETTINGS)
+    schedule = command_schedule(ROBOT, CIRCLE, SETTINGS, STUDY.stiffness_assumed)
+    state, _ = jax.jit(lambda p: _step.init_batch(ROBOT, schedule, p, ERRORS, SETTINGS))(params)
+    run = jax.jit(
+        lambda st, l: _step.step(ROBOT, schedule, SETTINGS, ERRORS, STUDY.thresholds, params, st, l)
+    )
+    fresh = jax.jit(
+        lambda a, b, p, r, lb, tb: _step._solve_batch(
+            ROBOT, a, b, Pose(p, r), SETTINGS, jump_from=(lb, tb)
+        )
+    )
+    k = params.stiffness
+    hessian = jax.jit(jax.vmap(lambda a, b, p, r: cj.static_terms(ROBOT, a, b, Pose(p, r)).hessian))
+    worst_gap, worst_matrix, changes = 0.0, 0.0, 0
+    for l in range(300):
+        state, out = run(state, jnp.asarray(l))
+        assert bool(out.converged.all()), f"period {l}: not converged"
+        # the factor the next jump will use, against the matrix at the pose it starts from
+        low = unpack_factor(np.asarray(state.factor))
+        lower = np.zeros((n, 6, 6))
+        for i in range(6):
+            for j in range(i + 1):
+                lower[:, i, j] = low[i][j]
+        carried = lower @ np.swapaxes(lower, 1, 2)
+        h = np.asarray(hessian(out.l0, k, state.position, state.rotation))
+        h = 0.5 * (h + np.swapaxes(h, 1, 2))
+        rel = np.linalg.norm(carried - h, axis=(1, 2)) / np.linalg.norm(h, axis=(1, 2))
+        worst_matrix = max(worst_matrix, float(rel.max()))
+        if l == 0:
+            continue
+        # the jump at the start of period l, solved again with the matrix formed afresh
+        before = out.before
+        again, reason, _, _ = fresh(
+            out.l0_start, k, before.position, before.rotation, out.l0_before, before.taut
+        )
+        assert bool(again.converged.all()) and not bool(reason.any())
+        gap = jnp.linalg.norm(again.pose.position - out.start.position, axis=-1)
+        worst_gap = max(worst_gap, float(gap.max()))
+        np.testing.assert_array_equal(np.asarray(again.terms.taut), np.asarray(out.start.taut))
+        changes += int(np.sum(np.asarray(out.start.taut) != np.asarray(before.taut)))
+    assert changes > 50  # the jumps change cable configurations: the hard case is there
+    assert worst_matrix <= 1e-6, worst_matrix
+    assert worst_gap <= 1e-11, worst_gap
