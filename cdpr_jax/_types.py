@@ -70,9 +70,11 @@ class SimState(NamedTuple):
     # period, carried so that a period does not start with an inverse kinematics
     lengths: jnp.ndarray
     # (21,) the lower Cholesky factor (row by row) of the stiffness matrix of the last Newton
-    # iteration that reached the pose, where the real rest lengths jump at measurements: the
-    # next jump's tangent predictor reuses it instead of forming the matrix again (zeros, and
-    # unused, for the readings where nothing jumps)
+    # iteration of the first pass of the solve that reached the pose, where the real rest
+    # lengths jump at measurements: the next jump's tangent predictor reuses it instead of
+    # forming the matrix again. For the rare sample a later stage settled (extra iterations,
+    # rescue) it is that of the first pass, a poorer predictor; the result after the jump is
+    # still accepted by the same tests. Zeros, and unused, for the readings where nothing jumps.
     factor: jnp.ndarray
 
 
