@@ -4,6 +4,7 @@ jump follows the equilibrium continuously (continuation in the rest lengths); no
 the shipped study is lost to the solver; a real loss is reported with its reason."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -40,6 +41,21 @@ STUDY = cj.Study(
 # period each was lost in.
 LOST_BEFORE = {8: 1133, 31: 1596, 35: 2021, 38: 1393, 50: 2298, 64: 2397}
 DAMPED_STEP = 1e-3  # m, trust region of the independent damped solves
+
+
+@functools.cache
+def _replay():
+    """The engine's start and step for the samples LOST_BEFORE of the main job, jitted once
+    for the tests that replay them: (params, init(params), run(params, state, l))."""
+    ids = np.array(sorted(LOST_BEFORE))
+    keys = mc.sample_keys(jax.random.key(0), int(ids.max()) + 1)[ids]
+    params = mc._params_for(STUDY, keys, SETTINGS)
+    schedule = command_schedule(ROBOT, CIRCLE, SETTINGS, STUDY.stiffness_assumed)
+    init = jax.jit(lambda p: _step.init_batch(ROBOT, schedule, p, ERRORS, SETTINGS)[0])
+    run = jax.jit(
+        lambda p, st, l: _step.step(ROBOT, schedule, SETTINGS, ERRORS, STUDY.thresholds, p, st, l)
+    )
+    return params, init, run
 
 
 @jax.jit
@@ -114,19 +130,13 @@ def test_the_lost_samples_of_the_quick_study_keep_their_branch():
     each was lost in: every period converges, and both its equilibria (after the jump at the
     measurement, at the end of the period) are within 1e-9 m of the independent damped FK
     from the pose before (the equilibrium the platform settles in, on its branch)."""
-    ids = np.array(sorted(LOST_BEFORE))
-    keys = mc.sample_keys(jax.random.key(0), int(ids.max()) + 1)[ids]
-    params = mc._params_for(STUDY, keys, SETTINGS)
-    schedule = command_schedule(ROBOT, CIRCLE, SETTINGS, STUDY.stiffness_assumed)
-    state, _ = jax.jit(lambda p: _step.init_batch(ROBOT, schedule, p, ERRORS, SETTINGS))(params)
-    run = jax.jit(
-        lambda st, l: _step.step(ROBOT, schedule, SETTINGS, ERRORS, STUDY.thresholds, params, st, l)
-    )
+    params, init, run = _replay()
+    state = init(params)
     k = params.stiffness
     worst_jump, worst_end, checked = 0.0, 0.0, 0
     last = max(LOST_BEFORE.values()) + 5
     for l in range(last):
-        state, out = run(state, jnp.asarray(l))
+        state, out = run(params, state, jnp.asarray(l))
         assert bool(out.converged.all()), f"period {l}: not converged"
         near_loss = any(abs(l - v) <= 3 for v in LOST_BEFORE.values())
         if not (near_loss or bool(out.rescued.any()) or l % 97 == 0):
@@ -191,21 +201,16 @@ def test_the_carried_factor_gives_the_jumps_of_a_freshly_formed_matrix():
     previous period's last Newton iteration formed (`SimState.factor`) instead of forming the
     matrix again at the pose before the jump. That factor is the stiffness matrix of the
     pose before the jump up to the last Newton step, which is small (relative difference
-    under 1e-6; 8e-11 measured), and the equilibria after the jumps are those the predictor
+    under 1e-6; 9e-11 measured), and the equilibria after the jumps are those the predictor
     of a freshly formed matrix reaches: within 1e-11 m (both are equilibria to `newton_tol`,
     whose poses differ by at most about the residual over the smallest stiffness eigenvalue,
-    1e-9 N / 300 N/m; 6e-15 m measured), with the same cable configurations, over 300
-    periods of 16 samples of the main job."""
+    1e-9 N / 300 N/m), with the same cable configurations, over 300 periods of the 6
+    samples of LOST_BEFORE (the step program shared with the test above)."""
     from cdpr_jax.physics.newton_rows import unpack_factor
 
-    n = 16
-    keys = mc.sample_keys(jax.random.key(0), n)
-    params = mc._params_for(STUDY, keys, SETTINGS)
-    schedule = command_schedule(ROBOT, CIRCLE, SETTINGS, STUDY.stiffness_assumed)
-    state, _ = jax.jit(lambda p: _step.init_batch(ROBOT, schedule, p, ERRORS, SETTINGS))(params)
-    run = jax.jit(
-        lambda st, l: _step.step(ROBOT, schedule, SETTINGS, ERRORS, STUDY.thresholds, params, st, l)
-    )
+    params, init, run = _replay()
+    state = init(params)
+    n = params.stiffness.shape[0]
     fresh = jax.jit(
         lambda a, b, p, r, lb, tb: _step._solve_batch(
             ROBOT, a, b, Pose(p, r), SETTINGS, jump_from=(lb, tb)
@@ -215,7 +220,7 @@ def test_the_carried_factor_gives_the_jumps_of_a_freshly_formed_matrix():
     hessian = jax.jit(jax.vmap(lambda a, b, p, r: cj.static_terms(ROBOT, a, b, Pose(p, r)).hessian))
     worst_gap, worst_matrix, changes = 0.0, 0.0, 0
     for l in range(300):
-        state, out = run(state, jnp.asarray(l))
+        state, out = run(params, state, jnp.asarray(l))
         assert bool(out.converged.all()), f"period {l}: not converged"
         # the factor the next jump will use, against the matrix at the pose it starts from
         low = unpack_factor(np.asarray(state.factor))
