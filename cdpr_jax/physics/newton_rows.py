@@ -302,37 +302,29 @@ def newton_rows(
                 robot, l0_rows, k_rows, p, rot, pred, with_matrix=False, frozen=frozen.T
             )
             carried = unpack_factor(factor_before)
-            ok = factor_ok(carried)
-            dx = [jnp.where(ok, x, 0.0) for x in _cholesky_solve(carried, res)]
+            dx, ok = _cholesky_solve(carried, res), factor_ok(carried)
             diag = [carried[j][j] for j in range(6)]
-            dx, ok, diag = _fence((dx, ok, diag), pred)
-            p = jnp.stack([p[i] + dx[i] for i in range(3)])
-            rot = _rotate(dx[3:], rot, pred)
-            p, rot = _fence((p, rot), pred)
-            far = jnp.maximum(far, distance(p))
-            continue
-        if frozen is not None and it == 0 and l0_before is None:
-            res, h, _, _, _ = _terms(robot, l0_rows, k_rows, p, rot, pred, frozen=frozen.T)
-        elif frozen is not None and it == 0:
-            # the tangent predictor: the stiffness matrix of the equilibrium before the jump
-            # (rest lengths l0_before, its configuration), the residual of the smooth system
-            # of that configuration after it
-            fix = frozen.T
-            _, h, _, _, _ = _terms(robot, l0_before.T, k_rows, p, rot, pred, frozen=fix)
-            res, _, _, _, _ = _terms(
-                robot, l0_rows, k_rows, p, rot, pred, with_matrix=False, frozen=fix
-            )
         else:
-            res, h, _, _, _ = _terms(robot, l0_rows, k_rows, p, rot, pred)
-        if with_factor and it == n_iter - 1:
-            dx, ok, factor = _cholesky_step_factor(h, res)
-            diag = [factor[j][j] for j in range(6)]
-            dx = [jnp.where(ok, x, 0.0) for x in dx]
-            dx, ok, diag, factor = _fence((dx, ok, diag, factor), pred)
-        else:
-            dx, ok, diag = _cholesky_step(h, res)
-            dx = [jnp.where(ok, x, 0.0) for x in dx]
-            dx, ok, diag = _fence((dx, ok, diag), pred)
+            if frozen is not None and it == 0 and l0_before is None:
+                res, h, _, _, _ = _terms(robot, l0_rows, k_rows, p, rot, pred, frozen=frozen.T)
+            elif frozen is not None and it == 0:
+                # the tangent predictor: the stiffness matrix of the equilibrium before the
+                # jump (rest lengths l0_before, its configuration), the residual of the smooth
+                # system of that configuration after it
+                fix = frozen.T
+                _, h, _, _, _ = _terms(robot, l0_before.T, k_rows, p, rot, pred, frozen=fix)
+                res, _, _, _, _ = _terms(
+                    robot, l0_rows, k_rows, p, rot, pred, with_matrix=False, frozen=fix
+                )
+            else:
+                res, h, _, _, _ = _terms(robot, l0_rows, k_rows, p, rot, pred)
+            if with_factor and it == n_iter - 1:  # the factor the state carries on
+                dx, ok, factor = _cholesky_step_factor(h, res)
+                diag = [factor[j][j] for j in range(6)]
+            else:
+                dx, ok, diag = _cholesky_step(h, res)
+        dx = [jnp.where(ok, x, 0.0) for x in dx]
+        dx, ok, diag, factor = _fence((dx, ok, diag, factor), pred)
         p = jnp.stack([p[i] + dx[i] for i in range(3)])
         rot = _rotate(dx[3:], rot, pred)
         p, rot = _fence((p, rot), pred)
