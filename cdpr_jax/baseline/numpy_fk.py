@@ -265,24 +265,22 @@ def newton(
     ok = diag = factor = None
     for it in range(n_iter):
         if frozen is not None and it == 0 and factor_before is not None:
+            # the tangent predictor from the carried factor: only the residual after the jump
             res, _, _, _, _ = _terms(robot_np, l0, k, p, rot, frozen=frozen, with_matrix=False)
             carried = unpack_factor(factor_before)
-            ok = factor_ok(carried)
-            dx = cholesky_solve_rows(carried, res)
+            dx, ok = cholesky_solve_rows(carried, res), factor_ok(carried)
             diag = [np.abs(carried[j][j]) for j in range(6)]
-            p, rot = _step_pose(p, rot, [np.where(ok, x, 0.0) for x in dx])
-            reach = np.maximum(reach, _distance(p, origin))
-            continue
-        if frozen is not None and it == 0:
-            _, h, _, _, _ = _terms(robot_np, l0_before, k, p, rot, frozen=frozen)
-            res, _, _, _, _ = _terms(robot_np, l0, k, p, rot, frozen=frozen, with_matrix=False)
         else:
-            res, h, _, _, _ = _terms(robot_np, l0, k, p, rot)
-        if with_factor and it == n_iter - 1:
-            dx, ok, factor = cholesky_rows_factor(h, res, np)
-            diag = [np.abs(factor[j][j]) for j in range(6)]
-        else:
-            dx, ok, diag = cholesky_step(h, res)
+            if frozen is not None and it == 0:
+                _, h, _, _, _ = _terms(robot_np, l0_before, k, p, rot, frozen=frozen)
+                res, _, _, _, _ = _terms(robot_np, l0, k, p, rot, frozen=frozen, with_matrix=False)
+            else:
+                res, h, _, _, _ = _terms(robot_np, l0, k, p, rot)
+            if with_factor and it == n_iter - 1:  # the factor the state carries on
+                dx, ok, factor = cholesky_rows_factor(h, res, np)
+                diag = [np.abs(factor[j][j]) for j in range(6)]
+            else:
+                dx, ok, diag = cholesky_step(h, res)
         p, rot = _step_pose(p, rot, [np.where(ok, x, 0.0) for x in dx])
         reach = np.maximum(reach, _distance(p, origin))  # NaN (a lost pose) propagates
     sol = _finish(robot_np, l0, k, p, rot, ok, diag, tol, reach)
