@@ -1,6 +1,9 @@
 """Rigorous verification of flagged simulator steps (interval / multiprecision; no JAX)."""
 
 from ._batch import (
+    CHUNK_SIZE as CHUNK_SIZE,
+)
+from ._batch import (
     METHOD_NAMES as METHOD_NAMES,
 )
 from ._batch import (

@@ -23,6 +23,14 @@ from ._record import FLAG_NAMES, JUMP_FIELDS, MODEL_FIELDS, StepRecord
 STATUS_NAMES = ("certified", "refuted", "undecided")  # index = status code
 METHOD_NAMES = ("fast", "arb", "input")  # which pass decided: fast interval, arb, input check
 FAST, ARB, INPUT = 0, 1, 2
+# Records per certification task (a worker's chunk) by default. The fast pass works on a whole
+# chunk at once; its loops go on until the chunk's slowest record is done, at a cost per round
+# that hardly depends on how many records are left, and the few records its first run leaves
+# are run again as a small batch of their own, so a larger chunk spreads those costs over more
+# records. On the main job's flagged steps (one process, CPU time): 0.72-0.84 ms per step with
+# chunks of 4096 records against 1.2-1.6 ms with 1024; a worker's peak memory about 290 MB
+# against 130 MB (docs/certify.md, "Speed of the fast pass"). Results do not depend on it.
+CHUNK_SIZE = 4096
 
 _ROBOT = ("exit_points", "platform_points", "mass", "centre_of_mass", "gravity")
 # per-record fields: trailing shape (None = cables), dtype
@@ -147,12 +155,20 @@ class RecordBatch:
         kw.update({k: getattr(self, k)[idx] for k in _PER_RECORD})
         return RecordBatch(**kw)
 
-    def chunks(self, size: int) -> Iterator[RecordBatch]:
-        """Consecutive batches of at most `size` records."""
+    def chunks(self, size: int, balanced: bool = False) -> Iterator[RecordBatch]:
+        """Consecutive batches of at most `size` records: all of `size` but the last, or
+        (balanced) as few as that and of sizes that differ by at most one (a small last
+        chunk costs more per record in the fast pass: `CHUNK_SIZE`)."""
         if size < 1:
             raise ValueError(f"chunk size: must be >= 1, got {size}")
-        for lo in range(0, len(self), size):
-            yield self.take(slice(lo, lo + size))
+        n = len(self)
+        k = -(-n // size)
+        if balanced and k:
+            bounds = [i * n // k for i in range(k + 1)]
+        else:
+            bounds = [*range(0, n, size), n]
+        for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+            yield self.take(slice(lo, hi))
 
     @staticmethod
     def concat(batches: Sequence[RecordBatch]) -> RecordBatch:
@@ -482,7 +498,7 @@ def certify_batch(
     *,
     pose_tolerance: float = 1e-9,
     n_jobs: int = 1,
-    chunk_size: int = 1024,
+    chunk_size: int = CHUNK_SIZE,
     fast: bool = True,
     arb: bool = True,
     time_budget: float | None = DEFAULT_TIME_BUDGET,
@@ -492,10 +508,11 @@ def certify_batch(
     """Certify every record of a batch: the fast pass, `verify_step` for what it leaves.
 
     n_jobs: worker processes (joblib loky, capped at the CPU count; 1: this process);
-    chunk_size: records per task (memory of a worker ~ a chunk); fast / arb: run either pass
-    (arb=False leaves what the fast pass cannot decide `undecided`); time_budget: s per
-    record on the arb path; arb_options: further `verify_step` options. Results in input
-    order, independent of n_jobs and chunk_size (except time_s).
+    chunk_size: records per task at most (memory of a worker ~ a chunk; the batch is cut
+    into as few chunks as that allows, of equal sizes, at least n_jobs of them); fast /
+    arb: run either pass (arb=False leaves what the fast pass cannot decide `undecided`);
+    time_budget: s per record on the arb path; arb_options: further `verify_step` options.
+    Results in input order, independent of n_jobs and chunk_size (except time_s).
 
     >>> import numpy as np
     >>> from certify._float_fk import cogiro_record
@@ -514,7 +531,9 @@ def certify_batch(
         fast_options=fast_options,
         **arb_options,
     )
-    chunks = list(batch.chunks(chunk_size)) if len(batch) else []
+    # at least one chunk per worker (when there are records enough), of equal sizes
+    size = min(chunk_size, max(1, -(-len(batch) // n_jobs)))
+    chunks = list(batch.chunks(size, balanced=True)) if len(batch) else []
     if not chunks:
         return certify_chunk(batch, **opts)
     if n_jobs == 1 or len(chunks) == 1:

@@ -2,12 +2,12 @@
 
 `StreamCertifier` is a record sink (for example `cdpr_jax.run_montecarlo(...,
 record_sink=sink)`): each call hands it the flagged steps of one block and time chunk as a
-`RecordBatch`; it splits them into chunks of `chunk_size` records and sends each to
-`certify_chunk` (the fast pass, `verify_step` for what it leaves) in joblib loky worker
-processes, while the caller goes on. At most `max_pending` chunks are in flight: a call that
-would exceed it waits for the oldest (memory is bounded by a few chunks, not by the number of
-steps). Results are folded in the order of submission, so everything kept is independent of
-the timing of the workers:
+`RecordBatch`; it splits them into chunks of at most `chunk_size` records (as few as that
+allows, of equal sizes) and sends each to `certify_chunk` (the fast pass, `verify_step` for
+what it leaves) in joblib loky worker processes, while the caller goes on. At most
+`max_pending` chunks are in flight: a call that would exceed it waits for the oldest (memory
+is bounded by a few chunks, not by the number of steps). Results are folded in the order of
+submission, so everything kept is independent of the timing of the workers:
 
 - per step, the columns of `BatchResult.columns` that certificates.parquet holds (no boxes);
 - the records (a `RecordBatch`) of every refuted or undecided step, and a uniform random
@@ -28,6 +28,7 @@ from collections import deque
 import numpy as np
 
 from ._batch import (
+    CHUNK_SIZE,
     STATUS_NAMES,
     BatchResult,
     RecordBatch,
@@ -111,16 +112,17 @@ class StreamCertifier:
     """A record sink that certifies `RecordBatch`es in worker processes (module docstring).
 
     n_jobs: loky worker processes (capped at the CPU count; 0: in the caller's process, at
-    each call); chunk_size: records per task; max_pending: chunks in flight at most (default
-    2 n_jobs); keep_certified: certified records kept as a sample (0: none); seed: of that
-    sample; options: `certify_chunk` options (pose_tolerance, time_budget, fast, arb, ...).
+    each call); chunk_size: records per task at most (default `CHUNK_SIZE`); max_pending:
+    chunks in flight at most (default 2 n_jobs); keep_certified: certified records kept as
+    a sample (0: none); seed: of that sample; options: `certify_chunk` options
+    (pose_tolerance, time_budget, fast, arb, ...).
     """
 
     def __init__(
         self,
         *,
         n_jobs: int = 1,
-        chunk_size: int = 1024,
+        chunk_size: int = CHUNK_SIZE,
         max_pending: int | None = None,
         keep_certified: int = 1000,
         seed: int = 0,
@@ -154,7 +156,7 @@ class StreamCertifier:
             raise RuntimeError("StreamCertifier: finish() was called")
         if self._t0 is None:
             self._t0 = time.perf_counter()
-        for chunk in batch.chunks(self.chunk_size):
+        for chunk in batch.chunks(self.chunk_size, balanced=True):
             self._n += len(chunk)
             if self.n_jobs == 0:
                 self._fold(chunk, _run_chunk(chunk, self.options))

@@ -251,14 +251,18 @@ def _certify_chunk(chunk, opts):
     return certify.certify_chunk(chunk, **opts)
 
 
-def certify_on_cluster(client, batch, opts: dict[str, Any], *, chunk_size: int = 1024):
+def certify_on_cluster(client, batch, opts: dict[str, Any], *, chunk_size: int | None = None):
     """`certify.certify_batch` of the `certify.RecordBatch` ``batch`` (the fast pass, the
     ball-arithmetic path for what it leaves) as futures over chunks of ``chunk_size``
-    consecutive records: the same `certify.BatchResult`, in record order, as in one process
-    (except the per-record times). ``opts``: `certify.certify_chunk` options."""
+    consecutive records (at most; default `certify.CHUNK_SIZE`; as few chunks as that allows,
+    of equal sizes, and at least one per worker): the same `certify.BatchResult`, in record
+    order, as in one process (except the per-record times). ``opts``:
+    `certify.certify_chunk` options."""
     import certify
 
-    chunks = list(batch.chunks(chunk_size)) if len(batch) else []
+    size = certify.CHUNK_SIZE if chunk_size is None else chunk_size
+    size = min(size, max(1, -(-len(batch) // n_workers(client))))
+    chunks = list(batch.chunks(size, balanced=True)) if len(batch) else []
     if not chunks:
         return certify.certify_chunk(batch, **opts)
     futures = [client.submit(_certify_chunk, c, opts, pure=False) for c in chunks]

@@ -6,7 +6,8 @@
   band rows of one time chunk gathered on the host for every sample
   (``chunk_steps / band_stride x samples x (1 + cables)`` floats, about three copies while the
   quantiles are taken), the per-sample table, the band and trace tables, the records, the
-  command schedule on every device;
+  command schedule on every device, and the certification's worker processes (each holds
+  one chunk of flagged steps at a time);
 - a short timed run (the probe) through the public ``cdpr_jax.run_montecarlo``: one block
   of the study's own per-device size over one time chunk. Its ``timings`` give the memory
   of one compiled chunk (``chunk_memory_bytes``: arguments, outputs, temporaries of one
@@ -51,6 +52,11 @@ PROBE_ABOVE_SAMPLE_STEPS = 5e7
 DEFAULT_BLOCK = 256
 # The probe covers the whole study when it is at most this many chunks long.
 WHOLE_STUDY_CHUNKS = 4
+# A certification worker process: its imports, and the fast pass's arrays per record of the
+# chunk it holds (peak resident memory of `certify.certify_chunk` on the main job's flagged
+# steps in a new process: 45 MB imported, 107 MB with 1024 records, 288 MB with 4096).
+CERT_WORKER_BYTES = 50 * 2**20
+CERT_BYTES_PER_RECORD = 60 * 2**10
 
 
 class ResourceError(Exception):
@@ -191,6 +197,15 @@ def _host_bytes(config, m: int, steps: int) -> dict[str, int]:
     }
 
 
+def _certification_bytes(config) -> int:
+    """The certification's worker processes at their peak (0: no certification)."""
+    cc = config.certification
+    if not cc.enabled:
+        return 0
+    jobs = max(1, min(cc.n_jobs, os.cpu_count() or 1))
+    return jobs * (CERT_WORKER_BYTES + cc.chunk_size * CERT_BYTES_PER_RECORD)
+
+
 def extrapolate(config, cables: int, n_devices: int, probe: dict[str, Any] | None) -> Estimate:
     """The estimate of a study from its config and, when given, a probe's figures
     (`run_probe`)."""
@@ -210,6 +225,7 @@ def extrapolate(config, cables: int, n_devices: int, probe: dict[str, Any] | Non
         state = STATE_BYTES_BASE + STATE_BYTES_PER_CABLE * m
         memory["device_state"] = samples * (3 * state + 2 * rows * (1 + m) * 8) + schedule
     memory.update(_host_bytes(config, m, steps))
+    memory["certification_workers"] = _certification_bytes(config)
     total, available = machine_memory()
     seconds = None
     if probe is not None:

@@ -356,7 +356,7 @@ class CertificationConfig(_Model):
     n_jobs: Annotated[int, Field(ge=1)] = 1
     pose_tolerance: PosFloat | None = None
     keep_certified: Annotated[int, Field(ge=0)] = 1000
-    chunk_size: Annotated[int, Field(ge=1)] = 1024
+    chunk_size: Annotated[int, Field(ge=1)] = certify.CHUNK_SIZE
     time_budget: PosFloat | None = Field(default_factory=_certify_time_budget)
 
     @model_validator(mode="after")

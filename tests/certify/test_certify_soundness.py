@@ -409,6 +409,12 @@ def test_record_batch_round_trips(real, tmp_path):
     parts = list(real.chunks(20))
     assert [len(p) for p in parts] == [20, 20, len(real) - 40]
     assert np.array_equal(certify.RecordBatch.concat(parts).l0_start, real.l0_start)
+    # balanced: as few chunks, of sizes that differ by at most one, the same records in order
+    even = list(real.chunks(20, balanced=True))
+    sizes = [len(p) for p in even]
+    assert len(even) == len(parts) and max(sizes) - min(sizes) <= 1 and max(sizes) <= 20
+    assert np.array_equal(certify.RecordBatch.concat(even).l0_start, real.l0_start)
+    assert [len(p) for p in real.take(slice(0, 0)).chunks(20, balanced=True)] == []
 
 
 def test_record_batch_refuses_mixed_robots():

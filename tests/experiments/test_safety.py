@@ -476,6 +476,32 @@ def test_a_study_whose_samples_are_all_lost_exits_nonzero(tmp_path, monkeypatch)
 # ------------------------------------------------------------------ resources
 
 
+def test_memory_estimate_counts_the_certification_workers(tmp_path):
+    from experiments import _estimate
+
+    text = GOOD + "montecarlo: {samples: 1000}\n"
+    cfg = experiments.load_config(_write(tmp_path, text, "good.yaml"), workspace=False)
+    assert not cfg.certification.enabled
+    off = _estimate.extrapolate(cfg, 8, 2, None)
+    assert off.memory["certification_workers"] == 0
+
+    def with_cert(**kw):
+        cc = cfg.certification.model_copy(update={"enabled": True, **kw})
+        return _estimate.extrapolate(cfg.model_copy(update={"certification": cc}), 8, 2, None)
+
+    one = with_cert(n_jobs=1)
+    w1 = one.memory["certification_workers"]
+    # a worker holds its imports and one chunk: more records per chunk, more memory
+    assert 100 * 2**20 < w1 < 1 * 2**30
+    assert with_cert(n_jobs=1, chunk_size=1024).memory["certification_workers"] < w1
+    if (os.cpu_count() or 1) >= 2:
+        assert with_cert(n_jobs=2).memory["certification_workers"] == 2 * w1
+    assert one.total_bytes - off.total_bytes == w1 + (
+        one.memory["this_process_now"] - off.memory["this_process_now"]
+    )
+    assert any("certification workers" in line for line in one.lines())
+
+
 def test_memory_estimate_refuses_what_does_not_fit(tmp_path, monkeypatch):
     from experiments import _estimate
 
