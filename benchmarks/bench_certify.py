@@ -18,6 +18,12 @@ time and the certification's (wall, after the simulation, summed per step), and 
 figures. --records FILE: the
 fast pass alone on the records of a `RecordBatch.save` file (real flagged steps of such a run).
 
+--chunk-sizes 1024,4096 [--chunk-samples 256] [--chunk-records 12288]: every flagged step of
+the main job at --chunk-samples samples (the engine's record sink, no certification), then
+the fast pass on the first --chunk-records of them in chunks of each size (one process, CPU
+time per step; `certify.CHUNK_SIZE` is the default), and whether the results agree. Run it
+with OPENBLAS_NUM_THREADS=1 for a certification worker's figures (workers run with one).
+
 Then (unless --fast-only) the ball-arithmetic path alone: median / p90 time per step without
 and with events, the certified / refuted / undecided fractions on a set that includes
 deliberately wrong records, and the largest time interval [t0, t0 + T] that the Kantorovich
@@ -216,6 +222,66 @@ def _main_job(samples: int, jobs: int, keep: str | None = None) -> None:
           f"({cert['n_jobs']} workers)")  # fmt: skip
 
 
+def _flagged_steps(samples: int):
+    """Every flagged step of the main job scaled down to `samples` (3 s), as the engine's
+    record sink hands them to certification: a RecordBatch (no certification run)."""
+    import tempfile
+
+    import yaml
+
+    from cdpr_jax._xla_flags import use_host_devices
+
+    use_host_devices()  # before JAX is imported: one XLA host device per core, as cdpr-mc
+    import jax
+
+    from cdpr_jax import run_montecarlo
+    from experiments import load_config
+    from experiments._config import build
+    from experiments._shipped import config_path
+
+    raw = yaml.safe_load(config_path("study_case2_quick").read_text())
+    raw["montecarlo"]["samples"] = samples
+    got: list = []
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = Path(tmp) / "main_job.yaml"
+        cfg.write_text(yaml.safe_dump(raw))
+        config = load_config(cfg, workspace=False)
+    mc = config.montecarlo
+    run_montecarlo(
+        build(config).study(), samples, jax.random.key(mc.seed), chunk_steps=mc.chunk_steps,
+        record_capacity=0, band_stride=mc.band_stride, progress=False, record_sink=got.append,
+    )  # fmt: skip
+    return certify.RecordBatch.concat(got)
+
+
+def _chunk_sizes(samples: int, sizes: list[int], n_max: int) -> None:
+    """The fast pass on the main job's real flagged steps in chunks of each size (one
+    process, CPU time per step), and whether the results are the same for every size."""
+    everything = _flagged_steps(samples)
+    n = min(len(everything), n_max)
+    batch = everything.take(slice(0, n))
+    blas = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
+    print(f"\n== fast pass by chunk size: the first {n} of {len(everything)} flagged steps of "
+          f"the main job at {samples} samples x 3 s, one process, OPENBLAS_NUM_THREADS={blas} "
+          "(a worker runs with 1) ==")  # fmt: skip
+    certify.fast_pass(batch.take(slice(0, 64)))  # imports, allocator
+    ref = None
+    for size in sizes:
+        c = time.process_time()
+        parts = [certify.fast_pass(ch) for ch in batch.chunks(size, balanced=True)]
+        cpu = time.process_time() - c
+        status = np.concatenate([p.status for p in parts])
+        boxes = np.concatenate([p.pose_lower for p in parts])
+        same = ref is None or (
+            np.array_equal(status, ref[0]) and np.array_equal(boxes, ref[1], equal_nan=True)
+        )
+        if ref is None:
+            ref = (status, boxes)
+        counts = Counter(certify.STATUS_NAMES[s] for s in status)
+        print(f"  chunks of at most {size:6d}: {1e6 * cpu / n:6.0f} us per step (CPU), "
+              f"{dict(counts)}, same results as the first size: {same}")  # fmt: skip
+
+
 def _records_file(path: str, jobs: int) -> None:
     batch = certify.RecordBatch.load(path)
     fr = certify.fast_pass(batch.take(slice(0, 16)))
@@ -243,12 +309,19 @@ def main() -> None:
     ap.add_argument("--main-job", type=int, default=0, metavar="SAMPLES")
     ap.add_argument("--records", default=None, metavar="FILE.npz")
     ap.add_argument("--keep", default=None, metavar="DIR", help="--main-job: keep its folder")
+    ap.add_argument("--chunk-sizes", default=None, metavar="N,N,...")
+    ap.add_argument("--chunk-samples", type=int, default=256, metavar="SAMPLES")
+    ap.add_argument("--chunk-records", type=int, default=12288, metavar="N")
     args = ap.parse_args()
     print(
         f"certify benchmark: python {platform.python_version()}, python-flint {flint.__version__},"
         f" mpmath {mpmath.__version__}, numpy {np.__version__}, {platform.processor() or 'cpu'},"
         f" {os.cpu_count()} CPUs (load average {os.getloadavg()[0]:.1f})"
     )
+    if args.chunk_sizes:
+        sizes = [int(x) for x in args.chunk_sizes.split(",")]
+        _chunk_sizes(args.chunk_samples, sizes, args.chunk_records)
+        return
     if args.records:
         _records_file(args.records, args.jobs)
         return
