@@ -27,9 +27,9 @@ FAST, ARB, INPUT = 0, 1, 2
 # chunk at once; its loops go on until the chunk's slowest record is done, at a cost per round
 # that hardly depends on how many records are left, and the few records its first run leaves
 # are run again as a small batch of their own, so a larger chunk spreads those costs over more
-# records. On the main job's flagged steps (one process, CPU time): 0.72-0.84 ms per step with
-# chunks of 4096 records against 1.2-1.6 ms with 1024; a worker's peak memory about 290 MB
-# against 130 MB (docs/certify.md, "Speed of the fast pass"). Results do not depend on it.
+# records. On the main job's flagged steps (one process, CPU time): 0.81-0.89 ms per step with
+# chunks of 4096 records against 1.17-1.47 ms with 1024; a worker's peak memory about 290 MB
+# against 110 MB (docs/certify.md, "Speed of the fast pass"). Results do not depend on it.
 CHUNK_SIZE = 4096
 
 _ROBOT = ("exit_points", "platform_points", "mass", "centre_of_mass", "gravity")
