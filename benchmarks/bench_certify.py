@@ -172,33 +172,42 @@ def _side_by_side(name: str, batch, n_fast: int, n_arb: int, jobs: int, arb_rows
     )
 
 
+def _main_job_config(samples: int, folder: Path, certification: dict | None = None):
+    """The main job's config (configs/study_case2_quick.yaml) at `samples` samples, written
+    to `folder` and loaded (its robot is a shipped name: found from anywhere)."""
+    import yaml
+
+    from experiments import load_config
+    from experiments._shipped import config_path
+
+    raw = yaml.safe_load(config_path("study_case2_quick").read_text())
+    raw["montecarlo"]["samples"] = samples
+    if certification is not None:
+        raw["certification"] = certification
+    cfg = Path(folder) / "main_job.yaml"
+    cfg.write_text(yaml.safe_dump(raw))
+    return load_config(cfg, workspace=False)
+
+
 def _main_job(samples: int, jobs: int, keep: str | None = None) -> None:
     """The main job scaled down to `samples`, certification streamed; both times printed."""
     import json
     import tempfile
 
-    import yaml
-
     from cdpr_jax._xla_flags import use_host_devices
-    from experiments import load_config
     from experiments._run import run_into, run_study
-    from experiments._shipped import config_path
     from experiments.cli import _compilation_cache
 
     # as `cdpr-mc run` does: one XLA host device per core, the compilation cache
     use_host_devices()
     _compilation_cache()
 
-    raw = yaml.safe_load(config_path("study_case2_quick").read_text())
-    raw["montecarlo"]["samples"] = samples
-    raw["certification"] = {"enabled": True, "stream": True, "n_jobs": jobs}
+    cert = {"enabled": True, "stream": True, "n_jobs": jobs}
     with tempfile.TemporaryDirectory() as tmp:
         if keep:
             tmp = keep
             Path(tmp).mkdir(parents=True, exist_ok=True)
-        cfg = Path(tmp) / "main_job.yaml"
-        cfg.write_text(yaml.safe_dump(raw))  # its robot is a shipped name: found from anywhere
-        config = load_config(cfg, workspace=False)
+        config = _main_job_config(samples, Path(tmp), cert)
         out = Path(tmp) / "out"
         t = time.perf_counter()
         run_into(out, lambda f: run_study(config, f, progress=False, status=print))
@@ -227,25 +236,17 @@ def _flagged_steps(samples: int):
     record sink hands them to certification: a RecordBatch (no certification run)."""
     import tempfile
 
-    import yaml
-
     from cdpr_jax._xla_flags import use_host_devices
 
     use_host_devices()  # before JAX is imported: one XLA host device per core, as cdpr-mc
     import jax
 
     from cdpr_jax import run_montecarlo
-    from experiments import load_config
     from experiments._config import build
-    from experiments._shipped import config_path
 
-    raw = yaml.safe_load(config_path("study_case2_quick").read_text())
-    raw["montecarlo"]["samples"] = samples
     got: list = []
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = Path(tmp) / "main_job.yaml"
-        cfg.write_text(yaml.safe_dump(raw))
-        config = load_config(cfg, workspace=False)
+        config = _main_job_config(samples, Path(tmp))
     mc = config.montecarlo
     run_montecarlo(
         build(config).study(), samples, jax.random.key(mc.seed), chunk_steps=mc.chunk_steps,

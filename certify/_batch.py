@@ -170,6 +170,12 @@ class RecordBatch:
         for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
             yield self.take(slice(lo, hi))
 
+    def tasks(self, size: int, workers: int) -> list[RecordBatch]:
+        """The chunks handed to `workers` workers: at most `size` records each, at least one
+        per worker when there are records enough, of equal sizes (`chunks(..., balanced)`)."""
+        size = min(size, max(1, -(-len(self) // max(1, workers))))
+        return list(self.chunks(size, balanced=True))
+
     @staticmethod
     def concat(batches: Sequence[RecordBatch]) -> RecordBatch:
         """One batch from several of the same robot."""
@@ -531,9 +537,7 @@ def certify_batch(
         fast_options=fast_options,
         **arb_options,
     )
-    # at least one chunk per worker (when there are records enough), of equal sizes
-    size = min(chunk_size, max(1, -(-len(batch) // n_jobs)))
-    chunks = list(batch.chunks(size, balanced=True)) if len(batch) else []
+    chunks = batch.tasks(chunk_size, n_jobs)
     if not chunks:
         return certify_chunk(batch, **opts)
     if n_jobs == 1 or len(chunks) == 1:

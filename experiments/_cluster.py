@@ -261,8 +261,7 @@ def certify_on_cluster(client, batch, opts: dict[str, Any], *, chunk_size: int |
     import certify
 
     size = certify.CHUNK_SIZE if chunk_size is None else chunk_size
-    size = min(size, max(1, -(-len(batch) // n_workers(client))))
-    chunks = list(batch.chunks(size, balanced=True)) if len(batch) else []
+    chunks = batch.tasks(size, n_workers(client))
     if not chunks:
         return certify.certify_chunk(batch, **opts)
     futures = [client.submit(_certify_chunk, c, opts, pure=False) for c in chunks]

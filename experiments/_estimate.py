@@ -199,10 +199,12 @@ def _host_bytes(config, m: int, steps: int) -> dict[str, int]:
 
 def _certification_bytes(config) -> int:
     """The certification's worker processes at their peak (0: no certification)."""
+    from certify._batch import cpu_count  # the cap the workers are started with
+
     cc = config.certification
     if not cc.enabled:
         return 0
-    jobs = max(1, min(cc.n_jobs, os.cpu_count() or 1))
+    jobs = max(1, min(cc.n_jobs, cpu_count()))
     return jobs * (CERT_WORKER_BYTES + cc.chunk_size * CERT_BYTES_PER_RECORD)
 
 

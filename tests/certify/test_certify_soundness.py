@@ -415,6 +415,11 @@ def test_record_batch_round_trips(real, tmp_path):
     assert len(even) == len(parts) and max(sizes) - min(sizes) <= 1 and max(sizes) <= 20
     assert np.array_equal(certify.RecordBatch.concat(even).l0_start, real.l0_start)
     assert [len(p) for p in real.take(slice(0, 0)).chunks(20, balanced=True)] == []
+    # tasks for workers: at least one per worker, at most `size` records each
+    assert [len(p) for p in real.tasks(len(real), 3)] == [len(real) // 3 + (i < len(real) % 3)
+                                                          for i in range(3)]  # fmt: skip
+    assert max(len(p) for p in real.tasks(20, 1)) <= 20 and len(real.tasks(20, 1)) == len(parts)
+    assert real.take(slice(0, 0)).tasks(20, 2) == []
 
 
 def test_record_batch_refuses_mixed_robots():

@@ -15,6 +15,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
+import certify
 import experiments
 from experiments import _safety, _store
 from experiments._lock import LockedError, folder_lock, lock_path
@@ -494,7 +495,7 @@ def test_memory_estimate_counts_the_certification_workers(tmp_path):
     # a worker holds its imports and one chunk: more records per chunk, more memory
     assert 100 * 2**20 < w1 < 1 * 2**30
     assert with_cert(n_jobs=1, chunk_size=1024).memory["certification_workers"] < w1
-    if (os.cpu_count() or 1) >= 2:
+    if certify._batch.cpu_count() >= 2:
         assert with_cert(n_jobs=2).memory["certification_workers"] == 2 * w1
     assert one.total_bytes - off.total_bytes == w1 + (
         one.memory["this_process_now"] - off.memory["this_process_now"]
