@@ -18,7 +18,6 @@ they are: its results are wrong, and its rate only bounds what that stage costs.
 """
 
 import argparse
-import functools
 import statistics
 import time
 
@@ -45,13 +44,13 @@ def _ablatable():
         return more(robot, l0, k, solved, accepted, previous, settings=settings)
 
     step._more_iterations = maybe_more
+    make = montecarlo._program.__wrapped__  # the engine's own, without its cache
     programs = {}
 
     def program(kind, **static):
         key = (_ABLATED[0], kind, tuple(sorted(static.items(), key=lambda kv: kv[0])))
         if key not in programs:
-            fn = montecarlo._init_block if kind == "init" else montecarlo._run_chunk
-            programs[key] = jax.jit(functools.partial(fn, **static))
+            programs[key] = make(kind, **static)
         return programs[key]
 
     montecarlo._program = program
