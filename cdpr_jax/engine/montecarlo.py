@@ -29,6 +29,7 @@ import numpy as np
 from cdpr_jax._types import SampleParams
 from cdpr_jax.control.laws import inner_law
 from cdpr_jax.control.schedule import ControllerSettings, WorkspaceError, command_schedule
+from cdpr_jax.engine._programs import programs_for
 from cdpr_jax.engine.metrics import (
     Metric,
     check_metrics,
@@ -126,8 +127,9 @@ def real_stiffness_nominal(study: Study) -> np.ndarray:
 class MonteCarloResult:
     """Results of `run_montecarlo` (pandas DataFrames, SI units).
 
-    timings: setup_s, compile_s (of the chunk program, one compile per device, summed; 0 when
-    an earlier run in the process compiled the same program), run_s,
+    timings: setup_s, compile_s (of the chunk program: compiled once and loaded onto the
+    other devices, wall clock; 0 when an earlier run in the process made the same programs),
+    run_s,
     sample_steps_per_s (run_s less compile_s), devices, block_size (samples per device),
     chunk_memory_bytes (arguments, outputs and temporaries of one compiled chunk, summed over
     the devices: what the engine holds besides the host results).
@@ -411,8 +413,10 @@ def _program(kind: str, **static):
     """The jitted one-device program (initial states or one time chunk), cached per static
     settings so that every run reuses it.
 
-    Each device runs its own copy (jit compiles it once per device: the chunk program ahead
-    of the first block, see `run_montecarlo`; the init program on the first call).
+    Each device runs its own copy: `programs_for` (`cdpr_jax.engine._programs`) compiles it
+    for the first device and loads that executable onto the others (jit would compile it
+    once per device), ahead of the first block: the init program in `_place_blocks`, the
+    chunk program in `_dispatch`.
     One-device calls are dispatched asynchronously, so every device works through its own
     queue of blocks while the host folds in the previous chunk; a multi-device program
     (`shard_map`) runs synchronously on the CPU client and makes each device wait for the
@@ -421,30 +425,19 @@ def _program(kind: str, **static):
     return jax.jit(functools.partial(fn, **static))
 
 
-_MEMORY: dict = {}
-
-
-def _chunk_memory(chunk_fn, args, device):
-    """(compile seconds, sizes in bytes) of `chunk_fn`'s program for `args` on `device`:
-    compiled here the first time (0 s afterwards: a later run finds the program in jit's
-    cache, and its memory figures here, without tracing the step again). After
-    `jax.clear_caches()` the program is compiled again at its first call, and that time
-    counts in run_s, not in compile_s."""
-    leaves, tree = jax.tree_util.tree_flatten(args)
-    key = (chunk_fn, device, tree, tuple((x.shape, x.dtype) for x in leaves))
-    if key not in _MEMORY:
-        t0 = time.perf_counter()
-        stats = chunk_fn.lower(*args).compile().memory_analysis()
-        sizes = {
-            "arguments": int(stats.argument_size_in_bytes),
-            "outputs": int(stats.output_size_in_bytes),
-            "temporaries": int(stats.temp_size_in_bytes),
-        }
-        if len(_MEMORY) >= 256:  # as many programs as `_program` keeps, and then some
-            _MEMORY.clear()
-        _MEMORY[key] = (time.perf_counter() - t0, sizes)
-        return _MEMORY[key]
-    return 0.0, _MEMORY[key][1]
+def _memory(programs) -> dict:
+    """Arguments, outputs and temporaries (bytes) of one chunk's programs, summed over the
+    devices."""
+    sizes: dict = {}
+    for program in programs:
+        stats = program.memory_analysis()
+        for name, v in (
+            ("arguments", stats.argument_size_in_bytes),
+            ("outputs", stats.output_size_in_bytes),
+            ("temporaries", stats.temp_size_in_bytes),
+        ):
+            sizes[name] = sizes.get(name, 0) + int(v)
+    return sizes
 
 
 class _Plan(NamedTuple):
@@ -533,12 +526,17 @@ def _place_blocks(plan, params_host, key_impl, fixed, init, n_samples, first_sam
             split(ids[sl] < n_samples),
             strict=True,
         )
+        parts = list(parts)
+        if b == 0:  # one compile, loaded onto every device (all blocks have the same shapes)
+            programs, _ = programs_for(
+                init, [(*fixed[d], p_bd) for d, (p_bd, _, _) in enumerate(parts)], plan.devices
+            )
         row = []
         for d, (p_bd, ids_bd, real_bd) in enumerate(parts):
             lo = b * plan.block + d * plan.per_device
             # this device's sample index of each traced sample (-1: not on this device)
             local = [i - lo if lo <= i < lo + plan.per_device else -1 for i in traced] or [-1]
-            state_bd, acc_bd = init(*fixed[d], p_bd)
+            state_bd, acc_bd = programs[d](*fixed[d], p_bd)
             trace = jax.device_put(np.asarray(local, np.int64), plan.devices[d])
             row.append(_Block(p_bd, state_bd, acc_bd, ids_bd, real_bd, trace))
         blocks.append(row)
@@ -547,42 +545,38 @@ def _place_blocks(plan, params_host, key_impl, fixed, init, n_samples, first_sam
 
 @dataclasses.dataclass
 class _Probe:
-    """Compile seconds and memory of the chunk program, summed over the devices."""
+    """Compile seconds (wall clock: one compile, loaded onto the other devices; 0 when an
+    earlier run in the process made the same programs) and memory (summed over the
+    devices) of the chunk program."""
 
     compile_s: float = 0.0
     chunk_bytes: dict = dataclasses.field(default_factory=dict)
-
-    def measure(self, chunk_fn, args, device):
-        seconds, sizes = _chunk_memory(chunk_fn, args, device)
-        self.compile_s += seconds
-        for k, v in sizes.items():
-            self.chunk_bytes[k] = self.chunk_bytes.get(k, 0) + v
 
 
 def _dispatch(chunk_fn, blocks, fixed, devices, l_start, probe=None):
     """Queue one chunk of every block on its devices (asynchronously), advancing each block's
     state and accumulators; returns the pending outputs, pending[b][d] (`ChunkOutput`).
-    probe: given on the first chunk, where the first block compiles each device's copy of the
-    program (ahead of the call, which then finds it in jit's cache; the devices served before
-    run their first block meanwhile) and measures the memory it needs."""
+    The devices' programs are made for the first block (`programs_for`: every block has the
+    same shapes). probe: given on the first chunk, it receives their compile seconds and
+    memory."""
     l_start_d = [jax.device_put(np.int64(l_start), dev) for dev in devices]
+
+    def args(d, blk):
+        state = (blk.params, blk.state, blk.acc)
+        return (*fixed[d], *state, l_start_d[d], blk.ids, blk.real, blk.trace)
+
+    if not blocks:
+        return []
+    programs, seconds = programs_for(
+        chunk_fn, [args(d, blk) for d, blk in enumerate(blocks[0])], devices
+    )
+    if probe is not None:
+        probe.compile_s, probe.chunk_bytes = seconds, _memory(programs)
     pending = []
-    for b, row in enumerate(blocks):
+    for row in blocks:
         outs = []
         for d, blk in enumerate(row):
-            args = (
-                *fixed[d],
-                blk.params,
-                blk.state,
-                blk.acc,
-                l_start_d[d],
-                blk.ids,
-                blk.real,
-                blk.trace,
-            )
-            if probe is not None and b == 0:
-                probe.measure(chunk_fn, args, devices[d])
-            out = chunk_fn(*args)
+            out = programs[d](*args(d, blk))
             blk.state, blk.acc = out.state, out.acc
             outs.append(out)
         pending.append(outs)
