@@ -4,10 +4,13 @@ run alone, on the case-2 tuning config (configs/tune_case2.yaml: 1 s, the veloci
 tau_min), at 1024 samples by default.
 
     python benchmarks/bench_tune.py [--samples 1024] [--repeats 2] [--no-engine]
+                                    [--devices 1,2]
 
 Prints the compile time of each program (its first call) and the best of `repeats` calls;
 the forward run is timed twice: the same evaluator without tangents, and the Monte-Carlo
 engine (`run_montecarlo`) on the same samples (`--no-engine`: the evaluator only).
+`--devices 1,2`: the evaluator's rows with the samples split over the first device, then
+over the first two (the default: all local devices), one after the other in this process.
 """
 
 from __future__ import annotations
@@ -23,9 +26,10 @@ cdpr_jax.use_host_devices()
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+from cdpr_jax.design.objective import temperatures_for  # noqa: E402
+from cdpr_jax.design.tune import _penalised, study_values  # noqa: E402
 from experiments import load_config  # noqa: E402
 from experiments._config import build  # noqa: E402
-from experiments._tune import _study  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "tune_case2.yaml"
 
@@ -47,47 +51,60 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=1024)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--no-engine", action="store_true", help="skip the run_montecarlo row")
+    parser.add_argument(
+        "--devices",
+        default=str(jax.local_device_count()),
+        help="comma-separated device counts for the evaluator (default: all local devices)",
+    )
     args = parser.parse_args()
+    counts = [int(c) for c in args.devices.split(",")]
+    if any(not 1 <= c <= jax.local_device_count() for c in counts):
+        parser.error(f"--devices: counts between 1 and {jax.local_device_count()}, got {counts}")
     config = load_config(CONFIG, workspace=False)
-    study = _study(cdpr_jax, build(config))
+    study = build(config).study()
     t = config.tune
     names = tuple(t.variables)
-    x = np.array([cdpr_jax.design.tune.study_values(study)[n] for n in names])
+    x = np.array([study_values(study)[n] for n in names])
     o = t.objective
     objective = cdpr_jax.Objective(o.figure, o.risk, o.level, o.temperature)
     constraints = [
         cdpr_jax.Constraint(c.figure, c.limit, c.risk, c.level, c.weight, c.temperature)
         for c in t.constraints
     ]
-    _penalised = cdpr_jax.design.tune._penalised
     penalised = jax.jit(jax.grad(lambda f: _penalised(f, objective, constraints)[0]))
     params = cdpr_jax.draw_samples(study, args.samples, jax.random.key(0))
-    temps = cdpr_jax.design.objective.temperatures_for((objective, *(c.risk for c in constraints)))
-    ev = cdpr_jax.Evaluator(study, params, names, temps)
+    temps = temperatures_for((objective, *(c.risk for c in constraints)))
     steps = args.samples * study.settings.timing.n_inner
     print(
         f"{args.samples} samples x {study.settings.timing.duration:g} s ({steps} sample-steps), "
-        f"variables {names}, devices {[str(d) for d in ev.devices]}, jax {jax.__version__}"
+        f"variables {names}, jax {jax.__version__}"
     )
 
-    def tuning_step():
-        exact, smooth, counts, jac = ev.figures_and_jacobian(x)
-        g = penalised(jax.numpy.asarray(smooth))
-        return np.einsum("sf,sfn->n", np.asarray(g), jac)
+    def evaluator_rows(ev):
+        def tuning_step():
+            exact, smooth, counts, jac = ev.figures_and_jacobian(x)
+            g = penalised(jax.numpy.asarray(smooth))
+            return np.einsum("sf,sfn->n", np.asarray(g), jac)
 
-    def forward():
-        ev.figures(x)
+        def forward():
+            ev.figures(x)
+
+        on = f"{len(ev.devices)} device(s)"
+        return [(f"tuning step, {on}", tuning_step), (f"forward, same evaluator, {on}", forward)]
 
     def engine():
         cdpr_jax.run_montecarlo(study, args.samples, jax.random.key(0), progress=False)
 
-    rows = [("tuning step (values + Jacobian)", tuning_step), ("forward, same evaluator", forward)]
+    rows = []
+    for c in counts:
+        ev = cdpr_jax.Evaluator(study, params, names, temps, devices=jax.local_devices()[:c])
+        rows += evaluator_rows(ev)
     if not args.no_engine:
         rows.append(("forward, run_montecarlo", engine))
     for label, fn in rows:
         first, best, times = _best(fn, args.repeats)
         print(
-            f"{label:34s} first call {first:8.1f} s   best {best:7.2f} s   "
+            f"{label:38s} first call {first:8.1f} s   best {best:7.2f} s   "
             f"({steps / best:.3g} sample-steps/s; runs {[round(v, 2) for v in times]})",
             flush=True,
         )

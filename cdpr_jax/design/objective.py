@@ -38,6 +38,7 @@ import numpy as np
 from cdpr_jax._types import SampleParams
 from cdpr_jax.control.laws import GAIN_OPTIONS
 from cdpr_jax.control.schedule import CommandSchedule, _tensions, command_schedule
+from cdpr_jax.engine._programs import programs_for
 from cdpr_jax.engine.montecarlo import _params_for, sample_keys
 from cdpr_jax.engine.step import init_batch, step
 from cdpr_jax.physics.kinematics import Pose, gravity_wrench, wrench_matrix
@@ -452,7 +453,8 @@ def _figures_and_jacobian(x, *args, **static):
 
 @functools.lru_cache(maxsize=32)
 def _program(jacobian: bool, compiler_options: tuple, **static):
-    """The jitted evaluation of one device's samples (compiled once per device it runs on)."""
+    """The jitted evaluation of one device's samples (compiled once, loaded onto the other
+    devices it runs on: `Evaluator._run`)."""
     fn = functools.partial(_figures_and_jacobian if jacobian else _figures, **static)
     return jax.jit(fn, compiler_options=dict(compiler_options) or None)
 
@@ -467,12 +469,13 @@ class Evaluator:
     Args:
         study: the `Study` (robot, trajectory, settings, error model, thresholds, start-pose
             model; the controller's assumed stiffness unless a variable sets it).
-        params: the samples (`draw_samples`), split over `devices` (default: the first local
-            device). With several devices each runs its own copy of the program on its part
-            of the samples, queued asynchronously as in the Monte-Carlo engine, and compiles
-            it: the forward-mode program takes minutes to compile on a CPU, so one device is
-            the default. (One `shard_map` program over the host devices, compiled once, stalled
-            on the CPU client in a tuning run: both device threads waited, never to return.)
+        params: the samples (`draw_samples`), split over `devices` (default: all local
+            devices). Each device runs its own copy of the program on its part of the
+            samples, queued asynchronously as in the Monte-Carlo engine; the program is
+            compiled once and loaded onto the other devices (`cdpr_jax.engine._programs`:
+            the forward-mode program takes minutes to compile on a CPU). (One `shard_map`
+            program over the host devices stalled on the CPU client in a tuning run: both
+            device threads waited, never to return.)
         names: the variables.
         temperatures: per signal (position m, orientation rad, deviation N, deviation %),
             the log-sum-exp temperatures of the smoothed maxima (`temperatures_for`).
@@ -504,7 +507,7 @@ class Evaluator:
             jnp.asarray(study.trajectory.position(t_target)),
             jnp.asarray(study.trajectory.rotation(t_target)),
         )
-        self.devices = tuple(jax.local_devices()[:1] if devices is None else devices)
+        self.devices = tuple(jax.local_devices() if devices is None else devices)
         self.n_samples = int(params.stiffness.shape[0])
         self.set_samples(params)
         temps = temperatures_for(()) if temperatures is None else temperatures
@@ -545,10 +548,13 @@ class Evaluator:
         x = np.asarray(x, np.float64).reshape(len(self.names))
         # every device's part is queued before any result is read
         active = self._active(x)
-        outs = [
-            fn(jax.device_put(x, dev), *fixed, jax.device_put(active, dev), part)
+        args = [
+            (jax.device_put(x, dev), *fixed, jax.device_put(active, dev), part)
             for dev, fixed, part in self._parts
         ]
+        # one compile, loaded onto the other devices (cdpr_jax.engine._programs)
+        programs, _ = programs_for(fn, args, [dev for dev, _, _ in self._parts])
+        outs = [program(*a) for program, a in zip(programs, args, strict=True)]
         return tuple(
             np.concatenate([np.asarray(o[i]) for o in outs])[: self.n_samples]
             for i in range(len(outs[0]))
