@@ -11,7 +11,7 @@ both cores.
 
 On CPU devices, `programs_for` compiles a program for the first device (jit's own path: JAX's
 cache, when it is on, serves it if it can) and loads the same executable onto every other
-device with that device as its device assignment, about 0.3 s each. The same machine code
+device with that device as its device assignment (0.3-1.3 s each). The same machine code
 runs, so the results are the same to the last bit (the tests check it against jit's own
 program on the second device). On other platforms it compiles per device as jit does (JAX's
 persistent cache leaves the device out of a GPU program's key, and this module is tested on
@@ -19,8 +19,8 @@ CPUs only).
 
 Only an executable that XLA has just compiled can be serialised again: one read back from
 JAX's persistent cache loads onto another device but fails when it runs (XLA's CPU runtime
-then misses some of its functions). So a freshly compiled program is serialised at once,
-kept in memory, and written, compressed, beside JAX's cache (the folder
+then misses some of its functions). So a freshly compiled program is serialised at once
+and written, compressed, beside JAX's cache (the folder
 `cdpr-jax-programs` inside it; a file is keyed by the program's text, the JAX version, the
 XLA flags and the host CPU, and is written whole or not at all). A later process whose first
 device is served by JAX's cache loads the other devices from that file. Where none of this
@@ -29,9 +29,10 @@ serialisation differs), the device's program is compiled as jit would, and a fre
 then writes the file again (`compile_stats()` counts both ways). Deleting the folder is
 always safe.
 
-This uses `jax.experimental.serialize_executable` and two JAX internals (the pickle format
-of that module and `get_compile_options`), and `jax.monitoring` events to tell a fresh
-compile from a cache hit.
+This uses `jax.experimental.serialize_executable` and three JAX internals (the pickle
+format of that module, `get_compile_options`, and `register_cache` so that
+`jax.clear_caches()` empties the programs kept here), and `jax.monitoring` events to tell a
+fresh compile from a cache hit.
 """
 
 from __future__ import annotations
@@ -56,21 +57,18 @@ _log = logging.getLogger(__name__)
 # (jitted function, device, argument tree, avals) -> jax.stages.Compiled
 _PROGRAMS: dict = {}
 _MAX_PROGRAMS = 256
-# key of a program's text -> the serialised executable of a fresh compile of it
-_PAYLOADS: dict = {}
 
 
 class _Cache:
-    """The programs and payloads above, as a cache that `jax.clear_caches()` empties (every
+    """The programs above, as a cache that `jax.clear_caches()` empties (every
     compiled CPU program holds memory mappings of its own: a long-lived process frees them
     that way, README), registered with JAX's own cache management."""
 
     def cache_clear(self) -> None:
         _PROGRAMS.clear()
-        _PAYLOADS.clear()
 
     def cache_info(self) -> str:
-        return f"{len(_PROGRAMS)} programs, {len(_PAYLOADS)} serialised"
+        return f"{len(_PROGRAMS)} programs"
 
 
 _CACHE = _Cache()
@@ -163,8 +161,6 @@ def _store() -> Path | None:
 
 
 def _read_payload(key: str) -> bytes | None:
-    if key in _PAYLOADS:
-        return _PAYLOADS[key]
     store = _store()
     if store is None:
         return None
@@ -175,16 +171,16 @@ def _read_payload(key: str) -> bytes | None:
 
 
 def _write_payload(key: str, payload: bytes) -> None:
-    _PAYLOADS[key] = payload
     store = _store()
     if store is None:
         return
+    tmp = store / f"{key}.{os.getpid()}.tmp"
     try:
         store.mkdir(parents=True, exist_ok=True)
-        tmp = store / f"{key}.{os.getpid()}.tmp"
         tmp.write_bytes(zlib.compress(payload, 1))  # 9.6 -> 1.5 MB in 0.05 s (chunk program)
         os.replace(tmp, store / f"{key}.bin")  # readers see a whole file or none
     except OSError as err:
+        tmp.unlink(missing_ok=True)
         _log.info("could not keep a compiled program in %s: %s", store, err)
 
 
