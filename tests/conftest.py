@@ -21,6 +21,31 @@ jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
 
+def _test_compilation_cache() -> None:
+    """JAX's persistent compilation cache, shared by the test processes: the two xdist workers
+    of a run (a program one compiled, the other loads) and the later runs (CI's heavy and slow
+    runs after the default one, a developer's next run). The folder is $CDPR_TEST_JAX_CACHE,
+    else .pytest_cache/jax in the repository (ignored by git; deleting it is always safe);
+    CDPR_TEST_JAX_CACHE=off turns it off, and a JAX_COMPILATION_CACHE_DIR already set is
+    left alone. The programs are the same machine code either way: no test's outcome depends
+    on it (every test passes with it off)."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    from pathlib import Path
+
+    folder = os.environ.get("CDPR_TEST_JAX_CACHE")
+    if folder is not None and folder.strip().lower() in ("off", "none", "0", "false", ""):
+        return
+    if folder is None:
+        folder = str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax")
+    from cdpr_jax._cache import use_compilation_cache
+
+    use_compilation_cache(folder)  # a run of the suite writes about 40 MB
+
+
+_test_compilation_cache()
+
+
 @pytest.fixture
 def key():
     return jax.random.key(0)
