@@ -36,10 +36,11 @@ from cdpr_jax.engine import montecarlo  # noqa: E402
 PARTS = (
     "_damped_group",
     "_more_iterations",
-    "init_state",
     "_jacobi",
     "_terms",
-    "_cholesky_step",
+    "cholesky_rows",
+    "cholesky_rows_factor",
+    "cholesky_solve_rows",
     "_rotate",
 )
 
@@ -103,7 +104,7 @@ def main() -> None:
             f"{kernels:,} fused kernels, {conditionals} conditionals, {total:,} operations"
         )
         for part, n in parts.most_common():
-            print(f"  {part:<18} {n:7,}  {100 * n / total:5.1f} %")
+            print(f"  {part:<20} {n:7,}  {100 * n / total:5.1f} %")
 
 
 if __name__ == "__main__":
