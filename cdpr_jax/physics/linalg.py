@@ -105,34 +105,46 @@ def _jacobi(a, sweeps: int):
     eye = jnp.eye(n, dtype=a.dtype)
     rounds = _round_robin(n)
 
-    def rotation(a, pairs):
-        # the round's rotation g = diag(c) + diag(u) P, P the permutation that swaps each pair:
-        # g[p, p] = g[q, q] = c, g[p, q] = s, g[q, p] = -s
-        c_of, u_of, partner = [None] * n, [None] * n, [0] * n
-        for p, q in pairs:
-            apq = a[p, q]
-            tau = (a[q, q] - a[p, p]) / (2.0 * jnp.where(apq == 0, 1.0, apq))
-            root = jnp.where(jnp.abs(tau) < 1e150, jnp.sqrt(1.0 + tau * tau), jnp.abs(tau))
-            t = jnp.where(tau >= 0, 1.0, -1.0) / (jnp.abs(tau) + root)
-            t = jnp.where(apq == 0, 0.0, t)
-            c = 1.0 / jnp.sqrt(1.0 + t * t)
-            c_of[p] = c_of[q] = c
-            u_of[p], u_of[q] = t * c, -t * c
-            partner[p], partner[q] = q, p
-        swap = np.eye(n)[partner]  # row i has its 1 at column partner(i)
-        return jnp.diag(jnp.stack(c_of)) + jnp.stack(u_of)[:, None] * swap
+    # The rounds as tables indexed by the round, so that one loop body serves every round:
+    # XLA then compiles one round's kernels, not n - 1 copies of them in every sweep (the
+    # same operations in the same order, so the same floats; docs/performance.md,
+    # "Compilation"). Per round r: its pairs (first[r, j], second[r, j]); per index i, the
+    # slot of its pair, its sign (+1 for p, -1 for q) and its partner (the permutation P).
+    first = np.array([[p for p, _ in pairs] for pairs in rounds])
+    second = np.array([[q for _, q in pairs] for pairs in rounds])
+    slot = np.zeros((len(rounds), n), dtype=int)
+    sign = np.zeros((len(rounds), n))
+    swap = np.zeros((len(rounds), n, n))
+    for r, pairs in enumerate(rounds):
+        for j, (p, q) in enumerate(pairs):
+            slot[r, p] = slot[r, q] = j
+            sign[r, p], sign[r, q] = 1.0, -1.0
+            swap[r, p, q] = swap[r, q, p] = 1.0  # row i has its 1 at column partner(i)
 
-    def sweep(_, carry):
+    def rotation(a, r):
+        # round r's rotation g = diag(c) + diag(u) P, P the permutation that swaps each pair:
+        # g[p, p] = g[q, q] = c, g[p, q] = s, g[q, p] = -s
+        p, q = jnp.asarray(first)[r], jnp.asarray(second)[r]
+        apq = a[p, q]
+        tau = (a[q, q] - a[p, p]) / (2.0 * jnp.where(apq == 0, 1.0, apq))
+        root = jnp.where(jnp.abs(tau) < 1e150, jnp.sqrt(1.0 + tau * tau), jnp.abs(tau))
+        t = jnp.where(tau >= 0, 1.0, -1.0) / (jnp.abs(tau) + root)
+        t = jnp.where(apq == 0, 0.0, t)
+        c = 1.0 / jnp.sqrt(1.0 + t * t)
+        at = jnp.asarray(slot)[r]
+        u = jnp.asarray(sign)[r] * (t * c)[at]
+        return jnp.diag(c[at]) + u[:, None] * jnp.asarray(swap)[r]
+
+    def one_round(i, carry):  # round i % (n - 1) of sweep i // (n - 1)
         a, v = carry
-        for pairs in rounds:
-            g = rotation(a, pairs)
-            a = g.T @ a @ g
-            a = 0.5 * (a + a.T)
-            v = v @ g
+        g = rotation(a, i % len(rounds))
+        a = g.T @ a @ g
+        a = 0.5 * (a + a.T)
+        v = v @ g
         return a, v
 
     a = 0.5 * (a + a.T)
-    a, v = jax.lax.fori_loop(0, sweeps, sweep, (a, eye))
+    a, v = jax.lax.fori_loop(0, sweeps * len(rounds), one_round, (a, eye))
     return jnp.diagonal(a), v
 
 
