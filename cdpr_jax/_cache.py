@@ -12,7 +12,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["use_compilation_cache"]
+__all__ = ["is_off", "use_compilation_cache"]
+
+# values of a folder variable (CDPR_JAX_CACHE_DIR, CDPR_TEST_JAX_CACHE) that turn the cache off
+_OFF = ("off", "none", "0", "false", "")
+
+
+def is_off(value: str | None) -> bool:
+    """True when ``value``, a cache-folder environment variable's, turns the cache off
+    (``off``, ``none``, ``0``, ``false`` or empty, any case); None (the variable not set) is
+    not off. Imports no JAX."""
+    return value is not None and value.strip().lower() in _OFF
 
 
 def use_compilation_cache(path: str | Path) -> Path:

@@ -60,6 +60,20 @@ def _umask() -> int:
     return mask
 
 
+def _work_folder(final: Path, echo) -> Path:
+    """The path of this process's temporary folder beside ``final`` (not made yet), after
+    the stale temporary folders of earlier runs there were cleaned away; a leftover of this
+    process id is removed only if it is one of ours."""
+    clean_stale_tmp(final.parent, final.name, echo=echo)
+    clean_stale_tmp(final.parent, echo=echo)
+    tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
+    if tmp.exists():
+        if not is_ours(tmp):
+            raise FolderError(f"{tmp}: exists and is not a temporary folder of cdpr-mc")
+        shutil.rmtree(tmp)
+    return tmp
+
+
 def publish_folder(
     final: Path, fill, *, replace: bool = False, kind: str | None = None, echo=None
 ) -> Any:
@@ -72,13 +86,7 @@ def publish_folder(
     ``fill`` returns."""
     final = Path(os.path.abspath(final))
     final.parent.mkdir(parents=True, exist_ok=True)
-    clean_stale_tmp(final.parent, final.name, echo=echo)
-    clean_stale_tmp(final.parent, echo=echo)
-    tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
-    if tmp.exists():
-        if not is_ours(tmp):
-            raise FolderError(f"{tmp}: exists and is not a temporary folder of cdpr-mc")
-        shutil.rmtree(tmp)
+    tmp = _work_folder(final, echo)
     tmp.mkdir()
     try:
         write_owner(tmp)
@@ -108,13 +116,7 @@ def update_folder(final: Path, fn, *, echo=None) -> Any:
     The inventory of the completion marker gains the files ``fn`` wrote and nothing else.
     Returns what ``fn`` returns."""
     final = Path(os.path.abspath(final))
-    clean_stale_tmp(final.parent, final.name, echo=echo)
-    clean_stale_tmp(final.parent, echo=echo)
-    tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
-    if tmp.exists():
-        if not is_ours(tmp):
-            raise FolderError(f"{tmp}: exists and is not a temporary folder of cdpr-mc")
-        shutil.rmtree(tmp)
+    tmp = _work_folder(final, echo)
     done = read_complete(final) or {}
 
     def link(src, dst):

@@ -21,6 +21,7 @@ import yaml
 from pydantic import ValidationError
 
 from cdpr_jax import bench as bench_mod
+from cdpr_jax._cache import is_off
 from cdpr_jax._xla_flags import disable_ynn_fusions, use_host_devices
 
 from . import _run  # `_run.run_study` is looked up when a command runs (a test replaces it)
@@ -555,7 +556,7 @@ def _compilation_cache() -> None:
     $XDG_CACHE_HOME/cdpr-jax/jax (~/.cache/cdpr-jax/jax); CDPR_JAX_CACHE_DIR=off turns the
     cache off. A JAX_COMPILATION_CACHE_DIR already set is left alone."""
     folder = os.environ.get("CDPR_JAX_CACHE_DIR")
-    if folder is not None and folder.strip().lower() in ("off", "none", "0", "false", ""):
+    if is_off(folder):
         return
     if folder is None:
         base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")

@@ -33,13 +33,13 @@ def _test_compilation_cache() -> None:
         return
     from pathlib import Path
 
+    from cdpr_jax._cache import is_off, use_compilation_cache
+
     folder = os.environ.get("CDPR_TEST_JAX_CACHE")
-    if folder is not None and folder.strip().lower() in ("off", "none", "0", "false", ""):
+    if is_off(folder):
         return
     if folder is None:
         folder = str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax")
-    from cdpr_jax._cache import use_compilation_cache
-
     use_compilation_cache(folder)  # a run of the suite writes about 40 MB
 
 

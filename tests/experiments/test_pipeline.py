@@ -5,6 +5,7 @@ real `cdpr_jax.run_montecarlo` once it exists)."""
 from __future__ import annotations
 
 import json
+import os
 import textwrap
 
 import numpy as np
@@ -98,6 +99,42 @@ def test_cli_help():
         result = runner.invoke(app, list(args))
         assert result.exit_code in (0, 2), args
         assert "Usage" in result.output
+
+
+def _unset_jax_cache_variables(monkeypatch):
+    """The variables `cli._compilation_cache` sets, unset now and restored after the test."""
+    for name in ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"):
+        monkeypatch.setenv(name, "placeholder")  # recorded, so that teardown restores it
+        monkeypatch.delenv(name)
+
+
+@pytest.mark.parametrize("value", ["off", "OFF", " none ", "0", "false", ""])
+def test_cli_compilation_cache_turned_off(monkeypatch, value):
+    from experiments import cli
+
+    _unset_jax_cache_variables(monkeypatch)
+    monkeypatch.setenv("CDPR_JAX_CACHE_DIR", value)
+    cli._compilation_cache()
+    assert "JAX_COMPILATION_CACHE_DIR" not in os.environ
+
+
+def test_cli_compilation_cache_folder(monkeypatch, tmp_path):
+    """The folder is CDPR_JAX_CACHE_DIR, else $XDG_CACHE_HOME/cdpr-jax/jax; a
+    JAX_COMPILATION_CACHE_DIR already set is left alone."""
+    from experiments import cli
+
+    _unset_jax_cache_variables(monkeypatch)
+    monkeypatch.setenv("CDPR_JAX_CACHE_DIR", str(tmp_path / "mine"))
+    cli._compilation_cache()
+    assert os.environ["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path / "mine")
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+    monkeypatch.delenv("CDPR_JAX_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    cli._compilation_cache()
+    assert os.environ["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path / "xdg" / "cdpr-jax" / "jax")
+    monkeypatch.setenv("CDPR_JAX_CACHE_DIR", str(tmp_path / "other"))
+    cli._compilation_cache()  # already set: left alone
+    assert os.environ["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path / "xdg" / "cdpr-jax" / "jax")
 
 
 def test_cli_validate_exit_codes(tmp_path):
