@@ -294,8 +294,14 @@ def newton_rows(
         rot = _rotate([inc[3], inc[4], inc[5]], rot, pred)
         p, rot = _fence((p, rot), pred)
         far = jnp.maximum(far, distance(p))
-    factor = None
-    for it in range(n_iter):
+
+    def special(it):
+        """Whether iteration `it` differs from a plain Newton iteration (the predictor of a
+        jump, the one whose factor goes on)."""
+        return (frozen is not None and it == 0) or (with_factor and it == n_iter - 1)
+
+    def iteration(it, p, rot, far):
+        factor = None
         if frozen is not None and it == 0 and factor_before is not None:
             # the tangent predictor from the carried factor: only the residual after the jump
             res, _, _, _, _ = _terms(
@@ -329,6 +335,28 @@ def newton_rows(
         rot = _rotate(dx[3:], rot, pred)
         p, rot = _fence((p, rot), pred)
         far = jnp.maximum(far, distance(p))  # NaN (a lost pose) propagates
+        return p, rot, far, ok, diag, factor
+
+    # A run of two or more plain iterations is one loop body (the fences make each iteration
+    # the same computation either way, so the same floats): XLA compiles one iteration's
+    # kernels, not one copy per iteration (the start states' 4 iterations).
+    factor, it = None, 0
+    while it < n_iter:
+        run = 0
+        while it + run < n_iter and not special(it + run):
+            run += 1
+        if run >= 2:
+
+            def plain(_, c):
+                return iteration(it, *c[:3])[:5]
+
+            zero = jnp.zeros(p.shape[1:])
+            start = (p, rot, far, zero == 0, [zero] * 6)
+            p, rot, far, ok, diag = jax.lax.fori_loop(0, run, plain, start)
+            it += run
+        else:
+            p, rot, far, ok, diag, factor = iteration(it, p, rot, far)
+            it += 1
     solved = _solution(robot, l0_rows, k_rows, p, rot, pred, ok, diag, tol, far)
     if not with_factor:
         return solved
