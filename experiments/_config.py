@@ -425,8 +425,6 @@ def _workspace_check(config: StudyConfig, issues: _Issues, robot_info=None) -> N
     computes them), the cables' wrench matrix has full rank at the start pose, and every
     start pose (the first pose of the trajectory moved by each sample's offset) has
     admissible tensions and a stable equilibrium of the rest lengths commanded there."""
-    import jax  # deferred: validate --no-workspace imports no JAX
-
     try:
         robot = robot_of(config)
     except ValueError as exc:
@@ -446,9 +444,7 @@ def _workspace_check(config: StudyConfig, issues: _Issues, robot_info=None) -> N
         return
     c = config.controller
     t = np.linspace(0.0, config.duration, WORKSPACE_WAYPOINTS)
-    sol = _feasibility(
-        robot, traj.position(t), traj.rotation(t), c.tau_min, c.tau_max, jax, cdpr_jax
-    )
+    sol = _feasibility(robot, traj.position(t), traj.rotation(t), c.tau_min, c.tau_max)
     bad = ~np.asarray(sol)
     if bad.any():
         i = int(np.argmax(bad))
@@ -588,21 +584,11 @@ def _start_check(config: StudyConfig, b, schedule, issues: _Issues, robot_info) 
         )
 
 
-_FEASIBLE_FN: dict[str, Any] = {}
+def _feasibility(robot, positions, rotations, tau_min, tau_max):
+    """Whether each pose has admissible tensions (the schedule's compiled program)."""
+    from cdpr_jax.control.schedule import tensions_along  # deferred: JAX
 
-
-def _feasibility(robot, positions, rotations, tau_min, tau_max, jax, cdpr_jax):
-    fn = _FEASIBLE_FN.get("fn")
-    if fn is None:
-
-        def one(rob, p, r, lo, hi):
-            return cdpr_jax.optimal_tensions(rob, cdpr_jax.Pose(p, r), lo, hi).feasible
-
-        fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, None, None)))
-        _FEASIBLE_FN["fn"] = fn
-    import jax.numpy as jnp  # deferred: JAX
-
-    return fn(robot, jnp.asarray(positions), jnp.asarray(rotations), tau_min, tau_max)
+    return tensions_along(robot, positions, rotations, tau_min, tau_max).feasible
 
 
 # ------------------------------------------------------------------ build

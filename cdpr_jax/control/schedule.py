@@ -16,10 +16,10 @@ import numpy as np
 
 from cdpr_jax.physics.kinematics import Pose
 from cdpr_jax.physics.robot import Robot
-from cdpr_jax.physics.tension import optimal_tensions, rest_length_command
+from cdpr_jax.physics.tension import TensionSolution, optimal_tensions, rest_length_command
 from cdpr_jax.settings import ControllerSettings
 
-__all__ = ["CommandSchedule", "command_schedule", "WorkspaceError"]
+__all__ = ["CommandSchedule", "command_schedule", "tensions_along", "WorkspaceError"]
 
 
 class WorkspaceError(ValueError):
@@ -55,15 +55,39 @@ def _tensions_jit(robot, positions, rotations, tau_min, tau_max):
     )
 
 
-def _tensions(robot, positions, rotations, tau_min, tau_max):
-    # one compiled program per robot size and waypoint count, reused across studies
-    return _tensions_jit(
-        robot,
-        jnp.asarray(positions),
-        jnp.asarray(rotations),
-        jnp.asarray(float(tau_min)),
-        jnp.asarray(float(tau_max)),
-    )
+#: Poses per call of the tension program. Every caller (the schedule's two time grids, the
+#: workspace and start-pose checks of a config, the tuning's active sets) goes through the
+#: same compiled program, whatever its number of poses: a first run compiled it four times
+#: (about 1.2 s each on a 2-core CPU); the results are the same floats (docs/performance.md).
+TENSION_CHUNK = 512
+
+
+def tensions_along(robot: Robot, positions, rotations, tau_min, tau_max) -> TensionSolution:
+    """`optimal_tensions` at each pose (positions (n, 3) m, rotations (n, 3, 3)), n >= 1, in
+    [tau_min, tau_max] N: a `TensionSolution` of (n, ...) NumPy arrays. Computed
+    TENSION_CHUNK poses at a time (the last chunk filled up with its last pose) by one
+    compiled program."""
+    positions, rotations = np.asarray(positions, float), np.asarray(rotations, float)
+    n = positions.shape[0]
+    if n < 1:
+        raise ValueError("tensions_along: needs at least one pose")
+    fill = -n % TENSION_CHUNK
+    if fill:
+        positions = np.concatenate([positions, np.repeat(positions[-1:], fill, axis=0)])
+        rotations = np.concatenate([rotations, np.repeat(rotations[-1:], fill, axis=0)])
+    lo, hi = jnp.asarray(float(tau_min)), jnp.asarray(float(tau_max))
+    parts = [
+        _tensions_jit(
+            robot,
+            jnp.asarray(positions[i : i + TENSION_CHUNK]),
+            jnp.asarray(rotations[i : i + TENSION_CHUNK]),
+            lo,
+            hi,
+        )
+        for i in range(0, n + fill, TENSION_CHUNK)
+    ]
+    fields = zip(*parts, strict=True)
+    return TensionSolution(*(np.concatenate(f)[:n] for f in fields))
 
 
 def command_schedule(
@@ -79,8 +103,8 @@ def command_schedule(
     t_target = (np.arange(n_outer) + settings.laws.look_ahead) * settings.timing.dt1
     pos_i, rot_i = trajectory.position(t_inner), trajectory.rotation(t_inner)
     pos_t, rot_t = trajectory.position(t_target), trajectory.rotation(t_target)
-    sol_i = _tensions(robot, pos_i, rot_i, settings.laws.tau_min, settings.laws.tau_max)
-    sol_t = _tensions(robot, pos_t, rot_t, settings.laws.tau_min, settings.laws.tau_max)
+    sol_i = tensions_along(robot, pos_i, rot_i, settings.laws.tau_min, settings.laws.tau_max)
+    sol_t = tensions_along(robot, pos_t, rot_t, settings.laws.tau_min, settings.laws.tau_max)
     tau_min, tau_max = settings.laws.tau_min, settings.laws.tau_max
     for sol, times in ((sol_i, t_inner), (sol_t, t_target)):
         bad = ~np.asarray(sol.feasible)
@@ -103,7 +127,7 @@ def command_schedule(
         target_time=jnp.asarray(t_target),
         desired_position=jnp.asarray(pos_i),
         desired_rotation=jnp.asarray(rot_i),
-        optimal_tension=sol_i.tensions,
+        optimal_tension=jnp.asarray(sol_i.tensions),
         initial_l0=initial_l0,
         stiffness_assumed=jnp.broadcast_to(jnp.asarray(k_assumed, jnp.float64), initial_l0.shape),
         velocity_limit=jnp.full(initial_l0.shape, float(settings.actuator.velocity_limit)),

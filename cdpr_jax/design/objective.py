@@ -37,7 +37,7 @@ import numpy as np
 
 from cdpr_jax._types import SampleParams
 from cdpr_jax.control.laws import GAIN_OPTIONS
-from cdpr_jax.control.schedule import CommandSchedule, _tensions, command_schedule
+from cdpr_jax.control.schedule import CommandSchedule, command_schedule, tensions_along
 from cdpr_jax.engine._programs import programs_for
 from cdpr_jax.engine.montecarlo import _params_for, sample_keys
 from cdpr_jax.engine.step import init_batch, step
@@ -255,7 +255,7 @@ def active_sets(robot, base: CommandSchedule, targets: _Targets, tau_min, tau_ma
     kernels waited for each other's workers)."""
     out = []
     for pos, rot in ((base.desired_position, base.desired_rotation), targets):
-        sol = _tensions(robot, pos, rot, tau_min, tau_max)
+        sol = tensions_along(robot, pos, rot, tau_min, tau_max)
         tau = np.asarray(sol.tensions)
         out.append((tau <= float(tau_min), tau >= float(tau_max)))
     return tuple(jnp.asarray(v) for pair in out for v in pair)

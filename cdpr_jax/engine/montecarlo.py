@@ -28,7 +28,12 @@ import numpy as np
 
 from cdpr_jax._types import SampleParams
 from cdpr_jax.control.laws import inner_law
-from cdpr_jax.control.schedule import ControllerSettings, WorkspaceError, command_schedule
+from cdpr_jax.control.schedule import (
+    ControllerSettings,
+    WorkspaceError,
+    command_schedule,
+    tensions_along,
+)
 from cdpr_jax.engine._programs import programs_for
 from cdpr_jax.engine.metrics import (
     Metric,
@@ -42,7 +47,6 @@ from cdpr_jax.engine.step import init_batch, real_length_jumps, step
 from cdpr_jax.physics.kinematics import Pose
 from cdpr_jax.physics.robot import Robot
 from cdpr_jax.physics.statics import apply_increment
-from cdpr_jax.physics.tension import optimal_tensions
 from cdpr_jax.settings import FlagThresholds
 from cdpr_jax.uncertainty.models import (
     InitialPoseErrorModel,
@@ -373,18 +377,19 @@ def _run_chunk(
 
 
 @jax.jit
+def _start_poses(schedule, offsets):
+    pose0 = Pose(schedule.desired_position[0], schedule.desired_rotation[0])
+    return jax.vmap(lambda offset: apply_increment(pose0, offset))(offsets)
+
+
 def start_tensions(robot, schedule, offsets, tau_min, tau_max):
     """The start poses of the offsets (n, 6) (dp m, dtheta rad): the trajectory's first pose
     moved by each (`apply_increment`, as `init_state` moves it), and the optimal tensions in
     [tau_min, tau_max] N there (a `TensionSolution` per offset; `feasible` False outside the
-    static workspace). Returns (poses, tensions), batched along the offsets."""
-    pose0 = Pose(schedule.desired_position[0], schedule.desired_rotation[0])
-
-    def one(offset):
-        pose = apply_increment(pose0, offset)
-        return pose, optimal_tensions(robot, pose, tau_min, tau_max)
-
-    return jax.vmap(one)(offsets)
+    static workspace; `tensions_along`: the schedule's compiled program). Returns (poses,
+    tensions), batched along the offsets."""
+    poses = _start_poses(schedule, jnp.asarray(offsets))
+    return poses, tensions_along(robot, poses.position, poses.rotation, tau_min, tau_max)
 
 
 def _check_start_poses(robot, schedule, settings, offsets, first=0) -> None:

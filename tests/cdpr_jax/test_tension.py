@@ -145,3 +145,30 @@ def test_vmaps_over_poses():
     poses = cj.Pose(pos, jnp.broadcast_to(jnp.eye(3), (3, 3, 3)))
     sols = jax.vmap(optimal, in_axes=(None, 0))(robot, poses)
     assert sols.tensions.shape == (3, 8) and bool(jnp.all(sols.feasible))
+
+
+@pytest.mark.parametrize("n", [1, 3, 4, 9])
+def test_tensions_along_in_chunks_equals_one_batch(monkeypatch, n):
+    """`tensions_along` (the schedule's and the config checks' one compiled program, in
+    chunks whose last is filled up with its last pose) gives the tensions, feasibility and
+    iterations of one vmapped call over all the poses, to the last bit (a pose outside the
+    workspace among them); the residual |W tau - b|, a norm, may differ in its last bit with
+    the shape of the batch (seen on the infeasible pose)."""
+    from cdpr_jax.control import schedule
+
+    monkeypatch.setattr(schedule, "TENSION_CHUNK", 4)
+    robot = cj.load_robot("configs/robots/cogiro_paper.yaml")
+    rng = np.random.default_rng(7)
+    pos = np.array([0.0, 0.0, 2.0]) + rng.uniform(-0.5, 0.5, size=(n, 3))
+    pos[n // 2, 0] = 9.0  # outside the static workspace
+    rot = np.stack([np.asarray(cj.rotation_from_vector(v)) for v in rng.uniform(-0.1, 0.1, (n, 3))])
+    got = schedule.tensions_along(robot, pos, rot, 0.0, np.inf)
+    want = schedule._tensions_jit(
+        robot, jnp.asarray(pos), jnp.asarray(rot), jnp.asarray(0.0), jnp.asarray(np.inf)
+    )
+    assert not got.feasible[n // 2] and got.tensions.shape == (n, robot.n_cables)
+    for name in ("tensions", "feasible", "iterations"):
+        np.testing.assert_array_equal(getattr(got, name), np.asarray(getattr(want, name)))
+    np.testing.assert_allclose(got.residual, np.asarray(want.residual), rtol=4e-16, atol=0)
+    with pytest.raises(ValueError, match="at least one pose"):
+        schedule.tensions_along(robot, pos[:0], rot[:0], 0.0, np.inf)
