@@ -347,8 +347,8 @@ def newton_rows(
             run += 1
         if run >= 2:
 
-            def plain(_, c):
-                return iteration(it, *c[:3])[:5]
+            def plain(_, c, first=it):  # every iteration of the run is the same
+                return iteration(first, *c[:3])[:5]
 
             zero = jnp.zeros(p.shape[1:])
             start = (p, rot, far, zero == 0, [zero] * 6)

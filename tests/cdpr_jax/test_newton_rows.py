@@ -78,6 +78,23 @@ def test_rows_equal_the_per_sample_kernel(batch, n_iter):
     np.testing.assert_array_equal(alone.terms.tensions, t1.tensions[:5])
 
 
+def test_plain_iterations_in_one_loop_body_are_the_iterations_one_by_one(batch):
+    """A run of plain iterations is one `fori_loop` body (fewer kernels to compile); the
+    fences between iterations make it the same computation as the iterations written out:
+    the same floats as four calls of one iteration, each from the pose the last one left."""
+    l0, k, pose = batch
+    looped = jax.jit(lambda a, b, p: newton_rows(ROBOT, a, b, p, 4, TOL))(l0, k, pose)
+
+    @jax.jit
+    def one_by_one(a, b, p):
+        for _ in range(4):
+            p = newton_rows(ROBOT, a, b, p, 1, TOL).pose
+        return p
+
+    np.testing.assert_array_equal(looped.pose.position, one_by_one(l0, k, pose).position)
+    np.testing.assert_array_equal(looped.pose.rotation, one_by_one(l0, k, pose).rotation)
+
+
 def test_rows_need_an_iteration(batch):
     l0, k, pose = batch
     with pytest.raises(ValueError, match="n_iter"):
