@@ -107,9 +107,10 @@ def _jacobi(a, sweeps: int):
 
     # The rounds as tables indexed by the round, so that one loop body serves every round:
     # XLA then compiles one round's kernels, not n - 1 copies of them in every sweep (the
-    # same operations in the same order, so the same floats; docs/performance.md,
-    # "Compilation"). Per round r: its pairs (first[r, j], second[r, j]); per index i, the
-    # slot of its pair, its sign (+1 for p, -1 for q) and its partner (the permutation P).
+    # same arithmetic in the same order, a sign now an exact product by +-1, so the same
+    # floats; docs/performance.md, "Compilation"). Per round r: its pairs (first[r, j],
+    # second[r, j]); per index i, the slot of its pair, its sign (+1 for p, -1 for q) and its
+    # partner (the permutation P).
     first = np.array([[p for p, _ in pairs] for pairs in rounds])
     second = np.array([[q for _, q in pairs] for pairs in rounds])
     slot = np.zeros((len(rounds), n), dtype=int)
