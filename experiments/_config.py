@@ -444,8 +444,11 @@ def _workspace_check(config: StudyConfig, issues: _Issues, robot_info=None) -> N
         return
     c = config.controller
     t = np.linspace(0.0, config.duration, WORKSPACE_WAYPOINTS)
-    sol = _feasibility(robot, traj.position(t), traj.rotation(t), c.tau_min, c.tau_max)
-    bad = ~np.asarray(sol)
+    # the schedule's compiled tension program (deferred import: JAX)
+    from cdpr_jax.control.schedule import tensions_along
+
+    sol = tensions_along(robot, traj.position(t), traj.rotation(t), c.tau_min, c.tau_max)
+    bad = ~sol.feasible
     if bad.any():
         i = int(np.argmax(bad))
         p = np.round(traj.position(t[i : i + 1])[0], 6).tolist()
@@ -582,13 +585,6 @@ def _start_check(config: StudyConfig, b, schedule, issues: _Issues, robot_info) 
             f"offset {np.round(offsets[i], 6).tolist()} from {p0} m; reduce the "
             "position/orientation spread",
         )
-
-
-def _feasibility(robot, positions, rotations, tau_min, tau_max):
-    """Whether each pose has admissible tensions (the schedule's compiled program)."""
-    from cdpr_jax.control.schedule import tensions_along  # deferred: JAX
-
-    return tensions_along(robot, positions, rotations, tau_min, tau_max).feasible
 
 
 # ------------------------------------------------------------------ build
