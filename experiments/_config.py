@@ -28,7 +28,7 @@ from ._estimate import extrapolate, gib
 from ._points import apply_overrides, expand_sweep, known_path
 from ._robotcheck import check_robot
 from ._schema import REQUIRED, SECTIONS, StudyConfig
-from ._shipped import robot_path
+from ._shipped import robot_file
 
 __all__ = ["ConfigError", "ConfigIssue", "Built", "load_config", "validate_data", "build"]
 
@@ -240,8 +240,6 @@ def validate_data(
     if clean and workspace:
         _workspace_check(config, issues, robot)
     if not issues.items and config.tune is not None:
-        from ._tune import check_tune  # deferred: _tune imports this module
-
         check_tune(config, issues, workspace=workspace)
     if not issues.items and config.sweep is not None:
         check_sweep(config, data, issues, workspace=workspace)
@@ -296,6 +294,52 @@ def check_sweep(config: StudyConfig, raw: dict[str, Any], issues, *, workspace: 
 def _multiple(a: float, b: float) -> bool:
     r = a / b
     return round(r) >= 1 and abs(r - round(r)) <= 1e-9 * max(r, 1.0)
+
+
+def check_tune(config: StudyConfig, issues, *, workspace: bool = True) -> None:
+    """Cross-field checks of the `tune` block (`issues.add(loc, message)`): each variable
+    applies to the study (a gain of its inner law, one assumed stiffness for every cable, a
+    start value for a velocity limit the study does not have), and, with
+    `workspace`, that tau_min's upper bound keeps the trajectory in the static workspace."""
+    t = config.tune
+    c = config.controller
+    u = config.uncertainty
+    for name, v in t.variables.items():
+        loc = ("tune", "variables", name)
+        if name == "proportional_gain" and c.law != "proportional":
+            issues.add(loc, f"the inner law is {c.law!r}; proportional_gain needs 'proportional'")
+        if name == "velocity_gain" and c.law != "velocity":
+            issues.add(loc, f"the inner law is {c.law!r}; velocity_gain needs 'velocity'")
+        if name != "tau_min" and v.lower <= 0:
+            issues.add((*loc, "lower"), f"must be > 0, got {v.lower:g}")
+        if name == "tau_min":
+            if v.lower < 0:
+                issues.add((*loc, "lower"), f"must be >= 0 N, got {v.lower:g}")
+            if not v.upper < c.tau_max:
+                issues.add((*loc, "upper"), f"must be below controller.tau_max = {c.tau_max:g} N")
+            pe = u.initial_pose_error
+            if pe.distribution != "none" and (pe.position > 0 or pe.orientation > 0):
+                issues.add(
+                    loc,
+                    "not a variable of a study with uncertainty.initial_pose_error (the "
+                    "perturbed start's tensions are computed with the study's own tau_min)",
+                )
+        if name == "stiffness_assumed":
+            sa = u.stiffness_assumed
+            if isinstance(sa, list) and len(set(sa)) > 1:
+                issues.add(loc, "uncertainty.stiffness_assumed differs per cable; give one value")
+        if name == "velocity_limit" and v.initial is None and not math.isfinite(c.velocity_limit):
+            issues.add(loc, "controller.velocity_limit is inf: give `initial`")
+    if workspace and "tau_min" in t.variables and not issues.items:
+        upper = t.variables["tau_min"].upper
+        probe = config.model_copy(update={"controller": c.model_copy(update={"tau_min": upper})})
+        found = _Issues(issues.file, issues.lines)
+        _workspace_check(probe, found)
+        for issue in found.items:
+            issues.add(
+                ("tune", "variables", "tau_min", "upper"),
+                f"tau_min = {upper:g} N: the trajectory {issue.message}",
+            )
 
 
 def _physical_checks(config: StudyConfig, issues: _Issues, invalid: set[str], robot) -> None:
@@ -387,23 +431,6 @@ def _cpu_devices() -> int:
     if hasattr(os, "sched_getaffinity"):
         return max(1, len(os.sched_getaffinity(0)))
     return max(1, os.cpu_count() or 1)
-
-
-def robot_file(config: StudyConfig) -> Path | None:
-    """The robot file: a path (relative to the study file, else to the working folder), else
-    the name of a shipped robot (`experiments._shipped`)."""
-    name = config.robot.file
-    if name is None:
-        return None
-    base = Path(config.source).parent if config.source else Path.cwd()
-    for p in (base / name, Path(name)):
-        if p.is_file():
-            return p.resolve()
-    try:
-        return robot_path(name)
-    except FileNotFoundError as exc:
-        looked = ", ".join(dict.fromkeys(str(p) for p in (base / name, Path(name).resolve())))
-        raise ValueError(f"robot file {name!r} not found: no file {looked}; {exc}") from None
 
 
 def robot_of(config: StudyConfig):

@@ -20,6 +20,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
 from ._schema import NonNegFloat, PosFloat, Vec3
+from ._shipped import robot_file
 
 __all__ = ["RobotFileModel", "RobotInfo", "check_robot", "MIN_CABLES"]
 
@@ -103,8 +104,6 @@ def check_robot(config, study_file: str, study_lines, add, parse) -> RobotInfo |
     """Check the robot of ``config``; report each problem with ``add(file, line, path,
     message)``. ``parse(text, file)`` returns (data, LineMap, issues) of a YAML text.
     Returns the merged robot when it is usable, else None."""
-    from ._config import robot_file
-
     rc = config.robot
     inline = rc.overrides()
 

@@ -15,9 +15,14 @@ from __future__ import annotations
 
 import importlib.resources
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ._schema import StudyConfig
 
 __all__ = [
     "shipped_root",
+    "robot_file",
     "robot_path",
     "config_path",
     "shipped_robots",
@@ -79,3 +84,21 @@ def robot_path(name: str) -> Path:
 def config_path(name: str) -> Path:
     """The shipped study config of that name; FileNotFoundError listing the shipped configs."""
     return _lookup(shipped_root(), name, "config")
+
+
+def robot_file(config: StudyConfig) -> Path | None:
+    """The robot file of a study config: a path (relative to the study file, else to the
+    working folder), else the name of a shipped robot (`robot_path`); None for a robot given
+    inline."""
+    name = config.robot.file
+    if name is None:
+        return None
+    base = Path(config.source).parent if config.source else Path.cwd()
+    for p in (base / name, Path(name)):
+        if p.is_file():
+            return p.resolve()
+    try:
+        return robot_path(name)
+    except FileNotFoundError as exc:
+        looked = ", ".join(dict.fromkeys(str(p) for p in (base / name, Path(name).resolve())))
+        raise ValueError(f"robot file {name!r} not found: no file {looked}; {exc}") from None

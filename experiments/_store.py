@@ -20,7 +20,6 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from ._config import robot_file
 from ._safety import (
     COMPLETE_MARKER,
     TMP_OWNER,
@@ -36,6 +35,7 @@ from ._safety import (
     write_tmp_owner,
 )
 from ._schema import StudyConfig
+from ._shipped import robot_file
 
 __all__ = [
     "Results",

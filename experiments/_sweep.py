@@ -38,7 +38,7 @@ from typing import Any
 
 import yaml
 
-from ._config import robot_file, validate_data
+from ._config import validate_data
 from ._lock import folder_lock
 from ._points import apply_overrides, expand_sweep
 from ._safety import (
@@ -55,6 +55,7 @@ from ._safety import (
     write_owner,
 )
 from ._schema import StudyConfig
+from ._shipped import robot_file
 from ._store import json_safe, manifest_base, publish_folder, resolved_dict, write_json
 
 __all__ = [

@@ -13,11 +13,12 @@ from typing import Any, get_args
 
 import numpy as np
 
-from ._config import build, robot_file
+from ._config import build
 from ._schema import FigureName, StudyConfig
+from ._shipped import robot_file
 from ._store import manifest_base, write_json, write_table
 
-__all__ = ["check_tune", "run_tune", "report_tune", "risk_ci", "best_config"]
+__all__ = ["run_tune", "report_tune", "risk_ci", "best_config"]
 
 # the figures a tuning objective or constraint may name: the schema's list
 FIGURES = get_args(FigureName)
@@ -25,54 +26,6 @@ BOOTSTRAP = 2000
 
 
 # ------------------------------------------------------------------ config checks
-
-
-def check_tune(config: StudyConfig, issues, *, workspace: bool = True) -> None:
-    """Cross-field checks of the `tune` block (`issues.add(loc, message)`): each variable
-    applies to the study (a gain of its inner law, one assumed stiffness for every cable, a
-    start value for a velocity limit the study does not have), and, with
-    `workspace`, that tau_min's upper bound keeps the trajectory in the static workspace."""
-    t = config.tune
-    c = config.controller
-    u = config.uncertainty
-    for name, v in t.variables.items():
-        loc = ("tune", "variables", name)
-        if name == "proportional_gain" and c.law != "proportional":
-            issues.add(loc, f"the inner law is {c.law!r}; proportional_gain needs 'proportional'")
-        if name == "velocity_gain" and c.law != "velocity":
-            issues.add(loc, f"the inner law is {c.law!r}; velocity_gain needs 'velocity'")
-        if name != "tau_min" and v.lower <= 0:
-            issues.add((*loc, "lower"), f"must be > 0, got {v.lower:g}")
-        if name == "tau_min":
-            if v.lower < 0:
-                issues.add((*loc, "lower"), f"must be >= 0 N, got {v.lower:g}")
-            if not v.upper < c.tau_max:
-                issues.add((*loc, "upper"), f"must be below controller.tau_max = {c.tau_max:g} N")
-            pe = u.initial_pose_error
-            if pe.distribution != "none" and (pe.position > 0 or pe.orientation > 0):
-                issues.add(
-                    loc,
-                    "not a variable of a study with uncertainty.initial_pose_error (the "
-                    "perturbed start's tensions are computed with the study's own tau_min)",
-                )
-        if name == "stiffness_assumed":
-            sa = u.stiffness_assumed
-            if isinstance(sa, list) and len(set(sa)) > 1:
-                issues.add(loc, "uncertainty.stiffness_assumed differs per cable; give one value")
-        if name == "velocity_limit" and v.initial is None and not math.isfinite(c.velocity_limit):
-            issues.add(loc, "controller.velocity_limit is inf: give `initial`")
-    if workspace and "tau_min" in t.variables and not issues.items:
-        from ._config import _Issues, _workspace_check
-
-        upper = t.variables["tau_min"].upper
-        probe = config.model_copy(update={"controller": c.model_copy(update={"tau_min": upper})})
-        found = _Issues(issues.file, issues.lines)
-        _workspace_check(probe, found)
-        for issue in found.items:
-            issues.add(
-                ("tune", "variables", "tau_min", "upper"),
-                f"tau_min = {upper:g} N: the trajectory {issue.message}",
-            )
 
 
 # ------------------------------------------------------------------ statistics
