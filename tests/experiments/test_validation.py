@@ -7,10 +7,13 @@ from __future__ import annotations
 
 import textwrap
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from experiments import load_config
+from experiments._config import robot_of
+from experiments._shipped import robot_file
 from experiments.cli import app
 
 from .test_config import GOOD, errors, write
@@ -57,7 +60,12 @@ def robot_lines(text, key):
 
 
 def test_the_robot_file_as_written_is_valid(tmp_path):
-    load_config(study_with_robot(tmp_path, ROBOT), workspace=False)
+    config = load_config(study_with_robot(tmp_path, ROBOT), workspace=False)
+    assert robot_file(config) == (tmp_path / "robot.yaml").resolve()
+    robot = robot_of(config)
+    assert robot.n_cables == 8
+    assert float(robot.mass) == 0.10193679918450561
+    np.testing.assert_array_equal(np.asarray(robot.exit_points)[2], [-7.3911, 5.1940, 5.3976])
 
 
 @pytest.mark.parametrize(
@@ -175,7 +183,12 @@ def test_coincident_and_collinear_platform_points_are_refused(tmp_path):
 
 def test_paired_attachment_points_are_not_degenerate(tmp_path):
     # NIST RoboCrane: cables in pairs from three exit points to three platform points
-    load_config(write(tmp_path, GOOD.replace("cogiro_paper", "nist_robocrane")), workspace=False)
+    config = load_config(
+        write(tmp_path, GOOD.replace("cogiro_paper", "nist_robocrane")), workspace=False
+    )
+    exits = np.asarray(robot_of(config).exit_points)
+    assert exits.shape == (6, 3)
+    assert len(np.unique(exits.round(9), axis=0)) == 3  # the pairs share their exit points
 
 
 def test_start_pose_far_outside_the_workspace(tmp_path):
