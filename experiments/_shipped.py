@@ -1,4 +1,5 @@
-"""The shipped robots and study configs, found by name.
+"""The shipped robots and study configs, found by name; and the robot file a study config
+names (`robot_file`: a path, else a shipped robot).
 
 The repository keeps them in ``configs/`` (study configs) and ``configs/robots/`` (robots).
 The built distribution carries the same files as the package data ``experiments/configs``
