@@ -283,6 +283,71 @@ def _chunk_sizes(samples: int, sizes: list[int], n_max: int) -> None:
               f"{dict(counts)}, same results as the first size: {same}")  # fmt: skip
 
 
+def _monotone(samples: int, n_max: int, rounds: int = 2) -> None:
+    """The fast pass on the main job's real flagged steps with and without the jump's
+    monotone fallback (in turn, chunks of CHUNK_SIZE, one process, CPU time), and the two
+    proofs of the jump alone on the first 4096 of them."""
+    from certify import _fast, _fastmono
+    from certify._fastpaths import JumpPathV
+    from certify._fastsys import make_consts, pose_point
+
+    everything = _flagged_steps(samples)
+    batch = everything.take(slice(0, min(len(everything), n_max)))
+    n = len(batch)
+    print(f"\n== the jump's monotone fallback: {n} flagged steps of the main job at {samples} "
+          "samples x 3 s, one process ==")  # fmt: skip
+    certify.fast_pass(batch.take(slice(0, 64)))  # imports, allocator
+    first_pass = _fast._fast_pass
+    for rnd in range(rounds):
+        for mono in (True, False):
+            calls: list[tuple[bool, int, int]] = []  # (first run, records, left by it)
+
+            def counting(b, tol, opts, calls=calls):
+                out = first_pass(b, tol, opts)
+                first = opts["max_contraction"] == _fast.DEFAULT_FAST["max_contraction"]
+                calls.append((first, len(b), int(np.sum(~out.decided))))
+                return out
+
+            _fast._fast_pass = counting
+            try:
+                c = time.process_time()
+                parts = [
+                    certify.fast_pass(ch, monotone_jumps=mono)
+                    for ch in batch.chunks(certify.CHUNK_SIZE, balanced=True)
+                ]
+                cpu = time.process_time() - c
+            finally:
+                _fast._fast_pass = first_pass
+            status = np.concatenate([p.status for p in parts])
+            handed = int(np.sum(~np.concatenate([p.decided for p in parts])))
+            by_mono = int(np.sum(np.concatenate([p.jump_monotone for p in parts])))
+            left = sum(k for first, _, k in calls if first)
+            retried = sum(r for first, r, _ in calls if not first)
+            print(f"  round {rnd + 1}, monotone_jumps={mono!s:5}: {1e6 * cpu / n:5.0f} us per "
+                  f"step (CPU); left by the first run {left}, records run again {retried}; "
+                  f"to the arb path {handed}; jumps proven by monotonicity {by_mono}; "
+                  f"{dict(Counter(certify.STATUS_NAMES[x] for x in status))}")  # fmt: skip
+    jr = np.flatnonzero(batch.has_jump)[:4096]
+    b = batch.take(jr)
+    cons = make_consts(b.exit_points, b.platform_points, b.centre_of_mass, b.mass, b.gravity,
+                       b.stiffness, b.rotation_start)  # fmt: skip
+    path = JumpPathV(b.l0_before, b.l0_start)
+    guess = pose_point(cons, b.position_before, b.rotation_before, b.taut_before)
+    c = time.process_time()
+    fj = _fast._follow(cons, path, b.taut_before, guess, None, dict(_fast.DEFAULT_FAST))
+    t_cover = time.process_time() - c
+    c = time.process_time()
+    mono = _fastmono.prove_jumps(cons, path, guess[:, :6], b.taut_before)
+    t_mono = time.process_time() - c
+    both = fj.ok & mono.ok
+    same = np.array_equal(fj.taut_end[both], mono.taut_end[both])
+    print(f"  the jumps alone ({len(jr)}): the event-locating cover proves {int(fj.ok.sum())} "
+          f"({1e6 * t_cover / len(jr):.0f} us each, before retries), monotonicity "
+          f"{int(mono.ok.sum())} ({1e6 * t_mono / len(jr):.0f} us each, "
+          f"{mono.pieces.mean():.1f} pieces); the same configuration after the jump where "
+          f"both prove it: {same}")  # fmt: skip
+
+
 def _records_file(path: str, jobs: int) -> None:
     batch = certify.RecordBatch.load(path)
     fr = certify.fast_pass(batch.take(slice(0, 16)))
@@ -313,6 +378,13 @@ def main() -> None:
     ap.add_argument("--chunk-sizes", default=None, metavar="N,N,...")
     ap.add_argument("--chunk-samples", type=int, default=256, metavar="SAMPLES")
     ap.add_argument("--chunk-records", type=int, default=12288, metavar="N")
+    ap.add_argument(
+        "--monotone",
+        type=int,
+        default=0,
+        metavar="SAMPLES",
+        help="the jump's monotone fallback on the main job's steps at SAMPLES",
+    )
     args = ap.parse_args()
     print(
         f"certify benchmark: python {platform.python_version()}, python-flint {flint.__version__},"
@@ -325,6 +397,9 @@ def main() -> None:
         return
     if args.records:
         _records_file(args.records, args.jobs)
+        return
+    if args.monotone:
+        _monotone(args.monotone, args.chunk_records)
         return
     if args.main_job:
         _main_job(args.main_job, args.jobs, args.keep)

@@ -286,6 +286,9 @@ class BatchResult:
     gap, position_gap, rotation_gap, start_gap, jump_gap (n,) as in `Certificate`;
     events, jump_events (n,) tuples of `Event` (period events in absolute time; jump events
     in lam);
+    jump_proof (n,) str: how the jump before the period was followed, "events" (its
+    configuration changes located, in jump_events), "monotonicity" (proven without locating
+    them, docs/certify.md; jump_events empty) or "" (no jump, or nothing proven);
     fast_reason (n,): why the fast pass handed a record on ("" where it decided);
     time_s (n,): seconds per record (the fast pass's share of its chunk, plus verify_step's).
     """
@@ -308,6 +311,7 @@ class BatchResult:
     jump_gap: np.ndarray
     events: np.ndarray
     jump_events: np.ndarray
+    jump_proof: np.ndarray
     fast_reason: np.ndarray
     time_s: np.ndarray
 
@@ -355,6 +359,7 @@ class BatchResult:
             "jump_gap": self.jump_gap,
             "n_events": np.array([len(e) for e in self.events]),
             "n_jump_events": np.array([len(e) for e in self.jump_events]),
+            "jump_proof": self.jump_proof,
             "time_s": self.time_s,
         }
         for name in ("pose_lower", "pose_upper"):
@@ -451,6 +456,11 @@ def certify_chunk(
     time_s = np.full(n, (time.perf_counter() - t_start) / max(n, 1))
     events = list(fr.events) if fast else [()] * n
     jump_events = list(fr.jump_events) if fast else [()] * n
+    has_jump = np.asarray(batch.has_jump)
+    jump_proof = np.full(n, "", dtype=object)
+    if fast:
+        proven = decided & ~is_input & has_jump & np.isfinite(fr.jump_gap)
+        jump_proof[proven] = np.where(fr.jump_monotone[proven], "monotonicity", "events")
     todo = np.flatnonzero(~decided)
     if arb:
         for i in todo:
@@ -471,6 +481,7 @@ def certify_chunk(
             for k in scal:
                 scal[k][i] = getattr(cert, k)
             events[i], jump_events[i] = cert.events, cert.jump_events
+            jump_proof[i] = "events" if has_jump[i] and np.isfinite(cert.jump_gap) else ""
     else:
         for i in todo:
             method[i] = FAST
@@ -484,6 +495,7 @@ def certify_chunk(
         flags=np.asarray(batch.flags),
         events=_objects(events),
         jump_events=_objects(jump_events),
+        jump_proof=jump_proof,
         fast_reason=fast_reason,
         time_s=time_s,
         **boxes,

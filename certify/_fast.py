@@ -15,7 +15,8 @@ For every record of a batch at once (arrays with a leading record axis):
    configuration (new pieces, the changed cable's new sign proven by its derivative just
    after the event). The configuration at the start must be proven. What stays undecided
    (a slice at the last halving, overlapping events, a piece Krawczyk cannot prove) hands
-   the record to the ball-arithmetic path.
+   the record to the ball-arithmetic path; a jump left so is first tried by strong
+   monotonicity (`_fastmono`), which needs no event.
 3. End. The same contraction at the end parameter (a point l0) gives a tight enclosure of the
    branch's end equilibrium, compared with the float end pose (or the float pose after the
    jump) and configuration.
@@ -35,6 +36,7 @@ import numpy as np
 from ._alloc import tune_allocator
 from ._fastevents import float_root, narrow, search, slope
 from ._fastiv import Iv, dn, up
+from ._fastmono import end_state, prove_jumps
 from ._fastpaths import JumpPathV, TimePathV
 from ._fastpieces import Pieces, contract, krawczyk_pieces, point_box, quadratic, safe_pieces
 from ._fastsys import make_consts, newton, pose_point, psi, rotation
@@ -447,6 +449,30 @@ def _follow(cons, path, taut0, z_guess, need, opts) -> _Followed:
     return out
 
 
+def _monotone_fallback(fj: _Followed, cons, jpath, x_before, taut_before, opts) -> np.ndarray:
+    """The jumps the event-locating cover handed on, proven by monotonicity (`_fastmono`)
+    where it can: fj's rows are replaced in place (their jump events are not located).
+    Returns those rows."""
+    rows = np.flatnonzero(~fj.ok & np.all(np.isfinite(x_before), axis=1))
+    if rows.size == 0:
+        return rows
+    res = prove_jumps(cons.take(rows), jpath.take(rows), x_before[rows], taut_before[rows],
+                      opts["monotone_options"])  # fmt: skip
+    got = rows[res.ok]
+    if got.size == 0:
+        return got
+    end_box, z_end = end_state(cons.take(got), res.end[res.ok], res.x_end[res.ok],
+                               res.taut_end[res.ok])  # fmt: skip
+    fj.ok[got] = True
+    fj.why[got] = ""
+    fj.end.lo[got], fj.end.hi[got] = end_box.lo, end_box.hi
+    fj.z_end[got] = z_end
+    fj.taut_end[got] = res.taut_end[res.ok]
+    for i in got:
+        fj.events[i] = []
+    return got
+
+
 # -- gaps ----------------------------------------------------------------------------------
 def _gaps(box_lo, box_hi, x):
     """(near, far) (n,): a lower bound of the distance of x from the box, and an upper bound
@@ -486,6 +512,7 @@ class FastResult:
     jump_gap: np.ndarray
     events: np.ndarray
     jump_events: np.ndarray
+    jump_monotone: np.ndarray  # (n,) bool: the jump proven by monotonicity (events not located)
 
 
 DEFAULT_FAST = {
@@ -500,6 +527,8 @@ DEFAULT_FAST = {
     "stop_at_float_event": True,
     "predict_events": True,
     "event_margin": 0.1,
+    "monotone_jumps": True,
+    "monotone_options": None,
 }
 
 
@@ -529,7 +558,9 @@ def fast_pass(batch, pose_tolerance: float = 1e-9, **opts) -> FastResult:
     stop_at_float_event (end a cover where a float event function leaves its sign, True;
     docs/certify.md), predict_events (on a jump, size the first piece of a cover by a float
     prediction of the first configuration change, True), event_margin (that piece ends this
-    fraction of the distance past the prediction, 0.1); tune_allocator (raise
+    fraction of the distance past the prediction, 0.1), monotone_jumps (a jump the cover
+    hands on is tried by the monotonicity proof of `_fastmono`, True), monotone_options
+    (its `DEFAULT_MONO` settings, None: those); tune_allocator (raise
     glibc's malloc thresholds once per process, `_alloc`, True: results are the same, the
     pass about twice as fast)."""
     if opts.pop("tune_allocator", True):
@@ -576,6 +607,7 @@ def _fast_pass(batch, pose_tolerance: float, opts: dict) -> FastResult:
         np.full(n_rec, nan),
         _empty_objects(n_rec),
         _empty_objects(n_rec),
+        np.zeros(n_rec, dtype=bool),
     )
     invalid = batch.invalid_inputs()
     for i in np.flatnonzero([bool(x) for x in invalid]):
@@ -612,6 +644,9 @@ def _fast_pass(batch, pose_tolerance: float, opts: dict) -> FastResult:
         tb = batch.taut_before[jr]
         guess = pose_point(cons, batch.position_before[jr], batch.rotation_before[jr], tb)
         fj = _follow(cons, jpath, tb, guess, None, opts)
+        if opts["monotone_jumps"] and not fj.ok.all():
+            mono = _monotone_fallback(fj, cons, jpath, guess[:, :6], tb, opts)
+            out.jump_monotone[jr[mono]] = True
         reason[jr[~fj.ok]] = ["jump: " + w for w in fj.why[~fj.ok]]
         okj = fj.ok
         for i in np.flatnonzero(okj):

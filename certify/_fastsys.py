@@ -389,35 +389,50 @@ def pose_point(cons: Consts, position, rotation_m, taut):
     return np.concatenate([p, g, np.where(taut, rho, 0.0)], axis=1)
 
 
+def solve_rows(jac: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """jac^-1 f for every row (n, k, k), (n, k); NaN in the rows where jac is singular."""
+    with np.errstate(all="ignore"):
+        try:
+            return np.linalg.solve(jac, f[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            step = np.full_like(f, np.nan)
+            for i in range(f.shape[0]):
+                try:
+                    step[i] = np.linalg.solve(jac[i], f[i])
+                except np.linalg.LinAlgError:
+                    pass
+            return step
+
+
+def iterate_rows(x0, iters: int, step):
+    """Iterate x <- step(rows, x[rows]) on the rows not yet done: step returns (new x of the
+    rows, done (rows,)); a row stops when done or not finite. Returns (x, ok): ok where it
+    was done and everything is finite."""
+    x = np.array(x0, dtype=float)
+    ok = np.zeros(x.shape[0], dtype=bool)
+    active = np.arange(x.shape[0])
+    for _ in range(iters):
+        if active.size == 0:
+            break
+        xa, done = step(active, x[active])
+        x[active] = xa
+        ok[active[done]] = True
+        active = active[~done & np.all(np.isfinite(xa), axis=1)]
+    return x, ok & np.all(np.isfinite(x), axis=1)
+
+
 def newton(cons: Consts, l0, z0, taut, iters: int = 8, tol: float = 1e-13):
     """Batched float Newton for F(., l0) = 0 from z0 (n_rec, 6 + m).
 
     Returns (z, ok): ok where the last step was below tol (relative) and everything finite.
     """
-    z = np.array(z0, dtype=float)
-    ok = np.zeros(z.shape[0], dtype=bool)
-    active = np.arange(z.shape[0])
-    for _ in range(iters):
-        if active.size == 0:
-            break
-        c = cons.take(active)
-        za = z[active]
-        f, jac = residual_jacobian(c, za, l0[active], taut[active])
-        with np.errstate(all="ignore"):
-            try:
-                step = np.linalg.solve(jac, f[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                step = np.full_like(za, np.nan)
-                for i in range(len(active)):
-                    try:
-                        step[i] = np.linalg.solve(jac[i], f[i])
-                    except np.linalg.LinAlgError:
-                        pass
-        finite = np.all(np.isfinite(step), axis=1)
-        z[active] = np.where(finite[:, None], za - step, np.nan)
-        size = np.max(np.abs(step), axis=1)
-        scale = np.maximum(1.0, np.max(np.abs(z[active]), axis=1))
-        done = finite & (size <= tol * scale)
-        ok[active[done]] = True
-        active = active[finite & ~done]
-    return z, ok & np.all(np.isfinite(z), axis=1)
+
+    def step(active, za):
+        f, jac = residual_jacobian(cons.take(active), za, l0[active], taut[active])
+        st = solve_rows(jac, f)
+        finite = np.all(np.isfinite(st), axis=1)
+        z = np.where(finite[:, None], za - st, np.nan)
+        size = np.max(np.abs(st), axis=1)
+        return z, finite & (size <= tol * np.maximum(1.0, np.max(np.abs(z), axis=1)))
+
+    return iterate_rows(z0, iters, step)

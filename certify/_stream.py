@@ -54,6 +54,7 @@ KEPT_COLUMNS = (
     "jump_gap",
     "n_events",
     "n_jump_events",
+    "jump_proof",
     "time_s",
 )
 

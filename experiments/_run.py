@@ -714,6 +714,11 @@ def _write_certification(folder, config, manifest, per_sample, table, summary) -
 
     status = table["status"].to_numpy() if "status" in table else np.zeros(0, dtype=object)
     sids = table["sample_id"].to_numpy() if "sample_id" in table else np.zeros(0)
+    # which pass decided, and how the jumps before the periods were followed
+    for key, col in (("by_method", "method"), ("jump_proofs", "jump_proof")):
+        if col in table:
+            counts = table[col][table[col] != ""].value_counts()
+            summary[key] = {str(k): int(v) for k, v in sorted(counts.items())}
     for name in ("certified", "refuted", "undecided"):
         counts = pd.Series(sids[status == name]).value_counts()
         per_sample[f"steps_{name}"] = (
