@@ -446,6 +446,15 @@ def _certification(doc: _Doc, res: Results) -> None:
         f"Largest gap between the float result and the certified enclosure: "
         f"{_fmt(c['max_gap'])}. Samples marked unreliable: {len(c['unreliable_samples'])}."
     )
+    if "by_method" in c or "jump_proofs" in c:
+        by, jumps = c.get("by_method", {}), c.get("jump_proofs", {})
+        doc.p(
+            f"Decided by the fast interval pass: {by.get('fast', 0)}, by the ball-arithmetic "
+            f"path: {by.get('arb', 0)}, by the input check: {by.get('input', 0)}. Jumps of the "
+            f"rest lengths followed through their located configuration changes: "
+            f"{jumps.get('events', 0)}, proven by monotonicity without locating them: "
+            f"{jumps.get('monotonicity', 0)} (docs/certify.md)."
+        )
     if "by_flag" in c:
         doc.p(
             "Per flag kind (a step counts under every flag it carries); samples with a "

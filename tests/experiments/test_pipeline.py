@@ -283,6 +283,11 @@ def test_mc_study_with_events_end_to_end(tmp_path):
             s: int((of_kind["status"] == s).sum()) for s in ("certified", "refuted", "undecided")
         }
         assert len(of_kind) <= fc[kind]
+    # which pass decided each step, and how each jump before a period was followed
+    assert cert["by_method"] == certs["method"].value_counts().to_dict()
+    assert sum(cert["by_method"].values()) == cert["verified"]
+    proofs = certs["jump_proof"][certs["jump_proof"] != ""].value_counts().to_dict()
+    assert cert["jump_proofs"] == proofs and set(proofs) <= {"events", "monotonicity"}
     ps = res["per_sample"]
     steps = ps[["steps_certified", "steps_refuted", "steps_undecided"]].to_numpy().sum()
     assert steps == cert["verified"]
@@ -291,3 +296,4 @@ def test_mc_study_with_events_end_to_end(tmp_path):
     assert len(res.records) == cert["refuted"] + cert["undecided"] + min(2, cert["certified"])
     assert runner.invoke(app, ["report", str(out)]).exit_code == 0
     assert "## Certification" in (out / "report.md").read_text()
+    assert "Decided by the fast interval pass" in (out / "report.md").read_text()
