@@ -72,6 +72,8 @@ DEFAULT_MONO = {
     "split_rounds": 4,  # rounds of splitting at float configuration changes
     "newton_iterations": 8,  # float semismooth Newton per node (at most)
     "radius_factor": 1.5,  # first try of r: this times the residual bound
+    # the records left are tried once more with finer pieces (None: not)
+    "retry": {"pieces": 16, "kink_width": 1.0 / 4096, "split_rounds": 8},
 }
 
 
@@ -439,13 +441,24 @@ def prove_jumps(
 ):
     """Prove the continuation along `path` (a `JumpPathV`) from the equilibrium near the
     float poses x_before (n, 6) (chart of cons), configuration taut_before, to lam = 1.
-    info: a dict, filled with the pieces (rec, la, lb, res, mu, radius) for diagnostics."""
+    info: a dict, filled with the pieces (rec, la, lb, res, mu, radius) of the first try,
+    for diagnostics. The records that try leaves are tried again with opts["retry"]."""
+    opts = {**DEFAULT_MONO, **(opts or {})}
     with np.errstate(all="ignore"):  # inf / NaN are data here: they fail every test
-        return _prove_jumps(cons, path, x_before, taut_before, opts, info)
+        res = _prove_jumps(cons, path, x_before, taut_before, opts, info)
+        again = np.flatnonzero(~res.ok)
+        if opts["retry"] is None or again.size == 0:
+            return res
+        finer = {**opts, **opts["retry"], "retry": None}
+        res2 = _prove_jumps(cons.take(again), path.take(again), x_before[again],
+                            taut_before[again], finer, None)  # fmt: skip
+    for f in ("ok", "why", "x_end", "taut_end", "pieces"):
+        getattr(res, f)[again] = getattr(res2, f)
+    res.end.lo[again], res.end.hi[again] = res2.end.lo, res2.end.hi
+    return res
 
 
 def _prove_jumps(cons, path, x_before, taut_before, opts, info):
-    opts = {**DEFAULT_MONO, **(opts or {})}
     n, m = taut_before.shape
     why = np.full(n, "", dtype=object)
     rec, la, lb, xa, xb, conv = _pieces(cons, path, x_before, opts)

@@ -217,3 +217,19 @@ def test_wrong_jumps_never_certified_through_the_monotone_proof(batch):
     assert names[2] == "undecided" and not fr.decided[2] and not fr.jump_monotone[2]
     assert names[3] == "refuted" and "off the continuation" in fr.reason[3]
     assert fr.jump_gap[3] > 4e-3
+
+
+def test_what_the_first_try_leaves_is_tried_with_finer_pieces(batch):
+    """A first try with one piece per jump and no split at the configuration change fails on
+    these jumps (the chord across the change is too far from the branch); the second try,
+    with finer pieces, proves them, with the same end as the default settings."""
+    cons, path, x_before = _setup(batch)
+    coarse = {"pieces": 1, "split_rounds": 0}
+    alone = fm.prove_jumps(cons, path, x_before, batch.taut_before, {**coarse, "retry": None})
+    assert alone.ok.sum() < len(batch) // 2
+    again = fm.prove_jumps(cons, path, x_before, batch.taut_before, coarse)
+    ref = fm.prove_jumps(cons, path, x_before, batch.taut_before)
+    assert np.all(again.ok) and np.all(ref.ok)
+    assert np.all(again.pieces[~alone.ok] > 1)
+    np.testing.assert_array_equal(again.taut_end, ref.taut_end)
+    assert np.all((again.end.lo <= ref.end.hi) & (ref.end.lo <= again.end.hi))
