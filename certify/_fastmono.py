@@ -458,6 +458,12 @@ def prove_jumps(
     return res
 
 
+def every_piece(rec: np.ndarray, piece_ok: np.ndarray, n: int) -> np.ndarray:
+    """(n,) True for the records that have pieces (rows rec) and all of them passed."""
+    failed = np.bincount(rec, weights=(~piece_ok).astype(float), minlength=n)
+    return (np.bincount(rec, minlength=n) > 0) & (failed == 0)
+
+
 def _prove_jumps(cons, path, x_before, taut_before, opts, info):
     n, m = taut_before.shape
     why = np.full(n, "", dtype=object)
@@ -520,8 +526,7 @@ def _prove_jumps(cons, path, x_before, taut_before, opts, info):
         todo[:] = False
         todo[idx[retry]] = True
     piece_ok = mu > 0
-    failed = np.bincount(rec, weights=(~piece_ok).astype(float), minlength=n)
-    ok_rec = conv & (failed == 0)
+    ok_rec = conv & every_piece(rec, piece_ok, n)
     why[conv & ~ok_rec] = "monotonicity not proven on a piece"
     ur_ok = up_nonneg(np.where(np.isfinite(r_ok), r_ok, 0.0)[:, None] * cn)
     first = np.r_[True, rec[1:] != rec[:-1]]

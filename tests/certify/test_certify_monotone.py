@@ -233,3 +233,19 @@ def test_what_the_first_try_leaves_is_tried_with_finer_pieces(batch):
     assert np.all(again.pieces[~alone.ok] > 1)
     np.testing.assert_array_equal(again.taut_end, ref.taut_end)
     assert np.all((again.end.lo <= ref.end.hi) & (ref.end.lo <= again.end.hi))
+
+
+def test_a_jump_is_proven_only_if_every_piece_is(batch):
+    """A record counts as proven only when all its pieces are: the per-record count, for any
+    number of failing pieces (two failing pieces must not cancel; a record without pieces is
+    not proven), and on the stored jumps with the piece of each configuration change left
+    long enough to fail."""
+    rec = np.array([0, 0, 1, 1, 1, 2, 3, 3])
+    ok = np.array([False, False, True, False, True, True, True, True])
+    np.testing.assert_array_equal(fm.every_piece(rec, ok, 5), [False, False, True, True, False])
+    cons, path, x_before = _setup(batch)
+    info: dict = {}
+    opts = {"pieces": 2, "split_rounds": 0, "retry": None}
+    res = fm.prove_jumps(cons, path, x_before, batch.taut_before, opts, info)
+    failing = np.bincount(info["rec"], weights=~info["piece_ok"], minlength=len(batch))
+    assert np.all(failing >= 1) and not np.any(res.ok)
