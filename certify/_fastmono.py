@@ -436,14 +436,48 @@ def _pieces(cons: Consts, path, x_before, opts):
 STEP_CAP = 1e-3  # m, rad: the largest float Newton step (a node is < 1 mm from the last)
 
 
+BLOCK = 512  # records proven at once: bounds the memory (about 1 GB for 4096 at once)
+
+
 def prove_jumps(
     cons: Consts, path, x_before: np.ndarray, taut_before: np.ndarray, opts=None, info=None
 ):
     """Prove the continuation along `path` (a `JumpPathV`) from the equilibrium near the
     float poses x_before (n, 6) (chart of cons), configuration taut_before, to lam = 1.
-    info: a dict, filled with the pieces (rec, la, lb, res, mu, radius) of the first try,
-    for diagnostics. The records that try leaves are tried again with opts["retry"]."""
+    info: a dict, filled with the pieces (rec, la, lb, res, mu, radius, piece_ok) of the
+    first try, for diagnostics. The records that try leaves are tried again with
+    opts["retry"]. Records are proven BLOCK at a time."""
     opts = {**DEFAULT_MONO, **(opts or {})}
+    n, m = taut_before.shape
+    if n == 0:
+        empty = np.zeros((0, 6))
+        return MonoResult(np.zeros(0, bool), np.zeros(0, object), Iv(empty, empty), empty,
+                          np.zeros((0, m), bool), np.zeros(0, int))  # fmt: skip
+    parts, infos = [], []
+    for a in range(0, n, BLOCK):
+        rows = np.arange(a, min(a + BLOCK, n))
+        part_info: dict | None = {} if info is not None else None
+        parts.append(
+            _prove_block(
+                cons.take(rows), path.take(rows), x_before[rows], taut_before[rows], opts, part_info
+            )  # fmt: skip
+        )
+        if part_info is not None:
+            part_info["rec"] = part_info["rec"] + a
+            infos.append(part_info)
+    if info is not None and infos:
+        info.update({k: np.concatenate([d[k] for d in infos]) for k in infos[0]})
+    return MonoResult(
+        np.concatenate([p.ok for p in parts]),
+        np.concatenate([p.why for p in parts]),
+        Iv(np.concatenate([p.end.lo for p in parts]), np.concatenate([p.end.hi for p in parts])),
+        np.concatenate([p.x_end for p in parts]),
+        np.concatenate([p.taut_end for p in parts]),
+        np.concatenate([p.pieces for p in parts]),
+    )
+
+
+def _prove_block(cons, path, x_before, taut_before, opts, info):
     with np.errstate(all="ignore"):  # inf / NaN are data here: they fail every test
         res = _prove_jumps(cons, path, x_before, taut_before, opts, info)
         again = np.flatnonzero(~res.ok)

@@ -157,6 +157,17 @@ def test_real_jumps_proven_by_monotonicity(batch):
     assert np.max(gap) < 1e-11  # the float pose is within round-off of the box
     assert np.max(res.end.hi - res.end.lo) < 1e-10
     assert np.all(res.pieces >= 3)  # a piece around each configuration change
+    # in blocks of records (memory): the same result for any block size, and none at all
+    small = fm.BLOCK
+    try:
+        fm.BLOCK = 5
+        again = fm.prove_jumps(cons, path, x_before, batch.taut_before)
+    finally:
+        fm.BLOCK = small
+    np.testing.assert_array_equal(again.end.lo, res.end.lo)
+    np.testing.assert_array_equal(again.end.hi, res.end.hi)
+    none = fm.prove_jumps(cons.take([]), path.take([]), x_before[:0], batch.taut_before[:0])
+    assert none.ok.shape == (0,) and none.end.lo.shape == (0, 6)
 
 
 def test_monotone_end_box_holds_a_50_digit_root(batch):
