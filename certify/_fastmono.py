@@ -56,7 +56,8 @@ import numpy as np
 from ._fastiv import Iv, concat, dn, matmul_upper, point_times, total, up, up_nonneg
 from ._fastsys import (
     Consts,
-    _cayley_parts,
+    _Out,
+    cable_parts,
     cayley_apply,
     cayley_jacobian,
     cross3,
@@ -75,6 +76,9 @@ DEFAULT_MONO = {
     # the records left are tried once more with finer pieces (None: not)
     "retry": {"pieces": 16, "kink_width": 1.0 / 4096, "split_rounds": 8},
 }
+
+
+_EZ = np.array([0.0, 0.0, 1.0])  # up: gravity acts along -z
 
 
 def _sqrt(x):
@@ -140,11 +144,8 @@ def terms(cons: Consts, x, l0) -> Terms:
     b0 = cons.b0_iv if iv else cons.b0_f
     c0 = cons.c0_iv if iv else cons.c0_f
     w = cons.weight_iv if iv else cons.weight_f
-    p, g = x[:, 0:3], x[:, 3:6]
-    gg, f = _cayley_parts(g)
-    rb, wb = cayley_apply(g[:, None, :], b0, gg[:, None], f[:, None])
+    g, gg, f, _, wb, _, d = cable_parts(cons, x, b0)
     _, wc = cayley_apply(g, c0, gg, f)
-    d = (cons.a[None] - p[:, None, :]) - rb
     rho = _sqrt(sqnorm3(d))
     s = rho - l0
     t = _pos(1.0 - l0 / rho) * cons.k
@@ -159,18 +160,12 @@ def gradient(q: Terms):
     tt = q.t[..., None]
     gp = -total(q.d * tt, axis=1)
     gr = -total(q.hg * tt, axis=1)
-    n = gp.shape[0]
-    lo = np.zeros((n, 6))
-    hi = np.zeros((n, 6))
-    iv = isinstance(gp, Iv)
-    parts = [gp[:, 0], gp[:, 1], gp[:, 2] + q.w]
-    parts += [gr[:, i] + q.w * q.dc[:, 2, i] for i in range(3)]
-    for i, v in enumerate(parts):
-        if iv:
-            lo[:, i], hi[:, i] = v.lo, v.hi
-        else:
-            lo[:, i] = v
-    return Iv(lo, hi) if iv else lo
+    out = _Out(gp.shape[:1] + (6,), isinstance(gp, Iv))
+    out[:, 0:2] = gp[:, 0:2]
+    out[:, 2] = gp[:, 2] + q.w
+    for i in range(3):
+        out[:, 3 + i] = gr[:, i] + q.w * q.dc[:, 2, i]
+    return out.value()
 
 
 def _h(q: Terms):
@@ -221,9 +216,7 @@ def hessian(q: Terms, e):
         total(q.db[..., :, :, None] * q.db[..., :, None, :], axis=2) * t[..., None, None], axis=1
     )
     s_b = cayley_second(q.g[:, None, :], q.b0, q.wb, q.f[:, None], q.d)
-    ez = np.zeros(3)
-    ez[2] = 1.0
-    s_c = cayley_second(q.g, q.c0, q.wc, q.f, np.broadcast_to(ez, q.g.shape))
+    s_c = cayley_second(q.g, q.c0, q.wc, q.f, np.broadcast_to(_EZ, q.g.shape))
     gg_block = dtd - total(s_b * t[..., None, None], axis=1) + s_c * q.w[:, None, None]
     eye = np.eye(3)
     blocks = [[tsum[:, None, None] * eye, tdb], [tdb.swapaxes(1, 2), gg_block]]
@@ -250,9 +243,7 @@ def chord_derivative(q: Terms, k, cdot, l0dot):
     tt = q.t[..., None]
     geo = concat([u * tt, (dtu - sbc) * tt], -1)
     out = out + total(geo, axis=1)
-    ez = np.zeros(3)
-    ez[2] = 1.0
-    s_c = cayley_second(q.g, q.c0, q.wc, q.f, np.broadcast_to(ez, q.g.shape))
+    s_c = cayley_second(q.g, q.c0, q.wc, q.f, np.broadcast_to(_EZ, q.g.shape))
     grav = total(s_c * cdot[:, None, 3:6], axis=-1) * q.w[:, None]
     zeros = Iv(np.zeros(grav.shape))
     return out + concat([zeros, grav], -1)
@@ -620,8 +611,8 @@ def end_state(cons: Consts, end: Iv, x_end: np.ndarray, taut: np.ndarray):
     """The pose box at lam = 1 as a box (n, 6 + m) of `_fastsys`'s unknowns z = (p, g, rho)
     (rho_k = |A_k - B_k| over the box for a taut cable, the dummy 0 for a slack one), and
     the float z there: what the period after the jump starts from."""
-    rho = terms(cons, end, Iv(np.zeros(taut.shape))).rho
-    rho_f = terms(cons, x_end, np.zeros(taut.shape)).rho
+    rho = _sqrt(sqnorm3(cable_parts(cons, end, cons.b0_iv)[-1]))
+    rho_f = _sqrt(sqnorm3(cable_parts(cons, x_end, cons.b0_f)[-1]))
     lo = np.concatenate([end.lo, np.where(taut, rho.lo, 0.0)], axis=1)
     hi = np.concatenate([end.hi, np.where(taut, rho.hi, 0.0)], axis=1)
     return Iv(lo, hi), np.concatenate([x_end, np.where(taut, rho_f, 0.0)], axis=1)

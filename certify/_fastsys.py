@@ -240,17 +240,24 @@ class _Out:
         return Iv(self.lo, self.hi) if self.iv else self.lo
 
 
+def cable_parts(cons: Consts, z, b0):
+    """The pose's shared terms for the platform points b0 (R0 b_k, float or Iv): g, g.g,
+    f = 2 / (1 + g.g), C(g) b0, its w (`cayley_apply`), A - p and d = A_k - B_k (n, m, 3)."""
+    p, g = z[:, 0:3], z[:, 3:6]
+    gg, f = _cayley_parts(g)
+    rb, wb = cayley_apply(g[:, None, :], b0, gg[:, None], f[:, None])
+    ap = cons.a[None] - p[:, None, :]
+    return g, gg, f, rb, wb, ap, ap - rb
+
+
 def _parts(cons: Consts, z, l0, taut):
     iv = isinstance(z, Iv) or isinstance(l0, Iv)
     b0 = cons.b0_iv if iv else cons.b0_f
     c0 = cons.c0_iv if iv else cons.c0_f
     w = cons.weight_iv if iv else cons.weight_f
-    p, g, rho = z[:, 0:3], z[:, 3:6], z[:, 6:]
-    gg, f = _cayley_parts(g)
-    rb, wb = cayley_apply(g[:, None, :], b0, gg[:, None], f[:, None])
+    rho = z[:, 6:]
+    g, gg, f, rb, wb, ap, d = cable_parts(cons, z, b0)
     rc, wc = cayley_apply(g, c0, gg, f)
-    ap = cons.a[None] - p[:, None, :]
-    d = ap - rb
     rho_s = where(taut, rho, 1.0)
     kl = l0 * cons.k
     t = where(taut, cons.k - kl / rho_s, 0.0)
@@ -354,11 +361,7 @@ def slope_terms(cons: Consts, z: Iv, l0: Iv, vel: Iv, taut: np.ndarray):
 def psi(cons: Consts, z, l0):
     """Event functions psi_k = |A_k - B_k|^2 - l0_k^2 (n_rec, m) m^2 of every cable."""
     iv = isinstance(z, Iv) or isinstance(l0, Iv)
-    b0 = cons.b0_iv if iv else cons.b0_f
-    p, g = z[:, 0:3], z[:, 3:6]
-    gg, f = _cayley_parts(g)
-    rb, _ = cayley_apply(g[:, None, :], b0, gg[:, None], f[:, None])
-    d = (cons.a[None] - p[:, None, :]) - rb
+    d = cable_parts(cons, z, cons.b0_iv if iv else cons.b0_f)[-1]
     l2 = l0.sqr() if isinstance(l0, Iv) else l0 * l0
     return sqnorm3(d) - l2
 
@@ -383,9 +386,7 @@ def pose_point(cons: Consts, position, rotation_m, taut):
     with np.errstate(divide="ignore", invalid="ignore"):
         g = v / (1.0 + rel[:, 0, 0] + rel[:, 1, 1] + rel[:, 2, 2])[:, None]
     p = np.asarray(position, dtype=float)
-    gg, f = _cayley_parts(g)
-    rb, _ = cayley_apply(g[:, None, :], cons.b0_f, gg[:, None], f[:, None])
-    rho = np.sqrt(sqnorm3(cons.a[None] - p[:, None, :] - rb))
+    rho = np.sqrt(sqnorm3(cable_parts(cons, np.concatenate([p, g], 1), cons.b0_f)[-1]))
     return np.concatenate([p, g, np.where(taut, rho, 0.0)], axis=1)
 
 
