@@ -239,7 +239,10 @@ def read_json(path: Path) -> Any:
 
 
 def versions() -> dict[str, str]:
-    """Versions of python, jax, numpy and cdpr-jax (jax only if already imported)."""
+    """Versions of python, jax, numpy and cdpr-jax (jax only if already imported), and what
+    XLA compiled for: the CPU and XLA_FLAGS (XLA compiles for the host CPU, and another
+    vector instruction set changes the last bits of the results: docs/experiments.md,
+    "Reproducibility")."""
     out = {"python": platform.python_version()}
     for dist in ("jax", "jaxlib", "numpy", "cdpr-jax", "python-flint"):
         try:
@@ -251,7 +254,22 @@ def versions() -> dict[str, str]:
 
         out["device"] = str(jax.devices()[0])
         out["backend"] = jax.default_backend()
+    out["cpu"] = _cpu_model()
+    out["xla_flags"] = os.environ.get("XLA_FLAGS", "")
     return out
+
+
+def _cpu_model() -> str:
+    """The machine and the CPU's model name (Linux), e.g. 'x86_64 AMD EPYC'."""
+    model = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            model = next(
+                (ln.partition(":")[2].strip() for ln in fh if ln.startswith("model name")), model
+            )
+    except OSError:
+        pass
+    return f"{platform.machine()} {model}".strip()
 
 
 def manifest_base(config, *, kind: str) -> dict[str, Any]:

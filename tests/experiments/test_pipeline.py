@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import textwrap
 
 import numpy as np
@@ -73,6 +74,9 @@ def test_single_run_outputs(single_run):
     m = res.manifest
     assert m["config"]["controller"]["duration"] == 0.05
     assert m["stiffness_N_per_m"][1] == 900.0 and "numpy" in m["versions"]
+    # what XLA compiled for (the last bits of the results depend on the CPU's vector ISA)
+    assert m["versions"]["xla_flags"] == os.environ.get("XLA_FLAGS", "")
+    assert m["versions"]["cpu"].startswith(platform.machine())
     nominal = json.loads((out / "metrics_nominal.json").read_text())
     assert nominal["max_position_error_m"] < metrics["max_position_error_m"]
 
