@@ -21,10 +21,11 @@ in event times), because the programs XLA makes differ. Both functions warn in t
 from __future__ import annotations
 
 import os
+import platform
 import sys
 import warnings
 
-__all__ = ["disable_ynn_fusions", "use_host_devices", "jax_was_imported"]
+__all__ = ["cpu_model", "disable_ynn_fusions", "use_host_devices", "jax_was_imported"]
 
 _YNN = "--xla_cpu_experimental_ynn_fusion_type"
 _DEVICES = "--xla_force_host_platform_device_count"
@@ -66,3 +67,18 @@ def use_host_devices(n: int | None = None) -> bool:
     if n is None:
         n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return _add_flag(_DEVICES, str(max(1, int(n or 1))), "the number of host devices")
+
+
+def cpu_model() -> str:
+    """The machine and the CPU's model name (Linux: /proc/cpuinfo), e.g. 'x86_64 AMD EPYC':
+    XLA compiles for the host CPU, so speed figures and the last bits of results depend on
+    it (docs/experiments.md, "Reproducibility")."""
+    model = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            model = next(
+                (ln.partition(":")[2].strip() for ln in fh if ln.startswith("model name")), model
+            )
+    except OSError:
+        pass
+    return f"{platform.machine()} {model}".strip()

@@ -27,12 +27,13 @@ import dataclasses
 import json
 import math
 import os
-import platform
 import resource
 import sys
 import time
 
 import numpy as np
+
+from ._xla_flags import cpu_model
 
 __all__ = ["main", "measure", "main_job_study", "MAIN_JOB_RUN", "COGIRO_PAPER"]
 
@@ -466,7 +467,7 @@ def measure(
     return {
         "device": str(jax.devices()[0].device_kind) + f" x{jax.local_device_count()}",
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "platform": platform.processor() or platform.machine(),
+        "platform": cpu_model(),
         "jax_version": jax.__version__,
         "numpy_version": np.__version__,
         # the headline: the main job's reading
@@ -543,7 +544,10 @@ def main(json_output: bool = False) -> int:
         print(json.dumps(fig, indent=2))
         return 0
     print("cdpr-jax benchmark")
-    print(f"  device {fig['device']}, jax {fig['jax_version']}, numpy {fig['numpy_version']}")
+    print(
+        f"  device {fig['device']} ({fig['platform']}), jax {fig['jax_version']}, "
+        f"numpy {fig['numpy_version']}"
+    )
     print(f"headline, {fig['headline_reading']}; {fig['headline_steps_per_sample']} periods:")
     for n, r in fig["headline_sample_steps_per_s"].items():
         print(

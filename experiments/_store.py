@@ -20,6 +20,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from cdpr_jax._xla_flags import cpu_model
+
 from ._safety import (
     COMPLETE_MARKER,
     TMP_OWNER,
@@ -254,22 +256,9 @@ def versions() -> dict[str, str]:
 
         out["device"] = str(jax.devices()[0])
         out["backend"] = jax.default_backend()
-    out["cpu"] = _cpu_model()
+    out["cpu"] = cpu_model()
     out["xla_flags"] = os.environ.get("XLA_FLAGS", "")
     return out
-
-
-def _cpu_model() -> str:
-    """The machine and the CPU's model name (Linux), e.g. 'x86_64 AMD EPYC'."""
-    model = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            model = next(
-                (ln.partition(":")[2].strip() for ln in fh if ln.startswith("model name")), model
-            )
-    except OSError:
-        pass
-    return f"{platform.machine()} {model}".strip()
 
 
 def manifest_base(config, *, kind: str) -> dict[str, Any]:

@@ -395,6 +395,7 @@ def test_bench_figures_have_the_documented_keys():
     )
     for key in (
         "device",
+        "platform",
         "jax_version",
         "compile_s",
         "headline_compile_s",
