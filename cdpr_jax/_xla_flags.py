@@ -25,7 +25,13 @@ import platform
 import sys
 import warnings
 
-__all__ = ["cpu_model", "disable_ynn_fusions", "use_host_devices", "jax_was_imported"]
+__all__ = [
+    "cpu_model",
+    "cpuinfo_lines",
+    "disable_ynn_fusions",
+    "use_host_devices",
+    "jax_was_imported",
+]
 
 _YNN = "--xla_cpu_experimental_ynn_fusion_type"
 _DEVICES = "--xla_force_host_platform_device_count"
@@ -69,16 +75,20 @@ def use_host_devices(n: int | None = None) -> bool:
     return _add_flag(_DEVICES, str(max(1, int(n or 1))), "the number of host devices")
 
 
+def cpuinfo_lines(*prefixes: str) -> list[str] | None:
+    """The lines of /proc/cpuinfo that start with one of `prefixes` (in order; one per
+    logical CPU), or None where there is no such file (not Linux)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            return [ln for ln in fh if ln.startswith(prefixes)]
+    except OSError:
+        return None
+
+
 def cpu_model() -> str:
     """The machine and the CPU's model name (Linux: /proc/cpuinfo), e.g. 'x86_64 AMD EPYC':
     XLA compiles for the host CPU, so speed figures and the last bits of results depend on
     it (docs/experiments.md, "Reproducibility")."""
-    model = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            model = next(
-                (ln.partition(":")[2].strip() for ln in fh if ln.startswith("model name")), model
-            )
-    except OSError:
-        pass
+    lines = cpuinfo_lines("model name")
+    model = lines[0].partition(":")[2].strip() if lines else platform.processor()
     return f"{platform.machine()} {model}".strip()

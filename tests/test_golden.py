@@ -52,14 +52,12 @@ RTOL_OTHER_ISA = 1e-9  # elsewhere (module docstring)
 
 def pinned_isa() -> str | None:
     """ISA where XLA can be held to it on this machine (x86-64 with AVX2 and FMA), else None."""
-    if platform.machine().lower() not in ("x86_64", "amd64"):
+    from cdpr_jax._xla_flags import cpuinfo_lines  # imports no JAX
+
+    lines = cpuinfo_lines("flags")
+    if platform.machine().lower() not in ("x86_64", "amd64") or not lines:
         return None
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return None
-    line = next((ln for ln in text.splitlines() if ln.startswith("flags")), "")
-    return ISA if {"avx2", "fma"} <= set(line.partition(":")[2].split()) else None
+    return ISA if {"avx2", "fma"} <= set(lines[0].partition(":")[2].split()) else None
 
 
 def _run_env() -> dict[str, str]:

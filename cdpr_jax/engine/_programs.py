@@ -50,6 +50,8 @@ from pathlib import Path
 
 import jax
 
+from .._xla_flags import cpuinfo_lines
+
 __all__ = ["clear", "compile_stats", "load_on", "programs_for"]
 
 _log = logging.getLogger(__name__)
@@ -128,12 +130,8 @@ def _watch_compile():
 def _cpu_identity() -> str:
     """The host CPU's model and instruction-set flags (XLA compiles for the host CPU; a
     cache folder shared by machines must not hand one's code to another)."""
-    try:
-        with open("/proc/cpuinfo") as fh:
-            lines = [ln for ln in fh if ln.startswith(("flags", "model name", "Features"))]
-        return "".join(sorted(set(lines)))
-    except OSError:
-        return platform.processor()
+    lines = cpuinfo_lines("flags", "model name", "Features")
+    return platform.processor() if lines is None else "".join(sorted(set(lines)))
 
 
 def _text_key(lowered, device) -> str:
