@@ -18,6 +18,13 @@ time and the certification's (wall, after the simulation, summed per step), and 
 figures. --records FILE: the
 fast pass alone on the records of a `RecordBatch.save` file (real flagged steps of such a run).
 
+--floor S: what a certificate's primitives cost against what the simulation spends: the
+main job at S samples run twice (the second timed: process CPU time per flagged step, the
+budget a certification that finishes with the simulation may spend), then on the first 4096
+of its flagged steps the CPU time per record of one interval evaluation of the residual and
+its Jacobian over boxes (the core of every Krawczyk test of the fast pass), the same in
+floats, and the fast pass itself.
+
 --chunk-sizes 1024,4096 [--chunk-samples 256] [--chunk-records 12288]: every flagged step of
 the main job at --chunk-samples samples (the engine's record sink, no certification), then
 the fast pass on the first --chunk-records of them in chunks of each size (one process, CPU
@@ -38,6 +45,8 @@ import dataclasses
 import math
 import os
 import platform
+import resource
+import tempfile
 import time
 from collections import Counter
 from pathlib import Path
@@ -48,6 +57,7 @@ import numpy as np
 from flint import arb
 
 import certify
+from cdpr_jax._xla_flags import cpu_model
 from certify._actuator import l0_ball
 from certify._float_fk import Robot, cogiro_record, solve_fk
 from certify._intervals import ball, precision
@@ -192,7 +202,6 @@ def _main_job_config(samples: int, folder: Path, certification: dict | None = No
 def _main_job(samples: int, jobs: int, keep: str | None = None) -> None:
     """The main job scaled down to `samples`, certification streamed; both times printed."""
     import json
-    import tempfile
 
     from cdpr_jax._xla_flags import use_host_devices
     from experiments._run import run_into, run_study
@@ -234,7 +243,6 @@ def _main_job(samples: int, jobs: int, keep: str | None = None) -> None:
 def _flagged_steps(samples: int):
     """Every flagged step of the main job scaled down to `samples` (3 s), as the engine's
     record sink hands them to certification: a RecordBatch (no certification run)."""
-    import tempfile
 
     from cdpr_jax._xla_flags import use_host_devices
 
@@ -253,6 +261,79 @@ def _flagged_steps(samples: int):
         record_capacity=0, band_stride=mc.band_stride, progress=False, record_sink=got.append,
     )  # fmt: skip
     return certify.RecordBatch.concat(got)
+
+
+def _floor(samples: int, n_max: int = 4096, repeat: int = 5) -> None:
+    """What a certificate's primitives cost against what the simulation spends per flagged
+    step: the main job at `samples` samples (3 s) run twice in this process (the second run
+    timed, compiled programs reused; process CPU time, the record sink included), then, on
+    the first `n_max` of its flagged steps in one batch (CPU time, best of `repeat`): one
+    evaluation of the residual and of its Jacobian over interval boxes (the core of every
+    Krawczyk test and slope enclosure of the fast pass), the same in floats, the residual
+    alone over boxes, and the fast pass itself."""
+    from cdpr_jax._xla_flags import use_host_devices
+
+    use_host_devices()  # before JAX is imported: one XLA host device per core, as cdpr-mc
+    import jax
+
+    from cdpr_jax import run_montecarlo
+    from certify._fastiv import Iv
+    from certify._fastsys import make_consts, pose_point, residual, residual_jacobian
+    from experiments._config import build
+
+    with tempfile.TemporaryDirectory() as tmp:
+        config = _main_job_config(samples, Path(tmp))
+    mc = config.montecarlo
+    study = build(config).study()
+    cpu = 0.0
+    for _ in range(2):  # the first run compiles
+        got: list = []
+        c = time.process_time()
+        run_montecarlo(
+            study, samples, jax.random.key(mc.seed), chunk_steps=mc.chunk_steps,
+            record_capacity=0, band_stride=mc.band_stride, progress=False,
+            record_sink=got.append,
+        )  # fmt: skip
+        cpu = time.process_time() - c
+    everything = certify.RecordBatch.concat(got)
+    n_flagged = len(everything)
+    b = everything.take(slice(0, min(n_flagged, n_max)))
+    n = len(b)
+    cons = make_consts(b.exit_points, b.platform_points, b.centre_of_mass, b.mass, b.gravity,
+                       b.stiffness, b.rotation_start)  # fmt: skip
+    z = pose_point(cons, b.position_end, b.rotation_end, b.taut_end)
+    rad = 1e-9 * np.maximum(1.0, np.abs(z))  # the width does not change the work
+    zb, l0b = Iv(z - rad, z + rad), Iv(b.l0_start - 1e-12, b.l0_start + 1e-12)
+    taut = b.taut_end
+    certify.fast_pass(b.take(slice(0, 64)))  # imports, allocator
+    prims = [
+        ("residual and Jacobian over interval boxes",
+         lambda: residual_jacobian(cons, zb, l0b, taut)),
+        ("residual over interval boxes", lambda: residual(cons, zb, l0b, taut)),
+        ("residual and Jacobian in floats", lambda: residual_jacobian(cons, z, b.l0_start, taut)),
+        ("the fast pass (whole certificates)", lambda: certify.fast_pass(b)),
+    ]  # fmt: skip
+    budget = 1e6 * cpu / n_flagged
+    blas = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
+    print(f"\n== certification's floor: the main job at {samples} samples x 3 s, "
+          f"OPENBLAS_NUM_THREADS={blas} ==")  # fmt: skip
+    print(f"  simulation (second run, CPU time of this process): {cpu:.1f} s for "
+          f"{n_flagged} flagged steps = {budget:.1f} us of CPU per flagged step "
+          "(what certification may spend to finish with it)")  # fmt: skip
+    print(f"  on {n} of those steps, one batch, per record (the call with the least user time "
+          f"of {repeat}; the system time is the allocator's page faults, which vary with the "
+          "state of the heap):")  # fmt: skip
+    for name, fn in prims:
+        fn()
+        best = (math.inf, math.inf)
+        for _ in range(repeat):
+            r0 = resource.getrusage(resource.RUSAGE_SELF)
+            fn()
+            r1 = resource.getrusage(resource.RUSAGE_SELF)
+            best = min(best, (r1.ru_utime - r0.ru_utime, r1.ru_stime - r0.ru_stime))
+        user, system = (1e6 * x / n for x in best)
+        print(f"    {name:42s} user {user:7.1f} us ({user / budget:5.2f} x the budget), "
+              f"system {system:5.1f} us")  # fmt: skip
 
 
 def _chunk_sizes(samples: int, sizes: list[int], n_max: int) -> None:
@@ -385,10 +466,17 @@ def main() -> None:
         metavar="SAMPLES",
         help="the jump's monotone fallback on the main job's steps at SAMPLES",
     )
+    ap.add_argument(
+        "--floor",
+        type=int,
+        default=0,
+        metavar="SAMPLES",
+        help="a certificate's primitives against the simulation's CPU per flagged step",
+    )
     args = ap.parse_args()
     print(
         f"certify benchmark: python {platform.python_version()}, python-flint {flint.__version__},"
-        f" mpmath {mpmath.__version__}, numpy {np.__version__}, {platform.processor() or 'cpu'},"
+        f" mpmath {mpmath.__version__}, numpy {np.__version__}, {cpu_model()},"
         f" {os.cpu_count()} CPUs (load average {os.getloadavg()[0]:.1f})"
     )
     if args.chunk_sizes:
@@ -400,6 +488,9 @@ def main() -> None:
         return
     if args.monotone:
         _monotone(args.monotone, args.chunk_records)
+        return
+    if args.floor:
+        _floor(args.floor, min(args.chunk_records, 4096))
         return
     if args.main_job:
         _main_job(args.main_job, args.jobs, args.keep)
