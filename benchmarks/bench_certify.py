@@ -240,53 +240,23 @@ def _main_job(samples: int, jobs: int, keep: str | None = None) -> None:
           f"({cert['n_jobs']} workers)")  # fmt: skip
 
 
-def _flagged_steps(samples: int):
+def _flagged_steps(samples: int, runs: int = 1):
     """Every flagged step of the main job scaled down to `samples` (3 s), as the engine's
-    record sink hands them to certification: a RecordBatch (no certification run)."""
-
+    record sink hands them to certification: (RecordBatch, process CPU seconds of the last
+    of `runs` runs; the first compiles). No certification is run."""
     from cdpr_jax._xla_flags import use_host_devices
 
     use_host_devices()  # before JAX is imported: one XLA host device per core, as cdpr-mc
     import jax
 
     from cdpr_jax import run_montecarlo
-    from experiments._config import build
-
-    got: list = []
-    with tempfile.TemporaryDirectory() as tmp:
-        config = _main_job_config(samples, Path(tmp))
-    mc = config.montecarlo
-    run_montecarlo(
-        build(config).study(), samples, jax.random.key(mc.seed), chunk_steps=mc.chunk_steps,
-        record_capacity=0, band_stride=mc.band_stride, progress=False, record_sink=got.append,
-    )  # fmt: skip
-    return certify.RecordBatch.concat(got)
-
-
-def _floor(samples: int, n_max: int = 4096, repeat: int = 5) -> None:
-    """What a certificate's primitives cost against what the simulation spends per flagged
-    step: the main job at `samples` samples (3 s) run twice in this process (the second run
-    timed, compiled programs reused; process CPU time, the record sink included), then, on
-    the first `n_max` of its flagged steps in one batch (CPU time, best of `repeat`): one
-    evaluation of the residual and of its Jacobian over interval boxes (the core of every
-    Krawczyk test and slope enclosure of the fast pass), the same in floats, the residual
-    alone over boxes, and the fast pass itself."""
-    from cdpr_jax._xla_flags import use_host_devices
-
-    use_host_devices()  # before JAX is imported: one XLA host device per core, as cdpr-mc
-    import jax
-
-    from cdpr_jax import run_montecarlo
-    from certify._fastiv import Iv
-    from certify._fastsys import make_consts, pose_point, residual, residual_jacobian
     from experiments._config import build
 
     with tempfile.TemporaryDirectory() as tmp:
         config = _main_job_config(samples, Path(tmp))
     mc = config.montecarlo
     study = build(config).study()
-    cpu = 0.0
-    for _ in range(2):  # the first run compiles
+    for _ in range(runs):
         got: list = []
         c = time.process_time()
         run_montecarlo(
@@ -295,7 +265,22 @@ def _floor(samples: int, n_max: int = 4096, repeat: int = 5) -> None:
             record_sink=got.append,
         )  # fmt: skip
         cpu = time.process_time() - c
-    everything = certify.RecordBatch.concat(got)
+    return certify.RecordBatch.concat(got), cpu
+
+
+def _floor(samples: int, n_max: int = 4096, repeat: int = 5) -> None:
+    """What a certificate's primitives cost against what the simulation spends per flagged
+    step: the main job at `samples` samples (3 s) run twice in this process (the second run
+    timed, compiled programs reused; process CPU time, the record sink included), then, on
+    the first `n_max` of its flagged steps in one batch (the least user time of `repeat`
+    calls, the system time beside it): one
+    evaluation of the residual and of its Jacobian over interval boxes (the core of every
+    Krawczyk test and slope enclosure of the fast pass), the same in floats, the residual
+    alone over boxes, and the fast pass itself."""
+    from certify._fastiv import Iv
+    from certify._fastsys import make_consts, pose_point, residual, residual_jacobian
+
+    everything, cpu = _flagged_steps(samples, runs=2)  # the second run timed
     n_flagged = len(everything)
     b = everything.take(slice(0, min(n_flagged, n_max)))
     n = len(b)
@@ -339,7 +324,7 @@ def _floor(samples: int, n_max: int = 4096, repeat: int = 5) -> None:
 def _chunk_sizes(samples: int, sizes: list[int], n_max: int) -> None:
     """The fast pass on the main job's real flagged steps in chunks of each size (one
     process, CPU time per step), and whether the results are the same for every size."""
-    everything = _flagged_steps(samples)
+    everything, _ = _flagged_steps(samples)
     n = min(len(everything), n_max)
     batch = everything.take(slice(0, n))
     blas = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
@@ -372,7 +357,7 @@ def _monotone(samples: int, n_max: int, rounds: int = 2) -> None:
     from certify._fastpaths import JumpPathV
     from certify._fastsys import make_consts, pose_point
 
-    everything = _flagged_steps(samples)
+    everything, _ = _flagged_steps(samples)
     batch = everything.take(slice(0, min(len(everything), n_max)))
     n = len(batch)
     print(f"\n== the jump's monotone fallback: {n} flagged steps of the main job at {samples} "
