@@ -23,7 +23,8 @@ main job at S samples run twice (the second timed: process CPU time per flagged 
 budget a certification that finishes with the simulation may spend), then on the first 4096
 of its flagged steps the CPU time per record of one interval evaluation of the residual and
 its Jacobian over boxes (the core of every Krawczyk test of the fast pass), the same in
-floats, and the fast pass itself.
+floats, and the fast pass itself; then the parts of a Krawczyk test at a point (no box: the
+least that any test of this kind computes) and their sum.
 
 --chunk-sizes 1024,4096 [--chunk-samples 256] [--chunk-records 12288]: every flagged step of
 the main job at --chunk-samples samples (the engine's record sink, no certification), then
@@ -276,8 +277,10 @@ def _floor(samples: int, n_max: int = 4096, repeat: int = 5) -> None:
     calls, the system time beside it): one
     evaluation of the residual and of its Jacobian over interval boxes (the core of every
     Krawczyk test and slope enclosure of the fast pass), the same in floats, the residual
-    alone over boxes, and the fast pass itself."""
-    from certify._fastiv import Iv
+    alone over boxes, and the fast pass itself; then the parts of the cheapest test of this
+    kind, a Krawczyk test at a point (no box: the least any such certificate computes,
+    however it encloses the Jacobian over its box) and their sum."""
+    from certify._fastiv import Iv, eye_minus_point_times, matmul_enclose
     from certify._fastsys import make_consts, pose_point, residual, residual_jacobian
 
     everything, cpu = _flagged_steps(samples, runs=2)  # the second run timed
@@ -298,6 +301,18 @@ def _floor(samples: int, n_max: int = 4096, repeat: int = 5) -> None:
         ("residual and Jacobian in floats", lambda: residual_jacobian(cons, z, b.l0_start, taut)),
         ("the fast pass (whole certificates)", lambda: certify.fast_pass(b)),
     ]  # fmt: skip
+    # A Krawczyk test at the point z: F(z) enclosed, J(z) in floats, Y ~ J(z)^-1, then
+    # I - Y J(z) and Y F(z) enclosed (BLAS with the a-priori bound).
+    f_z, jac_z = residual_jacobian(cons, z, b.l0_start, taut)
+    y = np.linalg.inv(jac_z)
+    zp, l0p = Iv(z), Iv(b.l0_start)
+    point = [
+        ("the residual at the point, enclosed", lambda: residual(cons, zp, l0p, taut)),
+        prims[2],  # the residual and Jacobian in floats
+        ("an approximate inverse Y (LAPACK, n x n)", lambda: np.linalg.inv(jac_z)),
+        ("I - Y J and Y F enclosed",
+         lambda: (eye_minus_point_times(y, Iv(jac_z)), matmul_enclose(y, f_z[..., None]))),
+    ]  # fmt: skip
     budget = 1e6 * cpu / n_flagged
     blas = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
     print(f"\n== certification's floor: the main job at {samples} samples x 3 s, "
@@ -308,7 +323,8 @@ def _floor(samples: int, n_max: int = 4096, repeat: int = 5) -> None:
     print(f"  on {n} of those steps, one batch, per record (the call with the least user time "
           f"of {repeat}; the system time is the allocator's page faults, which vary with the "
           "state of the heap):")  # fmt: skip
-    for name, fn in prims:
+
+    def show(name, fn) -> float:
         fn()
         best = (math.inf, math.inf)
         for _ in range(repeat):
@@ -319,6 +335,13 @@ def _floor(samples: int, n_max: int = 4096, repeat: int = 5) -> None:
         user, system = (1e6 * x / n for x in best)
         print(f"    {name:42s} user {user:7.1f} us ({user / budget:5.2f} x the budget), "
               f"system {system:5.1f} us")  # fmt: skip
+        return user
+
+    for name, fn in prims:
+        show(name, fn)
+    print("  a Krawczyk test at a point (no box), its parts:")
+    total = sum(show(name, fn) for name, fn in point)
+    print(f"    {'together':42s} user {total:7.1f} us ({total / budget:5.2f} x the budget)")
 
 
 def _chunk_sizes(samples: int, sizes: list[int], n_max: int) -> None:

@@ -4,10 +4,12 @@
 record_sink=sink)`): each call hands it the flagged steps of one block and time chunk as a
 `RecordBatch`; it splits them into chunks of at most `chunk_size` records (as few as that
 allows, of equal sizes) and sends each to `certify_chunk` (the fast pass, `verify_step` for
-what it leaves) in joblib loky worker processes, while the caller goes on. At most
-`max_pending` chunks are in flight: a call that would exceed it waits for the oldest (memory
-is bounded by a few chunks, not by the number of steps). Results are folded in the order of
-submission, so everything kept is independent of the timing of the workers:
+what it leaves) in joblib loky worker processes, or to the workers of an executor the caller
+gives (for example a Dask cluster's, `experiments._cluster.ClientExecutor`), while the
+caller goes on. At most `max_pending` chunks are in flight: a call that would exceed it waits
+for the oldest (memory is bounded by a few chunks, not by the number of steps). Results are
+folded in the order of submission, so everything kept is independent of the timing of the
+workers, and of where they run:
 
 - per step, the columns of `BatchResult.columns` that certificates.parquet holds (no boxes);
 - the records (a `RecordBatch`) of every refuted or undecided step, and a uniform random
@@ -113,16 +115,21 @@ class StreamCertifier:
     """A record sink that certifies `RecordBatch`es in worker processes (module docstring).
 
     n_jobs: loky worker processes (capped at the CPU count; 0: in the caller's process, at
-    each call); chunk_size: records per task at most (default `CHUNK_SIZE`); max_pending:
-    chunks in flight at most (default 2 n_jobs); keep_certified: certified records kept as
-    a sample (0: none); seed: of that sample; options: `certify_chunk` options
-    (pose_tolerance, time_budget, fast, arb, ...).
+    each call); executor: instead of loky, an object whose ``submit(fn, *args)`` returns a
+    future with ``result()`` and whose ``workers()`` says how many tasks it runs at once
+    (n_jobs is then ignored; the executor is the caller's and stays open); chunk_size:
+    records per task at most (default `CHUNK_SIZE`); max_pending: chunks in flight at most
+    (default twice the workers: 2 n_jobs, or 2 ``executor.workers()`` at each submission, as
+    a cluster's workers come and go); keep_certified: certified records kept as a sample (0:
+    none); seed: of that sample; options: `certify_chunk` options (pose_tolerance,
+    time_budget, fast, arb, ...).
     """
 
     def __init__(
         self,
         *,
         n_jobs: int = 1,
+        executor=None,
         chunk_size: int = CHUNK_SIZE,
         max_pending: int | None = None,
         keep_certified: int = 1000,
@@ -135,9 +142,15 @@ class StreamCertifier:
             raise ValueError(f"chunk_size: must be >= 1, got {chunk_size}")
         if keep_certified < 0:
             raise ValueError(f"keep_certified: must be >= 0, got {keep_certified}")
-        self.n_jobs = min(n_jobs, cpu_count())
+        if executor is not None and not (
+            callable(getattr(executor, "submit", None))
+            and callable(getattr(executor, "workers", None))
+        ):
+            raise TypeError("executor: needs submit(fn, *args) and workers() methods")
+        self._external = executor
+        self.n_jobs = min(n_jobs, cpu_count()) if executor is None else executor.workers()
         self.chunk_size = int(chunk_size)
-        self.max_pending = max(1, 2 * self.n_jobs if max_pending is None else int(max_pending))
+        self._max_pending = None if max_pending is None else max(1, int(max_pending))
         self.keep_certified = int(keep_certified)
         self.options = options
         self._rng = np.random.default_rng(seed)
@@ -159,12 +172,21 @@ class StreamCertifier:
             self._t0 = time.perf_counter()
         for chunk in batch.chunks(self.chunk_size, balanced=True):
             self._n += len(chunk)
-            if self.n_jobs == 0:
+            if self._external is None and self.n_jobs == 0:
                 self._fold(chunk, _run_chunk(chunk, self.options))
                 continue
-            while len(self._pending) >= self.max_pending:
+            while len(self._pending) >= self._limit():
                 self._collect_oldest()
             self._pending.append((chunk, self._pool().submit(_run_chunk, chunk, self.options)))
+
+    def _limit(self) -> int:
+        """Chunks in flight at most now: max_pending, or twice the workers."""
+        if self._max_pending is not None:
+            return self._max_pending
+        if self._external is not None:
+            # a cluster's workers may still be arriving: counted now, the most seen reported
+            self.n_jobs = max(self.n_jobs, self._external.workers())
+        return max(1, 2 * self.n_jobs)
 
     def finish(self) -> StreamResult:
         """Wait for every chunk; the StreamResult (the certifier takes no more batches)."""
@@ -173,6 +195,8 @@ class StreamCertifier:
                 self._collect_oldest()
         finally:
             self._closed = True
+            for _, fut in self._pending:  # left after an error: not wanted any more
+                fut.cancel()
             if self._executor is not None:
                 self._executor.shutdown(wait=True, kill_workers=bool(self._pending))
                 self._executor = None
@@ -198,6 +222,8 @@ class StreamCertifier:
 
     # -- internals -----------------------------------------------------------------------
     def _pool(self):
+        if self._external is not None:
+            return self._external
         if self._executor is None:
             # a pool of its own (not loky's process-wide reusable one, which joblib's
             # Parallel expects to have made itself), shut down by finish()

@@ -31,8 +31,10 @@ __all__ = [
     "open_cluster",
     "JaxWorkerSetup",
     "certify_on_cluster",
+    "ClientExecutor",
     "check_submit_command",
     "n_workers",
+    "n_threads",
 ]
 
 
@@ -243,6 +245,28 @@ def open_cluster(
 def n_workers(client) -> int:
     """The workers the scheduler knows now (at least 1)."""
     return max(1, len(client.scheduler_info(n_workers=-1).get("workers", {})))
+
+
+def n_threads(client) -> int:
+    """The tasks the cluster runs at once now: its workers' threads (at least 1)."""
+    workers = client.scheduler_info(n_workers=-1).get("workers", {})
+    return max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
+
+
+class ClientExecutor:
+    """A Dask client as the executor of a `certify.StreamCertifier`: the flagged steps of a
+    run certified as futures on the cluster's workers while the simulation goes on (the
+    client stays the caller's)."""
+
+    def __init__(self, client):
+        self.client = client
+
+    def submit(self, fn, *args):
+        # pure=False: no hashing of the records, each chunk its own task
+        return self.client.submit(fn, *args, pure=False)
+
+    def workers(self) -> int:
+        return n_threads(self.client)
 
 
 def _certify_chunk(chunk, opts):

@@ -264,8 +264,9 @@ def run_mc(
     estimate (`experiments._estimate`). ``engine``: a stand-in for ``run_montecarlo`` with
     its signature (`experiments._distributed.distributed_montecarlo` for a study over
     several processes: no probe then, and the kept records are certified after the run
-    instead of streamed). ``cluster``: a Dask client for the certification after the run
-    (`experiments._cluster`)."""
+    instead of streamed). ``cluster``: a Dask client whose workers certify (streamed beside
+    the simulation, or the kept records after the run where nothing streams;
+    `experiments._cluster`)."""
     status = status or (lambda s: None)
     cdpr_jax, _ = _run_montecarlo()
     folder = Path(folder)
@@ -319,9 +320,9 @@ def _compute_mc(
     certify_stream: bool = True,
 ):
     """`compute_mc`, with the streamed certification when the config asks for it (and
-    ``certify_stream``; not with a stand-in ``engine`` or a Dask ``cluster``, whose
-    certification runs after the run on the kept records): (result, wall, estimate,
-    stream result or None, sink or None)."""
+    ``certify_stream``; on the workers of the Dask client ``cluster`` when given; not with
+    a stand-in ``engine``, whose certification runs after the run on the kept records):
+    (result, wall, estimate, stream result or None, sink or None)."""
     import jax  # deferred: JAX
 
     status = status or (lambda s: None)
@@ -348,16 +349,17 @@ def _compute_mc(
     cc = config.certification
     sink = None
     if cc.enabled and cc.stream and certify_stream:
-        if engine is not None or cluster is not None:
+        if engine is not None:
             status(
-                "certification: the kept records after the run (streaming runs in this "
-                "process's worker processes only, not over several processes or a cluster)"
+                "certification: the kept records after the run (streaming needs the study "
+                "in one process, not over several)"
             )
         else:
-            sink = _StreamSink(cc, mc.seed, warn=status)
+            sink = _StreamSink(cc, mc.seed, warn=status, cluster=cluster)
+            where = "on the Dask cluster's" if cluster is not None else "in"
             status(
-                f"certifying every flagged step beside the simulation "
-                f"({sink.certifier.n_jobs} worker process(es))"
+                f"certifying every flagged step beside the simulation, {where} "
+                f"{sink.certifier.n_jobs} worker process(es)"
             )
     t0 = time.perf_counter()
     result = (engine or run_montecarlo)(
@@ -742,11 +744,17 @@ def _write_certification(folder, config, manifest, per_sample, table, summary) -
 class _StreamSink:
     """The engine's record sink during a run: the records of samples already lost before
     the step (NaN start pose: nothing to verify) are counted, the rest go to a
-    `certify.StreamCertifier`."""
+    `certify.StreamCertifier` (loky processes here, or the workers of the Dask client
+    ``cluster``)."""
 
-    def __init__(self, cc, seed: int, warn: Callable[[str], None] = _stderr):
+    def __init__(self, cc, seed: int, warn: Callable[[str], None] = _stderr, cluster=None):
         cpus = cpu_count()
-        if cc.n_jobs > cpus:
+        executor = None
+        if cluster is not None:
+            from ._cluster import ClientExecutor  # deferred: Dask
+
+            executor = ClientExecutor(cluster)  # its workers, not n_jobs
+        elif cc.n_jobs > cpus:
             warn(
                 f"certification: n_jobs = {cc.n_jobs} is more than the {cpus} CPU cores of "
                 f"this machine; {cpus} worker processes are used"
@@ -754,6 +762,7 @@ class _StreamSink:
         opts = _certify_options(cc)
         self.certifier = certify.StreamCertifier(
             n_jobs=min(cc.n_jobs, cpus),
+            executor=executor,
             chunk_size=opts.pop("chunk_size"),
             keep_certified=cc.keep_certified,
             seed=seed,

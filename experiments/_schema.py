@@ -341,9 +341,10 @@ class CertificationConfig(_Model):
     ball-arithmetic path for what it leaves).
 
     stream: certify every flagged step beside the simulation (the engine's record sink, loky
-    workers; records.jsonl then keeps the refuted and undecided steps and a sample of
-    ``keep_certified`` certified ones); false: certify the records kept in records.jsonl
-    after the run (``record_capacity`` of them at most). max_steps / fraction: verify a
+    workers, or the workers of ``--cluster``'s Dask cluster; records.jsonl then keeps the
+    refuted and undecided steps and a sample of ``keep_certified`` certified ones); false:
+    certify the records kept in records.jsonl after the run (``record_capacity`` of them at
+    most). max_steps / fraction: verify a
     random subset of the kept records instead (only without stream). chunk_size: records per
     worker task; time_budget: s per step on the ball-arithmetic path (null: none; default
     certify's, 5 s unless $CERTIFY_TIME_BUDGET says otherwise).

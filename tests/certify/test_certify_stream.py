@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -88,6 +89,60 @@ def test_workers_run_one_blas_thread_unless_the_user_set_a_count(monkeypatch):
         pool.shutdown()
     assert seen == {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "3"}
     assert "OPENBLAS_NUM_THREADS" not in os.environ  # the caller's own environment is left alone
+
+
+class _CountingExecutor:
+    """An executor of the caller's (as a Dask cluster's is): threads, a worker count that
+    grows after the first two submissions (workers arriving), and at each submission the
+    number of earlier tasks whose result was not yet taken."""
+
+    def __init__(self):
+        self.pool = ThreadPoolExecutor(max_workers=3)
+        self.outstanding: list[int] = []
+        self.taken = 0
+
+    def workers(self) -> int:
+        return 1 if len(self.outstanding) < 2 else 3
+
+    def submit(self, fn, *args):
+        self.outstanding.append(len(self.outstanding) - self.taken)
+        return _Taken(self, self.pool.submit(fn, *args))
+
+
+class _Taken:
+    def __init__(self, ex, fut):
+        self.ex, self.fut = ex, fut
+
+    def result(self):
+        self.ex.taken += 1
+        return self.fut.result()
+
+    def cancel(self):
+        return self.fut.cancel()
+
+
+def test_stream_on_an_executor_of_the_callers_equals_inline(mixed):
+    """The same results as inline whatever runs the chunks; at most twice the workers (as
+    counted at each submission) in flight; the executor stays open after finish."""
+    inline = _stream(mixed, [9], n_jobs=0, chunk_size=3, keep_certified=2)
+    ex = _CountingExecutor()
+    got = _stream(mixed, [9], n_jobs=0, executor=ex, chunk_size=3, keep_certified=2)
+    # 9 + 17 steps in chunks of at most 3: 3 + 6 tasks; in flight before each: below 2 x 1
+    # for the first two submissions, then below 2 x 3
+    assert ex.outstanding == [0, 1, 2, 3, 4, 5, 5, 5, 5]
+    assert got.n_jobs == 3  # the most workers seen
+    for k, v in inline.columns.items():
+        if k != "time_s":
+            w = got.columns[k]
+            same = (
+                np.array_equal(v, w, equal_nan=True) if v.dtype.kind == "f" else list(v) == list(w)
+            )
+            assert same, k
+    assert got.records.sample_id.tolist() == inline.records.sample_id.tolist()
+    assert ex.pool.submit(int, "4").result() == 4  # not shut down
+    ex.pool.shutdown()
+    with pytest.raises(TypeError, match="executor"):
+        certify.StreamCertifier(executor=object())
 
 
 def test_stream_refuses_bad_options_and_late_batches(mixed):

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import yaml
@@ -299,6 +300,41 @@ def _assert_same_points(serial: Path, other: Path) -> None:
     assert not list(other.glob(".tmp-*"))
 
 
+def test_streamed_certification_on_a_local_cluster_equals_inline():
+    """`certify.StreamCertifier` with a Dask client as its executor (`ClientExecutor`: what
+    `cdpr-mc run --cluster` streams the flagged steps to): the same columns and kept records
+    as in this process, the cluster's workers counted, the client left open."""
+    import certify
+    from experiments._cluster import ClientExecutor
+
+    data = ROOT / "tests" / "data"
+    batch = certify.RecordBatch.concat([
+        certify.RecordBatch.load(data / "certify_case2_records.npz").take(slice(0, 12)),
+        certify.RecordBatch.load(data / "certify_case2_jumps.npz").take(slice(0, 6)),
+    ])  # fmt: skip
+
+    def stream(**kw):
+        sink = certify.StreamCertifier(chunk_size=4, keep_certified=3, seed=5, **kw)
+        sink(batch.take(slice(0, 7)))
+        sink(batch.take(slice(7, len(batch))))
+        return sink.finish()
+
+    inline = stream(n_jobs=0)
+    with open_cluster("local:2") as client:
+        got = stream(executor=ClientExecutor(client))
+        assert got.n_jobs == 2
+        assert client.submit(int, "7", pure=False).result() == 7  # still open
+    assert list(got.columns["status"]) == list(inline.columns["status"])
+    for k, v in inline.columns.items():
+        if k != "time_s":
+            w = got.columns[k]
+            same = (
+                np.array_equal(v, w, equal_nan=True) if v.dtype.kind == "f" else list(v) == list(w)
+            )
+            assert same, k
+    assert got.records.step_index.tolist() == inline.records.step_index.tolist()
+
+
 @pytest.fixture(scope="module")
 def sweep_setup(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("cluster")
@@ -377,6 +413,36 @@ def test_certification_on_local_cluster_equals_serial(tmp_path, local2):
         folders.append(out)
     a, b = (experiments.load(f)["certificates"] for f in folders)
     pd.testing.assert_frame_equal(a.drop(columns="time_s"), b.drop(columns="time_s"))
+
+
+@pytest.mark.slow
+def test_run_streams_every_flagged_step_to_the_cluster(tmp_path, local2):
+    """`run_study(..., cluster=)` certifies every flagged step beside the simulation on the
+    cluster's workers: the same certificates, counts and kept records as the loky stream."""
+    cfg_path = tmp_path / "mc.yaml"
+    cfg_path.write_text(MC + "certification: {enabled: true, keep_certified: 4}\n")
+    config = load_config(cfg_path, workspace=False)
+    lines: list[str] = []
+    for name, client in (("here", None), ("cluster", local2)):
+        run_study(config, tmp_path / name, progress=False, status=lines.append, cluster=client)
+    assert any("on the Dask cluster's 2 worker" in s for s in lines)
+    here, there = (experiments.load(tmp_path / n) for n in ("here", "cluster"))
+    ch, ct = (
+        json.loads((tmp_path / n / "certification.json").read_text()) for n in ("here", "cluster")
+    )
+    flagged = here.manifest["flag_counts"]["flagged_steps"]
+    assert flagged > 0 and ct["verified"] == ch["verified"] == flagged - ct["records_lost"]
+    assert ct["mode"] == ch["mode"] == "stream" and ct["n_jobs"] == 2
+    for key in ("certified", "refuted", "undecided", "by_flag", "unreliable_samples"):
+        assert ct[key] == ch[key], key
+    drop = ["time_s"]
+    pd.testing.assert_frame_equal(
+        here.tables["certificates"].drop(columns=drop),
+        there.tables["certificates"].drop(columns=drop),
+    )
+    assert (tmp_path / "here" / "records.jsonl").read_text() == (
+        tmp_path / "cluster" / "records.jsonl"
+    ).read_text()
 
 
 # ------------------------------------------------------------------ one study, two processes
