@@ -57,19 +57,24 @@ def test_stream_equals_certify_batch_and_keeps_what_it_says(mixed):
     assert again.records.step_index.tolist() == kept.step_index.tolist()
 
 
+def _assert_same(inline, got):
+    """Two StreamResults with the same kept columns (all but the times) and records."""
+    for k, v in inline.columns.items():
+        if k != "time_s":
+            w = got.columns[k]
+            same = (
+                np.array_equal(v, w, equal_nan=True) if v.dtype.kind == "f" else list(v) == list(w)
+            )
+            assert same, k
+    for k in ("sample_id", "step_index"):
+        assert getattr(got.records, k).tolist() == getattr(inline.records, k).tolist(), k
+
+
 def test_stream_in_worker_processes_equals_inline(mixed):
     inline = _stream(mixed, [9], n_jobs=0, chunk_size=13, keep_certified=2)
     workers = _stream(mixed, [9], n_jobs=2, chunk_size=13, keep_certified=2, max_pending=1)
     assert 1 <= workers.n_jobs <= 2
-    for k, v in inline.columns.items():
-        w = workers.columns[k]
-        if k == "time_s":
-            continue
-        if v.dtype.kind == "f":
-            assert np.array_equal(v, w, equal_nan=True), k
-        else:
-            assert list(v) == list(w), k
-    assert workers.records.sample_id.tolist() == inline.records.sample_id.tolist()
+    _assert_same(inline, workers)
 
 
 def test_workers_run_one_blas_thread_unless_the_user_set_a_count(monkeypatch):
@@ -131,18 +136,28 @@ def test_stream_on_an_executor_of_the_callers_equals_inline(mixed):
     # for the first two submissions, then below 2 x 3
     assert ex.outstanding == [0, 1, 2, 3, 4, 5, 5, 5, 5]
     assert got.n_jobs == 3  # the most workers seen
-    for k, v in inline.columns.items():
-        if k != "time_s":
-            w = got.columns[k]
-            same = (
-                np.array_equal(v, w, equal_nan=True) if v.dtype.kind == "f" else list(v) == list(w)
-            )
-            assert same, k
-    assert got.records.sample_id.tolist() == inline.records.sample_id.tolist()
+    _assert_same(inline, got)
     assert ex.pool.submit(int, "4").result() == 4  # not shut down
     ex.pool.shutdown()
     with pytest.raises(TypeError, match="executor"):
         certify.StreamCertifier(executor=object())
+
+
+def test_stream_on_a_local_dask_cluster_equals_inline(mixed):
+    """A Dask client as the executor (`experiments._cluster.ClientExecutor`: what `cdpr-mc
+    run --cluster` streams the flagged steps to): the same columns and kept records as in
+    this process, the cluster's workers counted, the client left open."""
+    from experiments._cluster import ClientExecutor, open_cluster  # Dask
+
+    inline = _stream(mixed, [7], n_jobs=0, chunk_size=4, keep_certified=3, seed=5)
+    with open_cluster("local:2") as client:
+        got = _stream(
+            mixed, [7], executor=ClientExecutor(client), chunk_size=4, keep_certified=3, seed=5
+        )
+        assert got.n_jobs == 2
+        assert client.submit(int, "7", pure=False).result() == 7  # still open
+    assert got.counts() == inline.counts() and got.counts()["refuted"] == 2
+    _assert_same(inline, got)
 
 
 def test_stream_refuses_bad_options_and_late_batches(mixed):

@@ -11,7 +11,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pytest
 import yaml
@@ -298,41 +297,6 @@ def _assert_same_points(serial: Path, other: Path) -> None:
     assert [e["summary"] for e in sa] == [e["summary"] for e in sb]
     assert all(e["status"] == "complete" for e in sb)
     assert not list(other.glob(".tmp-*"))
-
-
-def test_streamed_certification_on_a_local_cluster_equals_inline():
-    """`certify.StreamCertifier` with a Dask client as its executor (`ClientExecutor`: what
-    `cdpr-mc run --cluster` streams the flagged steps to): the same columns and kept records
-    as in this process, the cluster's workers counted, the client left open."""
-    import certify
-    from experiments._cluster import ClientExecutor
-
-    data = ROOT / "tests" / "data"
-    batch = certify.RecordBatch.concat([
-        certify.RecordBatch.load(data / "certify_case2_records.npz").take(slice(0, 12)),
-        certify.RecordBatch.load(data / "certify_case2_jumps.npz").take(slice(0, 6)),
-    ])  # fmt: skip
-
-    def stream(**kw):
-        sink = certify.StreamCertifier(chunk_size=4, keep_certified=3, seed=5, **kw)
-        sink(batch.take(slice(0, 7)))
-        sink(batch.take(slice(7, len(batch))))
-        return sink.finish()
-
-    inline = stream(n_jobs=0)
-    with open_cluster("local:2") as client:
-        got = stream(executor=ClientExecutor(client))
-        assert got.n_jobs == 2
-        assert client.submit(int, "7", pure=False).result() == 7  # still open
-    assert list(got.columns["status"]) == list(inline.columns["status"])
-    for k, v in inline.columns.items():
-        if k != "time_s":
-            w = got.columns[k]
-            same = (
-                np.array_equal(v, w, equal_nan=True) if v.dtype.kind == "f" else list(v) == list(w)
-            )
-            assert same, k
-    assert got.records.step_index.tolist() == inline.records.step_index.tolist()
 
 
 @pytest.fixture(scope="module")
