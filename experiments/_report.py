@@ -598,3 +598,5 @@ def _write_report(folder: Path, name: str) -> None:
     text_md, text_html = doc.markdown(), doc.html(title)
     _atomic_write(folder / "report.md", lambda tmp: Path(tmp).write_text(text_md))
     _atomic_write(folder / "report.html", lambda tmp: Path(tmp).write_text(text_html))
+    if not any(fig_dir.iterdir()):
+        fig_dir.rmdir()  # no figures (a sweep of points without tables): no empty folder

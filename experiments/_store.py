@@ -26,6 +26,7 @@ from ._safety import (
     COMPLETE_MARKER,
     TMP_OWNER,
     FolderError,
+    _within,
     check_replaceable,
     clean_stale_tmp,
     exchange,
@@ -116,10 +117,14 @@ def update_folder(final: Path, fn, *, echo=None) -> Any:
     hard-linked where possible; every write replaces a file, so the originals are untouched),
     then the copy takes the folder's place. If ``fn`` fails, the folder is left as it was.
     The inventory of the completion marker gains the files ``fn`` wrote and nothing else.
-    Returns what ``fn`` returns."""
+    A file the tool did not write (not in the inventory) that ``fn`` would replace or remove
+    refuses the change (FolderError naming it; the folder left as it was), and so does one
+    in the way of a folder ``fn`` makes; errors name the folder, not its copy. Returns what
+    ``fn`` returns."""
     final = Path(os.path.abspath(final))
     tmp = _work_folder(final, echo)
     done = read_complete(final) or {}
+    known = set(done.get("files", []))
 
     def link(src, dst):
         try:
@@ -138,11 +143,24 @@ def update_folder(final: Path, fn, *, echo=None) -> Any:
         write_tmp_owner(tmp)
         (tmp / COMPLETE_MARKER).unlink(missing_ok=True)
         before = _inodes(tmp)
-        result = fn(tmp)
+        try:
+            result = fn(tmp)
+        except OSError as exc:
+            raise _in_the_way(exc, tmp, final) from None
+        except Exception as exc:
+            raise _named(exc, tmp, final) from None
         after = _inodes(tmp)
         (tmp / TMP_OWNER).unlink(missing_ok=True)
         written = {p for p, ino in after.items() if before.get(p) != ino}
-        files = (set(done.get("files", [])) & set(after)) | written
+        foreign = set(before) - known - {TMP_OWNER}
+        clobbered = sorted(foreign & (written | (set(before) - set(after))))
+        if clobbered:
+            raise FolderError(
+                f"{final}: {', '.join(clobbered)}: not written by cdpr-mc, and this command "
+                "would replace or remove it; move it out of the folder first (nothing was "
+                "changed)"
+            )
+        files = (known & set(after)) | written
         files.discard(TMP_OWNER)
         write_complete(tmp, done.get("kind", "unknown"), sorted(files))
         exchange(tmp, final)
@@ -151,6 +169,33 @@ def update_folder(final: Path, fn, *, echo=None) -> Any:
         raise
     shutil.rmtree(tmp, ignore_errors=True)  # the previous version
     return result
+
+
+def _named(exc: Exception, tmp: Path, final: Path) -> Exception:
+    """``exc`` with the working copy's path in its message replaced by the folder's (the copy
+    is gone when the user reads it); ``exc`` itself where its type cannot be rebuilt so."""
+    msg = str(exc)
+    if str(tmp) not in msg:
+        return exc
+    try:
+        return type(exc)(msg.replace(str(tmp), str(final)))
+    except Exception:
+        return exc
+
+
+def _in_the_way(exc: OSError, tmp: Path, final: Path) -> Exception:
+    """An OSError of ``fn`` on the working copy, said of the folder: a file where a folder is
+    made, or a folder where a file is written, is a FolderError naming the entry."""
+    name = exc.filename
+    if isinstance(exc, FileExistsError | NotADirectoryError | IsADirectoryError) and name:
+        path = Path(os.fsdecode(name))
+        if _within(tmp, path):
+            entry = final / path.relative_to(tmp)
+            return FolderError(
+                f"{entry}: in the way of what this command writes ({exc.strerror}; not written "
+                "by cdpr-mc?); move it out of the folder first (nothing was changed)"
+            )
+    return _named(exc, tmp, final)
 
 
 def _inodes(folder: Path) -> dict[str, int]:

@@ -43,6 +43,7 @@ from ._lock import folder_lock
 from ._points import apply_overrides, expand_sweep
 from ._safety import (
     COMPLETE_MARKER,
+    OWNER_MARKER,
     RESULT_FORMAT,
     FolderError,
     check_output_path,
@@ -232,10 +233,15 @@ def run_sweep(
         for name, _ in stale:
             check_replaceable(root / name)
         names = {p.name for p in points}
+        before = _tool_files(root)  # what the tool wrote here before (its report included)
+        tool_dirs = {f.split("/")[0] for f in before if "/" in f}
         others = sorted(
             p.name
             for p in root.iterdir()
-            if p.is_dir() and not p.name.startswith(".") and p.name not in names
+            if p.is_dir()
+            and not p.name.startswith(".")
+            and p.name not in names
+            and p.name not in tool_dirs
         )
         if others:
             echo(f"left as they are (not points of this sweep): {', '.join(others)}")
@@ -275,8 +281,21 @@ def run_sweep(
                 write_json(root / "manifest.json", manifest)
         else:
             _run_on_cluster(client, todo, run_point, root, manifest, len(points), echo, retries)
-        write_complete(root, "sweep")
+        # the inventory: the tool's files only (a user's files in the root stay theirs)
+        files = {f for f in before if (root / f).is_file()} | {OWNER_MARKER, "manifest.json"}
+        for name in names:
+            files |= {f"{name}/{f}" for f in _tool_files(root / name)}
+        write_complete(root, "sweep", sorted(files))
     return manifest
+
+
+def _tool_files(folder: Path) -> set[str]:
+    """The files of a complete result folder that the tool wrote: its inventory and its
+    completion marker (empty where it has none)."""
+    done = read_complete(folder)
+    if done is None:
+        return set()
+    return set(done.get("files", [])) | {COMPLETE_MARKER}
 
 
 def publish_point(run_point, point, pconfig, key, root: Path, *, echo=None):

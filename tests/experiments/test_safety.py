@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -317,6 +318,38 @@ def test_report_of_a_sweep_root_only_when_finished(tmp_path):
     assert runner.invoke(app, ["report", str(root)]).exit_code == 2
 
 
+def test_a_sweep_roots_inventory_holds_only_the_tools_files(tmp_path):
+    """A user's files in a sweep root stay out of its inventory (so no later command takes
+    them for the tool's); the report's files join it, and a rerun does not call the
+    report's figures folder foreign."""
+    config, raw = _sweep_args(tmp_path)
+    root = tmp_path / "root"
+    root.mkdir()
+    _safety.write_owner(root, kind="sweep")
+    (root / "user_notes.txt").write_text("mine")
+    (root / "myanalysis").mkdir()
+    (root / "myanalysis" / "a.txt").write_text("mine")
+    run_sweep(config, raw, root, fake_run, echo=lambda s: None)
+    files = set(_safety.read_complete(root)["files"])
+    assert not {"user_notes.txt", "myanalysis/a.txt"} & files
+    point = "p000_low=-0.02"
+    assert {".cdpr-mc", "manifest.json", f"{point}/metrics.json", f"{point}/_COMPLETE"} <= files
+    assert _safety.foreign_entries(root) == ["myanalysis/", "user_notes.txt"]
+    assert runner.invoke(app, ["report", str(root)]).exit_code == 0
+
+    def figure(tmp):  # as the report of real points writes its figures
+        (tmp / "figures").mkdir(exist_ok=True)
+        _store.write_json(tmp / "figures" / "points.json", {})
+
+    _store.update_folder(root, figure)
+    lines: list[str] = []
+    run_sweep(config, raw, root, fake_run, echo=lines.append)
+    assert "left as they are (not points of this sweep): myanalysis" in lines
+    files = set(_safety.read_complete(root)["files"])
+    assert {"report.md", "report.html", "figures/points.json"} <= files
+    assert not {"user_notes.txt", "myanalysis/a.txt"} & files
+
+
 def test_changed_robot_file_changes_the_key(tmp_path):
     from experiments._sweep import point_key
 
@@ -379,6 +412,39 @@ def test_certify_failure_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
     result = runner.invoke(app, ["certify", str(out)])
     assert result.exit_code == 1 and "worker died" in result.output
     assert snapshot(out) == before and not list(tmp_path.glob(".tmp-*"))
+
+
+def test_report_and_certify_never_replace_a_users_file(tmp_path):
+    """A file the user put where `report` or `certify` writes (report.md, a figure, the
+    certification's files), or a file where `report` makes its figures folder: refused,
+    naming the entry and the folder (not its working copy), the folder unchanged. A user's
+    file out of the way is kept, and stays out of the tool's inventory."""
+    out = _mc_folder(tmp_path)
+    cases = [
+        ("report", "report.md", b"my own report"),
+        ("report", "figures/error_bands.png", b"my figure"),
+        ("certify", "certification.json", b'{"mine": true}'),
+        ("certify", "certificates.parquet", b"my table"),
+        ("report", "figures", b"a file, not a folder"),
+    ]
+    for verb, name, data in cases:
+        folder = tmp_path / f"case-{verb}-{name.replace('/', '-')}"
+        shutil.copytree(out, folder, symlinks=True)
+        (folder / name).parent.mkdir(exist_ok=True)
+        (folder / name).write_bytes(data)
+        before = snapshot(folder)
+        result = runner.invoke(app, [verb, str(folder)])
+        assert result.exit_code == 2, (name, result.output)
+        assert f"{folder}" in result.output and name in result.output, result.output
+        assert ".tmp-" not in result.output and "nothing was changed" in result.output
+        assert snapshot(folder) == before and not list(tmp_path.glob(".tmp-*"))
+    (out / "my_notes.txt").write_text("mine")
+    for verb in ("report", "certify"):
+        result = runner.invoke(app, [verb, str(out)])
+        assert result.exit_code == 0, result.output
+    assert (out / "my_notes.txt").read_text() == "mine"
+    assert "my_notes.txt" not in _safety.read_complete(out)["files"]
+    assert "report.md" in _safety.read_complete(out)["files"]
 
 
 def test_report_refuses_folders_that_are_not_complete_results(tmp_path):
