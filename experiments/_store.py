@@ -22,6 +22,7 @@ from typing import Any
 
 from cdpr_jax._xla_flags import cpu_model
 
+from . import _interrupt as interrupt
 from ._safety import (
     COMPLETE_MARKER,
     TMP_OWNER,
@@ -98,6 +99,7 @@ def publish_folder(
             has = (tmp / MANIFEST).is_file()
             kind = read_json(tmp / MANIFEST).get("kind", "unknown") if has else "unknown"
         write_complete(tmp, kind)
+        interrupt.check()  # a Ctrl-C swallowed on the way: nothing is put in place
         if final.exists() and any(final.iterdir()):
             if not replace:
                 raise FolderError(f"{final}: exists and is not empty")
@@ -163,6 +165,7 @@ def update_folder(final: Path, fn, *, echo=None) -> Any:
         files = (known & set(after)) | written
         files.discard(TMP_OWNER)
         write_complete(tmp, done.get("kind", "unknown"), sorted(files))
+        interrupt.check()
         exchange(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

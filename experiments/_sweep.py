@@ -38,6 +38,7 @@ from typing import Any
 
 import yaml
 
+from . import _interrupt as interrupt
 from ._config import validate_data
 from ._lock import folder_lock
 from ._points import apply_overrides, expand_sweep
@@ -272,6 +273,7 @@ def run_sweep(
                 todo.append((point, pconfig, key, entry))
         if client is None:
             for point, pconfig, key, entry in todo:
+                interrupt.check()  # a Ctrl-C swallowed during the last point
                 echo(f"[{point.index + 1}/{len(points)}] {point.name}: running")
                 t0 = time.perf_counter()
                 summary = publish_point(run_point, point, pconfig, key, root, echo=echo)
@@ -369,6 +371,7 @@ def _run_on_cluster(client, todo, run_point, root, manifest, n_points, echo, ret
             entry["summary"] = summary
             write_json(root / "manifest.json", manifest)
             echo(f"[{point.index + 1}/{n_points}] {point.name}: done on {where} ({seconds:.1f} s)")
+            interrupt.check()  # a Ctrl-C swallowed while waiting: the rest are cancelled
     except BaseException:
         client.cancel(list(futures))
         raise

@@ -24,6 +24,7 @@ from cdpr_jax import bench as bench_mod
 from cdpr_jax._cache import is_off
 from cdpr_jax._xla_flags import disable_ynn_fusions, use_host_devices
 
+from . import _interrupt as interrupt
 from . import _run  # `_run.run_study` is looked up when a command runs (a test replaces it)
 from . import _shipped as shipped
 from ._config import ConfigError, load_config
@@ -52,6 +53,13 @@ app = typer.Typer(
 )
 
 EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+@app.callback()
+def _every_command() -> None:
+    # Ctrl-C is remembered, so that one swallowed where it landed still stops the command
+    # before anything is put in place (experiments._interrupt)
+    interrupt.install()
 
 
 def _fail(message: str, code: int) -> None:
@@ -429,7 +437,9 @@ def tune(
         summary = run_into(
             out, lambda folder: run_tune(cfg, raw, folder, progress=progress), force=force
         )
-    except FileExistsError as exc:
+    except KeyboardInterrupt:
+        _fail(f"interrupted (Ctrl-C): nothing was written to {out}", EXIT_INTERRUPTED)
+    except _refusals() as exc:
         _fail(str(exc), EXIT_USAGE)
     except Exception as exc:  # noqa: BLE001 - the CLI reports any failure as exit 1
         _fail(f"tune failed: {type(exc).__name__}: {exc}", EXIT_RUNTIME)

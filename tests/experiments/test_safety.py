@@ -141,6 +141,70 @@ def test_ctrl_c_prints_a_message_and_leaves_nothing(tmp_path, monkeypatch, tiny)
     assert not out.exists() and not list(tmp_path.glob(".tmp-*"))
 
 
+def _swallowed_ctrl_c():
+    """Ctrl-C whose KeyboardInterrupt is eaten where it lands (as in a callback the runtime
+    calls on its own, JAX's gc hook, which prints "Exception ignored in ...")."""
+    import signal
+
+    try:
+        signal.raise_signal(signal.SIGINT)
+    except KeyboardInterrupt:
+        pass
+
+
+def test_a_swallowed_ctrl_c_still_stops_run_and_sweep(tmp_path, monkeypatch, tiny):
+    """The command never exits 0 after Ctrl-C: nothing is put in place after it, a sweep
+    starts no further point, exit 130 with the usual message."""
+
+    def run_study(cfg, folder, **kw):
+        _swallowed_ctrl_c()
+        return fake_run(cfg, folder)
+
+    monkeypatch.setattr(experiments._run, "run_study", run_study)
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["run", str(tiny), "--out", str(out)])
+    assert result.exit_code == 130, result.output
+    assert "interrupted (Ctrl-C): nothing was written" in result.output
+    assert not out.exists() and not list(tmp_path.glob(".tmp-*"))
+    (tmp_path / "s.yaml").write_text(SWEEP)
+    root = tmp_path / "root"
+    result = runner.invoke(app, ["sweep", str(tmp_path / "s.yaml"), "--out", str(root)])
+    assert result.exit_code == 130, result.output
+    assert "interrupted (Ctrl-C): the finished points are kept" in result.output
+    assert "[2/2]" not in result.output and "wrote" not in result.output
+    assert not [p for p in root.iterdir() if p.name.startswith("p0")]
+    # a later command starts afresh (the request was this command's)
+    monkeypatch.setattr(
+        experiments._run, "run_study", lambda cfg, folder, **kw: fake_run(cfg, folder)
+    )
+    assert runner.invoke(app, ["run", str(tiny), "--out", str(out)]).exit_code == 0
+
+
+def test_tune_refusals_and_ctrl_c_are_said_as_for_run(tmp_path, monkeypatch):
+    """`tune`: an --out the tool may not replace is refused with exit 2 before any work;
+    Ctrl-C exits 130 with a message."""
+    import experiments.cli as cli
+
+    tune_cfg = ROOT / "configs" / "tune_case2.yaml"
+    user = tmp_path / "userdir"
+    user.mkdir()
+    (user / "thesis.tex").write_text("mine")
+    calls = []
+    monkeypatch.setattr(cli, "run_tune", lambda *a, **k: calls.append(1) or {})
+    result = runner.invoke(app, ["tune", str(tune_cfg), "--out", str(user), "--force"])
+    assert result.exit_code == 2 and "not a result folder of cdpr-mc" in result.output
+    assert calls == [] and (user / "thesis.tex").read_text() == "mine"
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "run_tune", interrupted)
+    out = tmp_path / "t"
+    result = runner.invoke(app, ["tune", str(tune_cfg), "--out", str(out)])
+    assert result.exit_code == 130 and "interrupted (Ctrl-C): nothing was written" in result.output
+    assert not out.exists() and not list(tmp_path.glob(".tmp-*"))
+
+
 # ------------------------------------------------------------------ locks and temporaries
 
 HOLDER = """\
