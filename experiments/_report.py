@@ -578,7 +578,7 @@ def _write_report(folder: Path, name: str) -> None:
     """The report of ``folder`` (a copy of the result folder ``name``) written into it."""
     from ._store import _atomic_write
 
-    res = load(folder)
+    res = load(folder, warn_incomplete=False)  # the working copy: its marker comes last
     fig_dir = folder / "figures"
     fig_dir.mkdir(exist_ok=True)
     title = f"cdpr-mc report: {res.manifest.get('name') or name}"

@@ -28,6 +28,7 @@ from ._safety import (
     check_output_path,
     check_replaceable,
     is_complete_result,
+    is_ours,
     read_complete,
 )
 from ._schema import CertificationConfig, StudyConfig
@@ -535,12 +536,12 @@ def certify_folder(
 
 def _check_result(folder: Path, verb: str, kinds: tuple[str, ...]) -> None:
     if not is_complete_result(folder):
-        why = (
-            "no manifest.json"
-            if not (folder / "manifest.json").is_file()
-            else "no cdpr-mc markers (.cdpr-mc, _COMPLETE): not written by this tool, or not "
-            "finished"
-        )
+        if not (folder / "manifest.json").is_file():
+            why = "no manifest.json"
+        elif not is_ours(folder):
+            why = "no owner marker .cdpr-mc: not written by this tool"
+        else:
+            why = "no _COMPLETE marker: the run or sweep did not finish (interrupted?)"
         raise FolderError(f"{folder}: not a complete result folder of cdpr-mc ({why})")
     missing = [f for f in read_complete(folder).get("files", []) if not (folder / f).is_file()]
     if missing:

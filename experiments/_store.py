@@ -16,6 +16,7 @@ import platform
 import shutil
 import sys
 import tempfile
+import warnings
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -332,6 +333,8 @@ class Results:
             ``bands``, ``timeseries``, ...). metrics: metrics.json of a single run, if any.
         records: the flagged-step records (list of dicts), if any.
         points: for a sweep root, point name -> `Results` (finished points only).
+        complete: the folder has the tool's completion marker (False: an unfinished sweep,
+            or a folder not written or not finished by cdpr-mc; `load` warns then).
     """
 
     path: Path
@@ -341,6 +344,7 @@ class Results:
     records: list[dict[str, Any]] | None = None
     certification: dict[str, Any] | None = None
     points: dict[str, Results] | None = None
+    complete: bool = True
 
     def __getitem__(self, name: str):
         return self.tables[name]
@@ -380,8 +384,12 @@ def read_table(path: Path):
         raise ValueError(f"{path}: cannot read this Parquet file ({exc})") from None
 
 
-def load(path: str | Path) -> Results:
+def load(path: str | Path, *, warn_incomplete: bool = True) -> Results:
     """Load a run folder or a sweep root (``cdpr-mc run`` / ``cdpr-mc sweep`` output).
+
+    A folder without the completion marker (an interrupted sweep: its finished points only;
+    or a folder cdpr-mc did not write or finish) is loaded with ``Results.complete`` False
+    and a UserWarning (``warn_incomplete``).
 
     Raises:
         FileNotFoundError: no manifest.json. ValueError: a damaged file (named).
@@ -389,6 +397,15 @@ def load(path: str | Path) -> Results:
     path = Path(path)
     if not (path / MANIFEST).is_file():
         raise FileNotFoundError(f"{path}: no {MANIFEST} (not a cdpr-mc result folder)")
+    complete = is_complete_result(path)
+    if not complete and warn_incomplete:
+        warnings.warn(
+            f"{path}: not a complete result of cdpr-mc (no {COMPLETE_MARKER} or owner marker: "
+            "an unfinished sweep or run, or a folder it did not write); what it holds may be "
+            "partial",
+            UserWarning,
+            stacklevel=2,
+        )
     manifest = _read_json_named(path / MANIFEST)
     tables = {p.stem: read_table(p) for p in sorted(path.glob("*.parquet"))}
     metrics = _read_json_named(path / "metrics.json") if (path / "metrics.json").is_file() else None
@@ -405,7 +422,7 @@ def load(path: str | Path) -> Results:
             for e in manifest.get("points", [])
             if is_complete_result(path / e["name"])
         }
-    return Results(path, manifest, tables, metrics, records, cert, points)
+    return Results(path, manifest, tables, metrics, records, cert, points, complete)
 
 
 def _read_json_named(path: Path) -> Any:

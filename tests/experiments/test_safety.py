@@ -511,6 +511,19 @@ def test_report_and_certify_never_replace_a_users_file(tmp_path):
     assert "report.md" in _safety.read_complete(out)["files"]
 
 
+def test_load_says_when_a_folder_is_not_a_complete_result(tmp_path):
+    out = published(tmp_path)
+    assert experiments.load(out).complete
+    (out / "_COMPLETE").unlink()  # as an interrupted sweep root has none
+    with pytest.warns(UserWarning, match="not a complete result of cdpr-mc"):
+        res = experiments.load(out)
+    assert not res.complete and res.metrics == {"max_position_error_m": 1e-3}
+    result = runner.invoke(app, ["report", str(out)])
+    assert result.exit_code == 2 and "no _COMPLETE marker: the run or sweep did not finish" in (
+        result.output
+    )
+
+
 def test_report_refuses_folders_that_are_not_complete_results(tmp_path):
     hand = tmp_path / "hand"
     hand.mkdir()
