@@ -390,7 +390,10 @@ def test_run_streams_every_flagged_step_to_the_cluster(tmp_path, local2):
     for name, client in (("here", None), ("cluster", local2)):
         run_study(config, tmp_path / name, progress=False, status=lines.append, cluster=client)
     assert any("on the Dask cluster's 2 worker" in s for s in lines)
-    here, there = (experiments.load(tmp_path / n) for n in ("here", "cluster"))
+    # run_study writes into the folder as given (no completion marker: the CLI publishes)
+    here, there = (
+        experiments.load(tmp_path / n, warn_incomplete=False) for n in ("here", "cluster")
+    )
     ch, ct = (
         json.loads((tmp_path / n / "certification.json").read_text()) for n in ("here", "cluster")
     )
