@@ -1,9 +1,9 @@
 """Study YAML files -> validated `StudyConfig` -> cdpr_jax objects.
 
-`load_config` reads a file with ``yaml.safe_load``, validates every top-level block, runs the
-physical checks and (optionally) the workspace check, and raises one `ConfigError` listing
-every problem as ``file:line: field.path: message``. Line numbers come from the composed YAML
-node tree (``yaml.compose``). Nothing is run or written for an invalid file.
+`load_config` reads a file (UTF-8) with ``yaml.safe_load``, validates every top-level block,
+runs the physical checks and (optionally) the workspace check, and raises one `ConfigError`
+listing every problem as ``file:line: field.path: message``. Line numbers come from the
+composed YAML node tree (``yaml.compose``). Nothing is run or written for an invalid file.
 
 JAX is imported only by the workspace check and by `build`.
 """
@@ -89,9 +89,15 @@ class LineMap:
         return line
 
 
-def parse_yaml(text: str, file: str) -> tuple[Any, LineMap, list[ConfigIssue]]:
-    """(data, line map, issues) of a YAML text: malformed YAML (data None) and duplicate keys
-    (YAML itself would keep the last value silently) are issues."""
+def parse_yaml(text: str | bytes, file: str) -> tuple[Any, LineMap, list[ConfigIssue]]:
+    """(data, line map, issues) of a YAML text (or of a file's bytes, UTF-8): bytes that are
+    not UTF-8 and malformed YAML (data None), duplicate keys (YAML itself would keep the last
+    value silently) are issues."""
+    if isinstance(text, bytes):
+        try:
+            text = text.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            return None, LineMap(None), [_not_utf8(exc, file)]
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.safe_load(text)
@@ -101,6 +107,20 @@ def parse_yaml(text: str, file: str) -> tuple[Any, LineMap, list[ConfigIssue]]:
         line = mark.line + 1 if mark is not None else None
         return None, LineMap(None), [ConfigIssue(file, line, "", f"malformed YAML: {problem}")]
     return data, LineMap(root), _duplicate_keys(root, file)
+
+
+def _not_utf8(exc: UnicodeDecodeError, file: str) -> ConfigIssue:
+    """The issue of bytes that are not UTF-8, at the line and column of the first bad byte."""
+    data, start = exc.object, exc.start
+    line = data.count(b"\n", 0, start) + 1
+    column = start - (data.rfind(b"\n", 0, start) + 1) + 1
+    return ConfigIssue(
+        file,
+        line,
+        "",
+        f"not UTF-8 text (byte 0x{data[start]:02x} at line {line}, column {column}: "
+        f"{exc.reason}); save the file as UTF-8",
+    )
 
 
 def _duplicate_keys(root: yaml.Node | None, file: str) -> list[ConfigIssue]:
@@ -169,10 +189,52 @@ def _pydantic_message(err: dict[str, Any]) -> str:
         return "unknown key"
     if err["type"] == "missing":
         return "required field missing"
+    if err["type"] == "bool_type":
+        msg += ": true or false"
     inp = err.get("input")
     if err["type"] not in ("value_error",) and not isinstance(inp, dict | list):
         msg += f" (got {inp!r})"
+    if err["type"] in ("int_type", "float_type") and isinstance(inp, str) and _numeric(inp):
+        msg += "; a quoted number is text: write it without quotes"
     return msg
+
+
+def _numeric(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _without_union_noise(errors: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The errors of a field of two forms (one number or a list of them: a union of types)
+    without those that only say the value is not of the other form: a list given to the
+    number form, a value that is not a list given to the list form."""
+
+    def union(err) -> tuple | None:
+        """The field path of the err's union of types (up to its form's tag), else None."""
+        for n, part in enumerate(err["loc"]):
+            if isinstance(part, str) and "[" in part:
+                return err["loc"][:n]
+        return None
+
+    forms: dict[tuple, int] = {}
+    for err in errors:
+        if union(err) is not None:
+            forms[union(err)] = forms.get(union(err), 0) + 1
+
+    def noise(err) -> bool:
+        field = union(err)
+        if field is None or forms[field] < 2:
+            return False
+        inp = err.get("input")
+        if err["type"] in ("list_type", "tuple_type"):
+            return not isinstance(inp, list | tuple)
+        whole = len(err["loc"]) == len(field) + 1  # the value itself, not one of its items
+        return whole and err["type"] in ("float_type", "int_type") and isinstance(inp, list)
+
+    return [err for err in errors if not noise(err)]
 
 
 def validate_data(
@@ -209,7 +271,7 @@ def validate_data(
         try:
             sections[name] = adapter.validate_python(data[name])
         except ValidationError as exc:
-            for err in exc.errors():
+            for err in _without_union_noise(exc.errors()):
                 issues.add((name, *err["loc"]), _pydantic_message(err))
     for key in ("name", "description"):
         if data.get(key) is not None and not isinstance(data[key], str):
@@ -221,31 +283,57 @@ def validate_data(
     elif not -(2**63) <= seed < 2**63:
         issues.add(("seed",), f"must be a 64-bit integer, got {seed}")
         seed = 0
-    if any(k not in sections for k in REQUIRED):
-        raise ConfigError(issues.items, file)
     invalid = {k for k in SECTIONS if k in data and k not in sections}
-    config = StudyConfig(
-        **sections,
-        name=data.get("name") if isinstance(data.get("name"), str) else None,
-        description=data.get("description") if isinstance(data.get("description"), str) else None,
-        seed=seed,
-        source=file,
-    )
-    n_before = len(issues.items)
-    robot = check_robot(config, file, lines, issues.add_at, parse_yaml)
-    robot_ok = robot is not None and len(issues.items) == n_before
-    _physical_checks(config, issues, invalid, robot)
+    # The study as a whole (None while a required block is missing or invalid).
+    config = None
+    if all(k in sections for k in REQUIRED):
+        config = StudyConfig(
+            **sections,
+            name=data.get("name") if isinstance(data.get("name"), str) else None,
+            description=data["description"] if isinstance(data.get("description"), str) else None,
+            seed=seed,
+            source=file,
+        )
+    # Every check below runs whenever the blocks it reads are valid, whatever the others
+    # hold, so that an error in one block does not hide those of another.
+    blocks = _valid_blocks(sections, invalid)
+    robot, robot_ok = None, False
+    if "robot" in sections:
+        n_before = len(issues.items)
+        # check_robot reads only the robot block and where the study file is
+        study = config or StudyConfig.model_construct(robot=sections["robot"], source=file)
+        robot = check_robot(study, file, lines, issues.add_at, parse_yaml)
+        robot_ok = robot is not None and len(issues.items) == n_before
+    _physical_checks(blocks, config, issues, robot)
+    if "sweep" in sections:
+        check_sweep_paths(sections["sweep"], issues)
+    # The checks of the study as a whole need every block they read valid: the workspace
+    # check (JAX) the robot, trajectory, controller and uncertainty; the tuning checks the
+    # controller and uncertainty (and, for their workspace probe, a study without errors);
+    # the sweep's points a study without errors (a point would repeat the study's errors).
     blocking = ("robot", "trajectory", "controller", "uncertainty", "")
     clean = robot_ok and not any(i.path.split(".")[0] in blocking for i in issues.items)
-    if clean and workspace:
-        _workspace_check(config, issues, robot)
-    if not issues.items and config.tune is not None:
-        check_tune(config, issues, workspace=workspace)
-    if not issues.items and config.sweep is not None:
-        check_sweep(config, data, issues, workspace=workspace)
+    if config is not None:
+        if clean and workspace:
+            _workspace_check(config, issues, robot)
+        if config.tune is not None and not invalid & {"controller", "uncertainty"}:
+            check_tune(config, issues, workspace=workspace)
+        if config.sweep is not None and not issues.items:
+            check_sweep(config, data, issues, workspace=workspace)
     if issues.items:
         raise ConfigError(issues.items, file)
     return config
+
+
+def _valid_blocks(sections: dict[str, Any], invalid: set[str]) -> dict[str, Any]:
+    """The study's valid blocks by name, with the defaults of the optional blocks not given;
+    an invalid block (and a required one not given) is left out."""
+    out = dict(sections)
+    for name, field in StudyConfig.model_fields.items():
+        if name in SECTIONS and name not in sections and name not in invalid:
+            if not field.is_required():
+                out[name] = field.get_default(call_default_factory=True)
+    return out
 
 
 def load_config(path: str | Path, *, workspace: bool = True) -> StudyConfig:
@@ -261,34 +349,50 @@ def load_config(path: str | Path, *, workspace: bool = True) -> StudyConfig:
     """
     file = str(path)
     try:
-        text = Path(path).read_text()
+        text = Path(path).read_bytes()  # decoded by parse_yaml: not UTF-8 is an issue
     except OSError as exc:
         raise ConfigError([ConfigIssue(file, None, "", f"cannot read: {exc.strerror}")]) from None
     data, lines, issues = _parse(text, file)
     return validate_data(data, file, lines, workspace=workspace, issues_before=issues)
 
 
-def check_sweep(config: StudyConfig, raw: dict[str, Any], issues, *, workspace: bool) -> None:
-    """Validate every point of the sweep (errors name the sweep entry and its line)."""
-    sweep = config.sweep
+def check_sweep_paths(sweep, issues) -> None:
+    """Every swept path is a field of the study (`sweep` a valid SweepConfig)."""
     for block_name, block in (("grid", sweep.grid), ("zip", sweep.zip)):
         for path in block:
             if not known_path(path):
                 issues.add(("sweep", block_name, path), f"unknown field path {path!r}")
-    if issues.items:
-        return
+
+
+def check_sweep(config: StudyConfig, raw: dict[str, Any], issues, *, workspace: bool) -> None:
+    """Validate every point of the sweep of a valid study: each error is reported at the
+    sweep entry of the field it is about, with the point's name (its swept values)."""
+    sweep = config.sweep
+    source = config.source or "<sweep>"
     where = {p: ("sweep", "grid", p) for p in sweep.grid} | {
         p: ("sweep", "zip", p) for p in sweep.zip
     }
     for point in expand_sweep(sweep.grid, sweep.zip):
         data = apply_overrides(raw, point.overrides)
         try:
-            validate_data(data, config.source or "<sweep>", workspace=workspace)
+            validate_data(data, source, workspace=workspace)
         except ConfigError as exc:
             for issue in exc.issues:
-                hit = next((p for p in point.overrides if issue.path.startswith(p)), None)
-                loc = where[hit] if hit else tuple(issue.path.split("."))
-                issues.add(loc, f"sweep point {point.name}: {issue.path}: {issue.message}")
+                # The entry whose field the issue is about: the issue's field within the
+                # entry's, or the entry's within the issue's (a workspace issue at
+                # `trajectory` of a swept `trajectory.radius`). Else the point's first entry:
+                # the study itself is valid, so the point's values made the issue.
+                related = [p for p in point.overrides if _same_branch(p, issue.path)]
+                hit = related[0] if related else next(iter(point.overrides))
+                at = f" (at {str(issue).split(': ')[0]})" if issue.file != source else ""
+                issues.add(
+                    where[hit], f"sweep point {point.name}: {issue.path}{at}: {issue.message}"
+                )
+
+
+def _same_branch(a: str, b: str) -> bool:
+    """Whether one dotted field path is the other or lies within it."""
+    return a == b or a.startswith(f"{b}.") or b.startswith(f"{a}.")
 
 
 def _multiple(a: float, b: float) -> bool:
@@ -300,7 +404,8 @@ def check_tune(config: StudyConfig, issues, *, workspace: bool = True) -> None:
     """Cross-field checks of the `tune` block (`issues.add(loc, message)`): each variable
     applies to the study (a gain of its inner law, one assumed stiffness for every cable, a
     start value for a velocity limit the study does not have), and, with
-    `workspace`, that tau_min's upper bound keeps the trajectory in the static workspace."""
+    `workspace`, that tau_min's upper bound keeps the trajectory in the static workspace and
+    that stiffness_assumed's lower bound commands positive rest lengths."""
     t = config.tune
     c = config.controller
     u = config.uncertainty
@@ -340,32 +445,34 @@ def check_tune(config: StudyConfig, issues, *, workspace: bool = True) -> None:
                 ("tune", "variables", "tau_min", "upper"),
                 f"tau_min = {upper:g} N: the trajectory {issue.message}",
             )
+    if workspace and "stiffness_assumed" in t.variables and not issues.items:
+        # the smallest assumed stiffness commands the shortest rest lengths (l0 = rho - tau / K)
+        lower = t.variables["stiffness_assumed"].lower
+        softest = u.model_copy(update={"stiffness_assumed": lower})
+        found = _Issues(issues.file, issues.lines)
+        _workspace_check(config.model_copy(update={"uncertainty": softest}), found)
+        for issue in found.items:
+            issues.add(
+                ("tune", "variables", "stiffness_assumed", "lower"),
+                f"stiffness_assumed = {lower:g} N/m: {issue.message}",
+            )
 
 
-def _physical_checks(config: StudyConfig, issues: _Issues, invalid: set[str], robot) -> None:
-    """Cross-field checks that need no JAX (``robot``: the merged robot, or None)."""
-    c = config.controller
-    if "controller" in invalid:
-        pass
-    elif not _multiple(c.dt1, c.dt2):
-        issues.add(("controller", "dt2"), f"dt2 = {c.dt2:g} s does not divide dt1 = {c.dt1:g} s")
-    elif not _multiple(config.duration, c.dt1):
-        loc = ("controller", "duration") if c.duration is not None else ("trajectory",)
-        issues.add(loc, f"duration {config.duration:g} s is not a multiple of dt1 = {c.dt1:g} s")
-    elif not c.tau_min < c.tau_max:
-        issues.add(("controller", "tau_max"), f"tau_max must exceed tau_min = {c.tau_min:g} N")
-    else:
-        _settings_check(config, issues)
-    mc = config.montecarlo
+def _physical_checks(blocks: dict[str, Any], config: StudyConfig | None, issues, robot) -> None:
+    """Cross-field checks that need no JAX, each of the valid blocks it reads (`blocks`, see
+    `_valid_blocks`; ``config``: the whole study, None while a required block is invalid;
+    ``robot``: the merged robot, or None)."""
+    c, mc, u = blocks.get("controller"), blocks.get("montecarlo"), blocks.get("uncertainty")
+    if c is not None:
+        _timing_checks(c, blocks.get("trajectory"), issues)
     if mc is not None and mc.chunk_steps % mc.band_stride:
         issues.add(
             ("montecarlo", "chunk_steps"),
             f"chunk_steps = {mc.chunk_steps} must be a multiple of band_stride = "
             f"{mc.band_stride} (a band row every band_stride inner steps, within each chunk)",
         )
-    u = config.uncertainty
-    pe = u.initial_pose_error
-    if "uncertainty" not in invalid and pe.distribution != "none":
+    pe = u.initial_pose_error if u is not None else None
+    if pe is not None and pe.distribution != "none":
         spread = 1.0 if pe.distribution == "uniform" else 3.0
         if spread * pe.orientation > math.pi / 2:
             issues.add(
@@ -373,31 +480,85 @@ def _physical_checks(config: StudyConfig, issues: _Issues, invalid: set[str], ro
                 f"orientation spread {pe.orientation:g} rad per component: start poses turned "
                 "by more than 90 degrees are not start errors; give a smaller value",
             )
-    if robot is None or "uncertainty" in invalid:
+    if robot is None:  # the cable counts below need the robot
         return
     m = len(robot.exit_points)
-    if u.stiffness.kind == "fixed" and len(u.stiffness.values) != m:
-        issues.add(
-            ("uncertainty", "stiffness", "values"),
-            f"{len(u.stiffness.values)} stiffnesses given for a robot of {m} cables",
-        )
-    for field in ("stiffness_assumed", "stiffness_nominal"):
-        sa = getattr(u, field)
-        if isinstance(sa, list) and len(sa) != m:
-            issues.add(("uncertainty", field), f"{len(sa)} values for {m} cables")
+    if u is not None:
+        if u.stiffness.kind == "fixed" and len(u.stiffness.values) != m:
+            issues.add(
+                ("uncertainty", "stiffness", "values"),
+                f"{len(u.stiffness.values)} stiffnesses given for a robot of {m} cables",
+            )
+        for field in ("stiffness_assumed", "stiffness_nominal"):
+            sa = getattr(u, field)
+            if isinstance(sa, list) and len(sa) != m:
+                issues.add(("uncertainty", field), f"{len(sa)} values for {m} cables")
+    if c is not None and robot.tension_max is not None:
+        _rating_check(c, robot, issues)
+    # the memory estimate reads the whole study, its timing valid
     if (
-        mc is not None
-        and "controller" not in invalid
+        config is not None
+        and mc is not None
+        and c is not None
         and not any(i.path.startswith(("controller", "montecarlo")) for i in issues.items)
     ):
         _memory_check(config, m, issues)
 
 
-def _settings_check(config: StudyConfig, issues: _Issues) -> None:
+def _rating_check(c, robot, issues: _Issues) -> None:
+    """The controller's tension range within every cable's rated one (the robot's
+    tension_min / tension_max): the tension distribution commands tensions in [tau_min,
+    tau_max] and knows nothing of the ratings."""
+    over = np.flatnonzero(c.tau_max > robot.tension_max)
+    under = np.flatnonzero(c.tau_min < robot.tension_min)
+    for name, field, bad, word, bound in (
+        ("tau_max", "tension_max", over, "above", "at most"),
+        ("tau_min", "tension_min", under, "below", "at least"),
+    ):
+        if not bad.size:
+            continue
+        rated = getattr(robot, field)
+        k = int(bad[0])
+        limit = rated[bad].min() if name == "tau_max" else rated[bad].max()
+        file, line, _ = robot.where.get(field, (issues.file, None, "robot"))
+        issues.add(
+            ("controller", name),
+            f"{name} = {getattr(c, name):g} N is {word} cable {k + 1}'s rated {field} = "
+            f"{rated[k]:g} N ({file}:{line}): the tension distribution would command tensions "
+            f"the cables are not rated for; set controller.{name} to {bound} {limit:g} N",
+        )
+
+
+def _timing_checks(c, trajectory, issues: _Issues) -> None:
+    """dt1 a multiple of dt2, the duration (``controller.duration``, else the trajectory's;
+    unknown while the trajectory is invalid) a multiple of dt1, tau_max above tau_min: each
+    reported on its own. Then the checks of `cdpr_jax.ControllerSettings`, which need the
+    duration and would repeat the first of these, only when all three pass."""
+    ok = True
+    if not _multiple(c.dt1, c.dt2):
+        issues.add(("controller", "dt2"), f"dt2 = {c.dt2:g} s does not divide dt1 = {c.dt1:g} s")
+        ok = False
+    duration = c.duration
+    if duration is None and trajectory is not None:
+        duration = trajectory.duration
+    if duration is None:
+        ok = False
+    elif not _multiple(duration, c.dt1):
+        loc = ("controller", "duration") if c.duration is not None else ("trajectory",)
+        issues.add(loc, f"duration {duration:g} s is not a multiple of dt1 = {c.dt1:g} s")
+        ok = False
+    if not c.tau_min < c.tau_max:
+        issues.add(("controller", "tau_max"), f"tau_max must exceed tau_min = {c.tau_min:g} N")
+        ok = False
+    if ok:
+        _settings_check(c, duration, issues)
+
+
+def _settings_check(c, duration: float, issues: _Issues) -> None:
     """The checks of `cdpr_jax.ControllerSettings` itself (every group checks its options on
     construction), reported at the option the message names."""
     try:
-        ControllerSettings.build(**{**config.controller.options(), "duration": config.duration})
+        ControllerSettings.build(**{**c.options(), "duration": duration})
     except (ValueError, TypeError) as exc:
         msg = str(exc)
         name, _, rest = msg.partition(": ")
@@ -491,7 +652,45 @@ def _workspace_check(config: StudyConfig, issues: _Issues, robot_info=None) -> N
     except cdpr_jax.WorkspaceError as exc:
         issues.add(("trajectory",), f"leaves the static workspace: {exc}")
         return
+    if not _rest_length_check(config, robot, traj, schedule, issues, robot_info):
+        return  # the start poses' equilibria of such rest lengths mean nothing
     _start_check(config, b, schedule, issues, robot_info)
+
+
+def _rest_length_check(config: StudyConfig, robot, traj, schedule, issues, robot_info) -> bool:
+    """Whether every rest length the run commands (`schedule`: at t = 0 and at each
+    high-level target instant, l0 = rho - tau / K_assumed with the tensions tau the controller
+    commands) is positive; else report the first instant and cable, at the field that sets
+    K_assumed (a K_assumed below tau / rho asks for a cable shorter than nothing)."""
+    l0 = np.concatenate([np.asarray(schedule.initial_l0)[None], np.asarray(schedule.l0c)])
+    times = np.concatenate([[0.0], np.asarray(schedule.target_time)])
+    bad = ~(l0 > 0)
+    if not bad.any():
+        return True
+    i, j = (int(x) for x in np.argwhere(bad)[0])  # the rows are in time order
+    pose = cdpr_jax.Pose(traj.position(times[i : i + 1])[0], traj.rotation(times[i : i + 1])[0])
+    rho = float(np.asarray(cdpr_jax.inverse_kinematics(robot, pose))[j])
+    k = float(np.asarray(schedule.stiffness_assumed)[j])
+    tau = k * (rho - l0[i, j])  # the commanded tension: l0 = rho - tau / k
+    if config.uncertainty.stiffness_assumed is not None:
+        loc = ("uncertainty", "stiffness_assumed")
+        where, note = (issues.file, issues.lines.line(loc), ".".join(loc)), ""
+    else:
+        where = (robot_info.where.get("stiffness") if robot_info else None) or (
+            issues.file,
+            issues.lines.line(("robot",)),
+            "robot",
+        )
+        note = " (K_assumed: the robot's stiffness, unless uncertainty.stiffness_assumed)"
+    p = np.round(np.asarray(pose.position), 6).tolist()
+    issues.add_at(
+        *where,
+        f"non-positive commanded rest length: cable {j + 1} at t = {times[i]:.6g} s (position "
+        f"{p} m) gets l0 = rho - tau / K_assumed = {rho:.6g} m - {tau:.6g} N / {k:.6g} N/m = "
+        f"{l0[i, j]:.6g} m ({int(bad.any(axis=1).sum())} of {len(times)} commands have such a "
+        f"rest length): K_assumed must exceed tau / rho = {tau / rho:.6g} N/m there{note}",
+    )
+    return False
 
 
 def single_run_keys(seed: int):

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
-from ._schema import NonNegFloat, PosFloat, Vec3
+from ._schema import NonNegFloat, PosFloat, Vec3, exponent_text
 from ._shipped import robot_file
 
 __all__ = ["RobotFileModel", "RobotInfo", "check_robot", "MIN_CABLES"]
@@ -31,15 +31,15 @@ MIN_CABLES = 6
 
 
 def _number(name: str, x: Any) -> float:
-    """A number as ``cdpr_jax.load_robot`` reads it (YAML 1.1 reads ``5.0e4`` as a string)."""
-    if isinstance(x, bool):
-        raise ValueError(f"{name} must be a number or a list of numbers, got {x!r}")
+    """A number as the study's schema reads one (`experiments._schema.Number`): an int or a
+    float, or the exponent text YAML 1.1 reads as a string (``5.0e4``); ``".inf"`` is +inf.
+    A bool or any other text is refused."""
+    x = exponent_text(x)
     if isinstance(x, str) and x.strip().lower() in (".inf", "+.inf"):
         return math.inf
-    try:
-        return float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number or a list of numbers, got {x!r}") from None
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        raise ValueError(f"{name} must be a number or a list of numbers, got {x!r}")
+    return float(x)
 
 
 def _per_cable(name: str, v: Any, *, positive: bool, allow_inf: bool) -> Any:
@@ -61,7 +61,7 @@ class RobotFileModel(BaseModel):
     """The keys of a robot file (``cdpr_jax.load_robot``), all optional here: the study's
     inline fields may supply what the file lacks."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)  # as the study's
 
     name: str | None = None
     source: str | None = None
@@ -98,12 +98,16 @@ class RobotInfo:
     exit_points: np.ndarray
     platform_points: np.ndarray
     where: dict[str, tuple[str, int | None, str]]  # field -> (file, line, path)
+    # the cables' rated tensions (m,) N (default 0 and +inf)
+    tension_min: np.ndarray | None = None
+    tension_max: np.ndarray | None = None
 
 
 def check_robot(config, study_file: str, study_lines, add, parse) -> RobotInfo | None:
-    """Check the robot of ``config``; report each problem with ``add(file, line, path,
-    message)``. ``parse(text, file)`` returns (data, LineMap, issues) of a YAML text.
-    Returns the merged robot when it is usable, else None."""
+    """Check the robot of ``config`` (only its ``robot`` and ``source`` are read); report each
+    problem with ``add(file, line, path, message)``. ``parse(data, file)`` returns (data,
+    LineMap, issues) of a file's bytes. Returns the merged robot when it is usable, else
+    None."""
     rc = config.robot
     inline = rc.overrides()
 
@@ -122,7 +126,7 @@ def check_robot(config, study_file: str, study_lines, add, parse) -> RobotInfo |
     if path is not None:
         file = str(path)
         try:
-            text = path.read_text()
+            text = path.read_bytes()  # decoded by `parse`: not UTF-8 is an issue
         except OSError as exc:
             add(*at_study("file"), f"robot file {path}: cannot read ({exc.strerror})")
             return None
@@ -215,7 +219,13 @@ def check_robot(config, study_file: str, study_lines, add, parse) -> RobotInfo |
         if msg:
             add(*where[field], f"degenerate geometry: the {what} attachment points {msg}")
             bad = True
-    return None if bad else RobotInfo(a, b, where)
+    if bad:
+        return None
+    rated = [
+        np.broadcast_to(np.asarray(data.get(k, default), float), (m,)).copy()
+        for k, default in (("tension_min", 0.0), ("tension_max", math.inf))
+    ]
+    return RobotInfo(a, b, where, *rated)
 
 
 def _degenerate(pts: np.ndarray, scale: float) -> str | None:

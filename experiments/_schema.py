@@ -1,7 +1,8 @@
 """The study schema: frozen pydantic v2 models, one per top-level block of a study YAML file.
 
-Every model forbids unknown keys. Units are SI (m, s, N, N/m, kg) except the measurement
-error, which is given in its stated ``unit``. See ``docs/experiments.md`` for every field.
+Every model forbids unknown keys and is strict about types (see `Number` below). Units are
+SI (m, s, N, N/m, kg) except the measurement error, which is given in its stated ``unit``.
+See ``docs/experiments.md`` for every field.
 The ``controller:`` fields are those of ``cdpr_jax.settings`` (built from its dataclasses:
 an option added there is an option here). These models hold structure and per-field checks
 only; cross-field physical checks (dt1 a multiple of dt2, the trajectory inside the
@@ -17,18 +18,53 @@ import re
 import typing
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    Strict,
+    create_model,
+    field_validator,
+    model_validator,
+)
 
 import certify  # imports no JAX
 from cdpr_jax.settings import OPTIONS, ControllerSettings, FlagThresholds  # imports no JAX
 
+# The models are strict (`_Model`): an integer field takes an int, not 4.0, "4" or true; a
+# boolean field takes true or false, not 1 or "yes"; a float field takes an int or a float,
+# not true or "1.0". One exception: YAML 1.1 (`yaml.safe_load`) reads a number in exponent
+# notation without a dot or without a signed exponent (`1.0e8`, `1e-9`, `5.0e4`) as text;
+# such a text is read as the number it is (`Number`), as YAML 1.2 reads it.
+_EXPONENT_TEXT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
+def exponent_text(value: Any) -> Any:
+    """A text in exponent notation (``"1.0e8"``) as its float; any other value unchanged."""
+    if isinstance(value, str) and _EXPONENT_TEXT.fullmatch(value.strip()):
+        return float(value)
+    return value
+
+
+def number(**constraints: Any) -> Any:
+    """A float field (pydantic `Field` constraints: gt, ge, allow_inf_nan, ...) that reads
+    exponent text as its number."""
+    return Annotated[float, Field(**constraints), BeforeValidator(exponent_text)]
+
+
+Number = number()
 # Every number is finite unless it says otherwise (PosFloatOrInf: +inf means "no bound").
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-PosFloatOrInf = Annotated[float, Field(gt=0)]
-NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Vec3 = tuple[Finite, Finite, Finite]
-Matrix3 = tuple[Vec3, Vec3, Vec3]
+Finite = number(allow_inf_nan=False)
+PosFloat = number(gt=0, allow_inf_nan=False)
+PosFloatOrInf = number(gt=0)
+NonNegFloat = number(ge=0, allow_inf_nan=False)
+# A YAML sequence is a list: a tuple field takes one (its items stay strict).
+Vec3 = Annotated[tuple[Finite, Finite, Finite], Strict(False)]
+Matrix3 = Annotated[tuple[Vec3, Vec3, Vec3], Strict(False)]
+UnitFraction = number(gt=0, le=1)
+# One value, or one per cable
+PerCable = Number | list[Number]
 # the seeds of jax.random.key: 64-bit integers
 Seed = Annotated[int, Field(ge=-(2**63), lt=2**63)]
 
@@ -39,7 +75,7 @@ def _certify_time_budget() -> float | None:
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 def _positive_values(name: str, value: Any) -> Any:
@@ -73,9 +109,9 @@ class RobotConfig(_Model):
     mass: PosFloat | None = None
     centre_of_mass: Vec3 | None = None
     gravity: NonNegFloat | None = None
-    stiffness: float | list[float] | None = None
-    tension_min: float | list[float] | None = None
-    tension_max: float | list[float] | None = None
+    stiffness: PerCable | None = None
+    tension_min: PerCable | None = None
+    tension_max: PerCable | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -175,7 +211,7 @@ def _option_type(kind: type, meta: Any) -> Any:
         return Literal[tuple(meta["choices"])]
     if kind is float:
         bounds = {k: meta[k] for k in ("gt", "ge") if k in meta}
-        return Annotated[float, Field(allow_inf_nan=meta.get("allow_inf", False), **bounds)]
+        return number(allow_inf_nan=meta.get("allow_inf", False), **bounds)
     if kind is int:
         return Annotated[int, Field(**{k: meta[k] for k in ("gt", "ge") if k in meta})]
     return kind
@@ -235,7 +271,7 @@ class StiffnessConfig(_Model):
     parameters are fields here too."""
 
     kind: Literal["nominal", "fixed", "uniform_pct", "normal", "lognormal"] = "nominal"
-    values: list[float] | None = None
+    values: list[Number] | None = None
     fraction: NonNegFloat = 0.0
     sigma_log: NonNegFloat = 0.0
 
@@ -293,8 +329,8 @@ class UncertaintyConfig(_Model):
     (stiffness_assumed, else the robot file's)."""
 
     stiffness: StiffnessConfig = StiffnessConfig()
-    stiffness_assumed: float | list[float] | None = None
-    stiffness_nominal: float | list[float] | None = None
+    stiffness_assumed: PerCable | None = None
+    stiffness_nominal: PerCable | None = None
     measurement_error: MeasurementErrorConfig = MeasurementErrorConfig()
     initial_pose_error: InitialPoseErrorConfig = InitialPoseErrorConfig()
 
@@ -315,7 +351,7 @@ class MonteCarloConfig(_Model):
     samples: Annotated[int, Field(ge=1)]
     seed: Seed = 0
     chunk_steps: Annotated[int, Field(ge=1)] = 500
-    trace_samples: tuple[Annotated[int, Field(ge=0)], ...] = (0,)
+    trace_samples: Annotated[tuple[Annotated[int, Field(ge=0)], ...], Strict(False)] = (0,)
     record_capacity: Annotated[int, Field(ge=0)] = 1000
     band_stride: Annotated[int, Field(ge=1)] = 10
 
@@ -353,7 +389,7 @@ class CertificationConfig(_Model):
     enabled: bool = False
     stream: bool = True
     max_steps: Annotated[int, Field(ge=1)] | None = None
-    fraction: Annotated[float, Field(gt=0, le=1)] | None = None
+    fraction: UnitFraction | None = None
     n_jobs: Annotated[int, Field(ge=1)] = 1
     pose_tolerance: PosFloat | None = None
     keep_certified: Annotated[int, Field(ge=0)] = 1000
@@ -466,15 +502,15 @@ OptimiserName = Literal[
     "sgd",
     "yogi",
 ]
-Level = Annotated[float, Field(gt=0, lt=1)]
+Level = number(gt=0, lt=1)
 
 
 class TuneVariableConfig(_Model):
     """Bounds of one decision variable (``cdpr_jax.Variable``), SI units."""
 
-    lower: float
-    upper: float
-    initial: float | None = None
+    lower: Number
+    upper: Number
+    initial: Number | None = None
     scale: Literal["linear", "log"] = "linear"
 
     @model_validator(mode="after")

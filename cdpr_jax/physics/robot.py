@@ -41,8 +41,10 @@ class Robot:
         stiffness: (m,) or scalar, N/m, cable stiffness K_i (> 0); tension K_i (rho_i - l0_i).
         centre_of_mass: (3,) m, platform frame.
         gravity: m/s^2, magnitude of gravity, acting along -z.
-        tension_min, tension_max: (m,) or scalar, N, admissible tensions used by the tension
-            distribution (default 0 and +inf).
+        tension_min, tension_max: (m,) or scalar, N, the tensions the cables are rated for
+            (default 0 and +inf). The tension distribution uses the controller's bounds
+            (`ControlLaws.tau_min` / `tau_max`), not these; a study config is refused when
+            its controller's range leaves the rated one (`cdpr-mc validate`).
         name: label used in reports.
 
     Example:

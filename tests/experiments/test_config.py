@@ -248,3 +248,177 @@ def test_an_option_added_to_a_settings_dataclass_is_a_yaml_option(tmp_path):
         f"{studies['-1']}:12: controller.line_search: Input should be greater than 0 (got -1)",
         f"{studies['0.25']}:12: controller.line_search: must not exceed branch_radius = 0.05",
     ]
+
+
+ROBOTS = Path(__file__).resolve().parents[2] / "configs" / "robots"
+
+
+def test_a_file_that_is_not_utf8_is_an_error_at_its_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from experiments.cli import app
+
+    path = tmp_path / "latin.yaml"
+    path.write_bytes(GOOD.encode() + b'name: "caf\xe9"\n')  # Latin-1, not UTF-8
+    (issue,) = errors(path).issues
+    assert (issue.file, issue.line, issue.path) == (str(path), 14, "")
+    assert issue.message.startswith("not UTF-8 text (byte 0xe9 at line 14, column 11")
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["run", str(path), "--out", str(out)])
+    assert result.exit_code == 2, result.output
+    assert f"{path}:14: (document): not UTF-8 text" in result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+    assert not out.exists()
+    # a robot file the study names: at the robot file's own line
+    robot = tmp_path / "robot.yaml"
+    robot.write_bytes((ROBOTS / "cogiro_paper.yaml").read_bytes() + b'notes: "\xff"\n')
+    lines = robot.read_bytes().count(b"\n")
+    study = write(tmp_path, GOOD.replace("robot: cogiro_paper", "robot: robot.yaml"))
+    (issue,) = errors(study).issues
+    assert (issue.file, issue.line) == (str(robot.resolve()), lines)
+    assert "not UTF-8 text (byte 0xff at line" in issue.message
+
+
+def test_an_invalid_required_block_does_not_hide_the_other_blocks_errors(tmp_path):
+    # an invalid trajectory (a required block) and a dt2 that does not divide dt1
+    text = GOOD.replace("radius: 1.0", "radius: -1.0").replace("dt2: 0.001", "dt2: 0.003")
+    e = errors(write(tmp_path, text))
+    assert {(i.path, i.line) for i in e.issues} == {
+        ("trajectory.radius", 5),
+        ("controller.dt2", 10),
+    }
+    # a robot that does not exist, and an invalid trajectory
+    text = GOOD.replace("robot: cogiro_paper", "robot: nope").replace("radius: 1.0", "radius: -1")
+    e = errors(write(tmp_path, text, "nope.yaml"))
+    assert {i.path for i in e.issues} == {"robot", "trajectory.radius"}
+    assert "'nope' not found" in str(e)
+    # the controller's three timing checks, each on its own
+    text = GOOD.replace("dt2: 0.001", "dt2: 0.003").replace("duration: 0.05", "duration: 0.052")
+    text = text.replace(
+        "  duration: 0.052\n", "  duration: 0.052\n  tau_min: 5.0\n  tau_max: 1.0\n"
+    )
+    e = errors(write(tmp_path, text, "timing.yaml"))
+    assert [i.path for i in e.issues] == [
+        "controller.dt2",
+        "controller.duration",
+        "controller.tau_max",
+    ]
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "path", "message"),
+    [
+        ("", "montecarlo: {samples: true}\n", "montecarlo.samples", "valid integer (got True)"),
+        ("", "montecarlo: {samples: '4'}\n", "montecarlo.samples", "write it without quotes"),
+        ("", "montecarlo: {samples: 4.0}\n", "montecarlo.samples", "valid integer (got 4.0)"),
+        ("", "montecarlo: {samples: 4, seed: true}\n", "montecarlo.seed", "valid integer"),
+        ("radius: 1.0", "radius: true", "trajectory.radius", "valid number (got True)"),
+        ("radius: 1.0", "radius: '1.0'", "trajectory.radius", "valid number (got '1.0')"),
+        ("dt2: 0.001", "dt2: 0.001\n  locate_events: 'yes'", "controller.locate_events", "true"),
+        ("dt2: 0.001", "dt2: 0.001\n  locate_events: 1", "controller.locate_events", "(got 1)"),
+        ("dt2: 0.001", "dt2: 0.001\n  look_ahead: 2.0", "controller.look_ahead", "integer"),
+        ("", "certification: {enabled: 'true'}\n", "certification.enabled", "valid boolean"),
+        ("{kind: nominal}", "{kind: nominal}\n  stiffness_assumed: true",
+         "uncertainty.stiffness_assumed", "valid number (got True)"),
+        ("robot: cogiro_paper", "robot: {file: cogiro_paper, stiffness: '1000'}",
+         "robot.stiffness", "valid number (got '1000')"),
+    ],
+)  # fmt: skip
+def test_numbers_and_booleans_have_strict_types(tmp_path, old, new, path, message):
+    text = GOOD.replace(old, new) if old else GOOD + new
+    (issue,) = errors(write(tmp_path, text)).issues
+    assert issue.path == path and message in issue.message
+    key = f"{path.split('.')[-1]}:"
+    assert issue.line == next(i for i, line in enumerate(text.splitlines(), 1) if key in line)
+
+
+def test_an_int_is_a_float_and_exponent_text_is_a_number(tmp_path):
+    # YAML 1.1 reads 1e-9 and 1.0e8 (no dot, or no sign in the exponent) as text
+    text = GOOD.replace("radius: 1.0", "radius: 1").replace(
+        "  duration: 0.05\n", "  duration: 0.05\n  newton_tol: 1e-9\n"
+    )
+    c = load_config(write(tmp_path, text + "flags: {condition: 1.0e8}\n"), workspace=False)
+    assert c.trajectory.radius == 1.0 and isinstance(c.trajectory.radius, float)
+    assert (c.controller.newton_tol, c.flags.condition) == (1e-9, 1e8)
+    # a robot file: the same types (its stiffness written as 5.0e4 reads as the number)
+    robot = (
+        (ROBOTS / "cogiro_paper.yaml").read_text().replace("stiffness: 1000.0", "stiffness: 5.0e4")
+    )
+    (tmp_path / "robot.yaml").write_text(robot)
+    study = write(tmp_path, GOOD.replace("robot: cogiro_paper", "robot: robot.yaml"), "r.yaml")
+    load_config(study, workspace=False)
+    (tmp_path / "robot.yaml").write_text(robot.replace("mass: 0.10193679918450561", "mass: true"))
+    (issue,) = errors(study).issues
+    mass = next(i for i, line in enumerate(robot.splitlines(), 1) if line.startswith("mass:"))
+    assert (issue.path, issue.line) == ("mass", mass) and "valid number (got True)" in issue.message
+
+
+def test_non_positive_commanded_rest_lengths_are_refused(tmp_path):
+    import re
+
+    import numpy as np
+
+    import cdpr_jax
+    from experiments._config import robot_of
+
+    # K_assumed = 0.01 N/m: tau / K_assumed is tens of metres, longer than any cable
+    soft = GOOD.replace("robot: cogiro_paper", "robot: {file: cogiro_paper, stiffness: 0.01}")
+    path = write(tmp_path, soft + "  stiffness_assumed: 0.01\n")
+    (issue,) = errors(path, workspace=True).issues
+    assert (issue.path, issue.line) == ("uncertainty.stiffness_assumed", 14)
+    assert "cable 1 at t = 0 s (position [1.0, 0.0, 2.0] m)" in issue.message
+    found = re.search(r"= (\S+) m - (\S+) N / (\S+) N/m = (\S+) m", issue.message)
+    rho, tau, k, l0 = map(float, found.groups())
+    start = cdpr_jax.Pose(np.array([1.0, 0.0, 2.0]), np.eye(3))
+    config = load_config(write(tmp_path, GOOD, "good.yaml"), workspace=True)
+    cable_1 = float(cdpr_jax.inverse_kinematics(robot_of(config), start)[0])
+    assert rho == pytest.approx(cable_1, rel=1e-5)  # the message's 6 digits
+    assert k == 0.01 and l0 < 0 and l0 == pytest.approx(rho - tau / k, abs=1e-3)
+    assert f"K_assumed must exceed tau / rho = {tau / rho:.4g}" in issue.message
+    # the robot's own stiffness as the controller's K: reported at the robot's field
+    (issue,) = errors(write(tmp_path, soft, "soft.yaml"), workspace=True).issues
+    assert (issue.path, issue.line) == ("robot.stiffness", 1)
+    assert "non-positive commanded rest length" in issue.message
+
+
+def test_a_sweep_point_outside_the_workspace_is_reported_at_its_sweep_entry(tmp_path):
+    text = GOOD + "sweep:\n  grid:\n    trajectory.radius: [1.0, 30.0]\n"
+    (issue,) = errors(write(tmp_path, text), workspace=True).issues
+    assert (issue.path, issue.line) == ("sweep.grid.trajectory.radius", 16)
+    assert issue.message.startswith("sweep point p001_radius=30: trajectory: leaves the static")
+
+
+def test_a_tuned_stiffness_assumed_must_command_positive_rest_lengths(tmp_path):
+    tune = (
+        "tune:\n"
+        "  variables:\n"
+        "    stiffness_assumed: {lower: LOWER, upper: 1500.0}\n"
+        "  objective: {figure: max_position_error_m}\n"
+    )
+    load_config(write(tmp_path, GOOD + tune.replace("LOWER", "300.0")), workspace=True)
+    path = write(tmp_path, GOOD + tune.replace("LOWER", "0.01"), "soft.yaml")
+    (issue,) = errors(path, workspace=True).issues
+    assert (issue.path, issue.line) == ("tune.variables.stiffness_assumed.lower", 16)
+    assert issue.message.startswith(
+        "stiffness_assumed = 0.01 N/m: non-positive commanded rest length: cable 1 at t = 0 s"
+    )
+
+
+def test_the_controllers_tension_range_must_lie_within_the_cables_rating(tmp_path):
+    """A robot's tension_min / tension_max are what its cables are rated for; the tension
+    distribution commands tensions in [tau_min, tau_max] only, so a range outside the
+    rating is refused at the controller's field, naming the cable and the robot file's
+    line; within it the study loads."""
+    rated = GOOD.replace("robot: cogiro_paper", "robot: {file: cogiro, tension_min: 10.0}")
+    by_path = {i.path: i for i in errors(write(tmp_path, rated)).issues}
+    assert set(by_path) == {"controller.tau_max", "controller.tau_min"}
+    high = by_path["controller.tau_max"].message
+    assert high.startswith("tau_max = inf N is above cable 1's rated tension_max = 5000 N (")
+    assert "cogiro.yaml:35)" in high and high.endswith("set controller.tau_max to at most 5000 N")
+    low = by_path["controller.tau_min"].message
+    assert "below cable 1's rated tension_min = 10 N" in low and "at least 10 N" in low
+    inside = rated.replace("  dt2: 0.001\n", "  dt2: 0.001\n  tau_min: 10.0\n  tau_max: 4000.0\n")
+    assert (
+        load_config(write(tmp_path, inside, "inside.yaml"), workspace=False).controller.tau_max
+        == 4000
+    )
