@@ -520,17 +520,38 @@ def certify_folder(
     or undecided step). Returns the summary.
 
     Raises:
-        FolderError: not a complete Monte-Carlo result of this tool. LockedError: another
+        FolderError: not a complete Monte-Carlo result of this tool, or one whose flagged
+            steps were all certified as it ran (`check_certifiable`). LockedError: another
             process writes into it.
     """
     folder = Path(folder)
-    _check_result(folder, "certify", kinds=("montecarlo",))
+    check_certifiable(folder)
     warn = echo or _stderr
     with folder_lock(folder, "the result folder", echo=echo):
         return update_folder(
             folder,
             lambda tmp: _certify_into(tmp, config, n_jobs=n_jobs, warn=warn, cluster=cluster),
             echo=echo,
+        )
+
+
+def check_certifiable(folder: Path) -> None:
+    """What `certify_folder` may work on: a complete Monte-Carlo result of this tool whose
+    certification, if any, was not streamed. A streamed certification verified every flagged
+    step as the run computed them, while records.jsonl keeps only the refuted and undecided
+    ones and a sample of the certified: certifying the folder again would replace that
+    complete result with one of those few records (FolderError, nothing changed)."""
+    folder = Path(folder)
+    _check_result(folder, "certify", kinds=("montecarlo",))
+    path = folder / "certification.json"
+    done = read_json(path) if path.is_file() else {}
+    if done.get("mode") == "stream":
+        raise FolderError(
+            f"{folder}: its {done.get('verified', '?')} flagged steps were certified as the run "
+            f"computed them (certification.json, mode stream); records.jsonl keeps only "
+            f"{done.get('records_kept', '?')} of them, so `cdpr-mc certify` would replace the "
+            "complete certification with a partial one; nothing was changed (to verify "
+            "them again, run the study again)"
         )
 
 

@@ -38,7 +38,14 @@ from ._distributed import (
 from ._estimate import ResourceError, check_memory
 from ._probe import estimate
 from ._report import make_report
-from ._run import AllSamplesLost, certify_folder, check_target, compute_mc, run_into
+from ._run import (
+    AllSamplesLost,
+    certify_folder,
+    check_certifiable,
+    check_target,
+    compute_mc,
+    run_into,
+)
 from ._safety import FolderError
 from ._schema import ClusterConfig
 from ._sweep import run_sweep
@@ -468,6 +475,7 @@ def certify(
     clusters = _stored_clusters(folder, cluster)
     _check_cluster(cluster, clusters)
     try:
+        check_certifiable(folder)  # before a cluster is started for it
         with _maybe_cluster(cluster, clusters) as client:
             s = certify_folder(folder, n_jobs=n_jobs, echo=_status, cluster=client)
     except KeyboardInterrupt:

@@ -511,6 +511,20 @@ def test_report_and_certify_never_replace_a_users_file(tmp_path):
     assert "report.md" in _safety.read_complete(out)["files"]
 
 
+def test_certify_keeps_a_certification_streamed_during_the_run(tmp_path):
+    """A streamed certification verified every flagged step; records.jsonl keeps a few:
+    `certify` refuses to replace the complete result with those few (exit 2, unchanged)."""
+    out = _mc_folder(tmp_path)
+    stream = {"mode": "stream", "flagged_steps": 48, "verified": 48, "records_kept": 10}
+    _store.update_folder(out, lambda f: _store.write_json(f / "certification.json", stream))
+    before = snapshot(out)
+    result = runner.invoke(app, ["certify", str(out)])
+    assert result.exit_code == 2, result.output
+    assert "48 flagged steps were certified as the run computed them" in result.output
+    assert "keeps only 10 of them" in result.output and "nothing was changed" in result.output
+    assert snapshot(out) == before
+
+
 def test_load_says_when_a_folder_is_not_a_complete_result(tmp_path):
     out = published(tmp_path)
     assert experiments.load(out).complete
