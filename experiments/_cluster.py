@@ -194,19 +194,32 @@ def open_cluster(
     *,
     echo: Callable[[str], None] | None = None,
     timeout_s: float = 600.0,
+    connect_timeout_s: float = 30.0,
     cache_dir: str | None = None,
+    jax_workers: bool = True,
 ) -> Iterator[Any]:
     """A `distributed.Client` on the cluster of SPEC (see the module doc) with
-    `JaxWorkerSetup` registered; the cluster this made is closed on exit (its workers
-    stopped), a cluster given by address is left running. Waits for the first worker
-    (at most ``timeout_s``). ``cache_dir``: the workers' persistent compilation cache
-    (default: that of this process for a local cluster, the workers' own otherwise)."""
+    `JaxWorkerSetup` registered (``jax_workers``; certification alone needs no JAX on the
+    workers); the cluster this made is closed on exit (its workers stopped), a cluster given
+    by address is left running. A scheduler address must answer within
+    ``connect_timeout_s`` (ConnectionError naming it); then waits for the first worker (at
+    most ``timeout_s``). ``local:N`` has at most one worker per CPU core (more only compete
+    for the cores; said by ``echo``). ``cache_dir``: the workers' persistent compilation
+    cache (default: that of this process for a local cluster, the workers' own
+    otherwise)."""
     from distributed import Client, LocalCluster
 
     kind, value = parse_cluster(spec, clusters)
     echo = echo or (lambda s: None)
     cluster = None
     if kind == "local":
+        cpus = os.cpu_count() or 1
+        if value > cpus:
+            echo(
+                f"--cluster local:{value}: more workers than the {cpus} CPU cores of this "
+                f"machine; {cpus} are started"
+            )
+            value = cpus
         cluster = LocalCluster(
             n_workers=value,
             threads_per_worker=1,
@@ -223,7 +236,14 @@ def open_cluster(
         client = Client(cluster)
         echo(f"started a local Dask cluster of {value} worker process(es)")
     elif kind == "address":
-        client = Client(value, timeout=timeout_s)
+        echo(f"connecting to the Dask scheduler at {value} (up to {connect_timeout_s:g} s) ...")
+        try:
+            client = Client(value, timeout=connect_timeout_s)
+        except (OSError, TimeoutError) as exc:
+            raise ConnectionError(
+                f"--cluster {value}: no Dask scheduler answered within {connect_timeout_s:g} s "
+                f"({type(exc).__name__}: {exc}); is it running, and is the address right?"
+            ) from None
         plugin = JaxWorkerSetup(cache_dir=cache_dir)
         echo(f"connected to the Dask scheduler at {value}")
     else:
@@ -233,7 +253,8 @@ def open_cluster(
         plugin = JaxWorkerSetup(cache_dir=cache_dir)
         echo(f"asked {cfg.kind} for {cfg.jobs} job(s) of {cfg.processes} worker(s) ({name})")
     try:
-        client.register_plugin(plugin)
+        if jax_workers:
+            client.register_plugin(plugin)
         client.wait_for_workers(1, timeout=timeout_s)
         yield client
     finally:

@@ -212,7 +212,8 @@ def run(
         _status("--cluster: this study certifies nothing (certification.enabled: false); unused")
         cluster = None
     try:
-        with _maybe_cluster(cluster, cfg.clusters) as client:
+        # the cluster certifies only: its workers need no JAX
+        with _maybe_cluster(cluster, cfg.clusters, jax_workers=False) as client:
             summary = run_into(
                 out,
                 lambda folder: _run.run_study(
@@ -260,14 +261,15 @@ def _check_cluster(spec: str | None, clusters=None) -> None:
             _fail(str(exc), EXIT_USAGE)
 
 
-def _maybe_cluster(spec: str | None, clusters=None):
+def _maybe_cluster(spec: str | None, clusters=None, *, jax_workers: bool = True):
     """A Dask client for --cluster SPEC (closed on exit; checked by `_check_cluster`), or
-    None without it."""
+    None without it. ``jax_workers``: the workers run JAX (a sweep's points); certification
+    alone needs none."""
     if spec is None:
         return contextlib.nullcontext(None)
     from ._cluster import open_cluster  # deferred: Dask
 
-    return open_cluster(spec, clusters or {}, echo=_status)
+    return open_cluster(spec, clusters or {}, echo=_status, jax_workers=jax_workers)
 
 
 def _run_distributed(config: Path, out: Path, force: bool, progress: bool, cluster, launch):
@@ -304,7 +306,7 @@ def _run_distributed(config: Path, out: Path, force: bool, progress: bool, clust
     outcome: tuple[int, str] = (EXIT_OK, "")
     try:
         if rank == 0:
-            with _maybe_cluster(cluster, cfg.clusters) as client:
+            with _maybe_cluster(cluster, cfg.clusters, jax_workers=False) as client:
                 summary = run_into(
                     out,
                     lambda folder: _run.run_study(
@@ -476,7 +478,7 @@ def certify(
     _check_cluster(cluster, clusters)
     try:
         check_certifiable(folder)  # before a cluster is started for it
-        with _maybe_cluster(cluster, clusters) as client:
+        with _maybe_cluster(cluster, clusters, jax_workers=False) as client:
             s = certify_folder(folder, n_jobs=n_jobs, echo=_status, cluster=client)
     except KeyboardInterrupt:
         _fail(f"interrupted (Ctrl-C): {folder} is left as it was", EXIT_INTERRUPTED)

@@ -299,6 +299,30 @@ def _assert_same_points(serial: Path, other: Path) -> None:
     assert not list(other.glob(".tmp-*"))
 
 
+def test_a_scheduler_that_does_not_answer_is_said_and_local_workers_are_capped():
+    """A wrong scheduler address: a line before connecting, then a ConnectionError naming
+    it after the connect timeout (not 10 minutes of silence); `local:N` beyond the CPU
+    count starts one worker per core and says so."""
+    import time
+
+    lines: list[str] = []
+    t0 = time.perf_counter()
+    with pytest.raises(ConnectionError, match=r"tcp://127.0.0.1:1: no Dask scheduler answered"):
+        with open_cluster("tcp://127.0.0.1:1", echo=lines.append, connect_timeout_s=2):
+            pass
+    assert time.perf_counter() - t0 < 60
+    assert lines == ["connecting to the Dask scheduler at tcp://127.0.0.1:1 (up to 2 s) ..."]
+    from experiments._cluster import n_workers
+
+    cpus = os.cpu_count()
+    lines.clear()
+    with open_cluster(f"local:{cpus + 3}", echo=lines.append, jax_workers=False) as client:
+        assert n_workers(client) == cpus
+    assert (
+        f"more workers than the {cpus} CPU cores of this machine; {cpus} are started" in (lines[0])
+    )
+
+
 @pytest.fixture(scope="module")
 def sweep_setup(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("cluster")
