@@ -82,8 +82,8 @@ def best_config(config: StudyConfig, raw: dict[str, Any], best: dict[str, float]
     """The study file's content with the tuned settings in place (controller gains, tau_min,
     velocity_limit; uncertainty.stiffness_assumed, with uncertainty.stiffness_nominal set to
     the real cables' nominal so that they do not move with it), the robot file as an absolute
-    path, no `tune` block, and a `montecarlo` block of the held-out size when it had none: a config
-    that `cdpr-mc run` runs as it is."""
+    path, no `tune` block, and the `montecarlo` block with the held-out comparison's samples
+    and seed (fresh samples, not the tuning's): a config that `cdpr-mc run` runs as it is."""
     data = copy.deepcopy(raw)
     data.pop("tune", None)
     data.pop("sweep", None)
@@ -108,9 +108,10 @@ def best_config(config: StudyConfig, raw: dict[str, Any], best: dict[str, float]
                 float(real[0]) if np.all(real == real[0]) else [float(k) for k in real]
             )
         u["stiffness_assumed"] = float(best["stiffness_assumed"])
-    if data.get("montecarlo") is None:
-        h = config.tune.heldout
-        data["montecarlo"] = {"samples": h.samples, "seed": h.seed}
+    # the held-out comparison's samples and seed (its other fields as the study had them):
+    # a run of it is judged on samples the tuning never saw, not on its training samples
+    h = config.tune.heldout
+    data["montecarlo"] = {**(data.get("montecarlo") or {}), "samples": h.samples, "seed": h.seed}
     data["name"] = f"{config.name or 'study'}_tuned"
     data["description"] = (
         f"{config.name or 'the study'} with the settings found by cdpr-mc tune: "

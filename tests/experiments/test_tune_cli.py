@@ -161,6 +161,12 @@ def test_best_config_is_a_ready_to_run_study(tmp_path):
     text = yaml.safe_dump(data, sort_keys=False)
     again = validate_data(yaml.safe_load(text), str(other / "best_config.yaml"), workspace=False)
     assert again.controller.velocity_gain == 3.25 and again.montecarlo.samples == 8
+    # a study with its own montecarlo block (the tuning's samples may be its first ones):
+    # the best config runs the held-out samples, the block's other fields kept
+    own = STUDY + "montecarlo: {samples: 512, seed: 0, chunk_steps: 100}\n"
+    config = load_config(write(tmp_path, own, "own.yaml"), workspace=False)
+    data = best_config(config, yaml.safe_load(own), {"velocity_gain": 3.25})
+    assert data["montecarlo"] == {"samples": 8, "seed": 5, "chunk_steps": 100}
 
 
 def test_heldout_intervals(rng):
