@@ -216,7 +216,17 @@ def _report_run(doc: _Doc, res: Results, fig_dir: Path) -> None:
         )
         doc.fig(p1, "Positioning error over time, with uncertainty and nominal (paper Fig. 1)")
         p2 = figure_tension(ts, fig_dir / "report_fig2_cable1_tension.png")
-        doc.fig(p2, "Cable 1 tension and its optimal over the first 3 s (paper Fig. 2)")
+        span = _first_seconds(ts["t_s"])
+        doc.fig(p2, f"Cable 1 tension and its optimal over {span} (paper Fig. 2)")
+
+
+def _first_seconds(t, shown: float = 3.0) -> str:
+    """What the tension figures show of a run with times ``t`` (s): its first ``shown`` s,
+    or the whole of a shorter one."""
+    import numpy as np  # deferred, as elsewhere in this module
+
+    end = float(np.nanmax(np.asarray(t, dtype=float))) if len(t) else 0.0
+    return f"the first {shown:g} s" if end > shown else f"the whole run ({end:g} s)"
 
 
 def _read_optional_json(path: Path):
@@ -329,7 +339,7 @@ def _report_mc(doc: _Doc, res: Results, fig_dir: Path, prefix: str = "") -> None
                 fig_dir / f"{prefix}tension_bands.png",
                 nominal=res.tables.get("nominal"),
             ),
-            "Cable 1 tension bands and its optimal tension over the first 3 s",
+            f"Cable 1 tension bands and its optimal tension over {_first_seconds(bands['t_s'])}",
         )
     slack = slack_table(ps)
     if len(slack):
@@ -433,13 +443,14 @@ def _certification(doc: _Doc, res: Results) -> None:
         )
     doc.p(
         f"{c['flagged_steps']} steps flagged, {c['records_kept']} records kept "
-        f"({c['records_dropped']} dropped"
+        f"({c['records_dropped']} dropped)"
         + (
-            f", {c['records_lost']} from samples lost before the step, not verified"
+            f", {c['records_lost']} flagged steps of samples already lost before them (nothing "
+            "to verify)"
             if c.get("records_lost")
             else ""
         )
-        + f"), {c['verified']} verified"
+        + f", {c['verified']} verified"
         + (" (a random subset drawn with the config seed)" if c["subset"] else "")
         + f": {c['certified']} certified, {c['refuted']} refuted, {c['undecided']} undecided. "
         f"Refuted fraction {_fmt(c['refuted_fraction'])} (95 % CI [{_fmt(lo)}, {_fmt(hi)}]). "
@@ -449,8 +460,9 @@ def _certification(doc: _Doc, res: Results) -> None:
     if "by_method" in c or "jump_proofs" in c:
         by, jumps = c.get("by_method", {}), c.get("jump_proofs", {})
         doc.p(
-            f"Decided by the fast interval pass: {by.get('fast', 0)}, by the ball-arithmetic "
-            f"path: {by.get('arb', 0)}, by the input check: {by.get('input', 0)}. Jumps of the "
+            f"The final status (certified, refuted or undecided) came from the fast interval "
+            f"pass for {by.get('fast', 0)} steps, the ball-arithmetic path for {by.get('arb', 0)}, "
+            f"the input check for {by.get('input', 0)}. Jumps of the "
             f"rest lengths followed through their located configuration changes: "
             f"{jumps.get('events', 0)}, proven by monotonicity without locating them: "
             f"{jumps.get('monotonicity', 0)} (docs/certify.md)."

@@ -245,7 +245,8 @@ def test_records_of_lost_samples_are_counted_not_verified(tmp_path):
     certs = experiments.load(out)["certificates"]
     assert sorted(certs["sample_id"]) == [0, 2]
     assert runner.invoke(app, ["report", str(out)]).exit_code == 0
-    assert "1 from samples lost before the step, not verified" in (out / "report.md").read_text()
+    text = (out / "report.md").read_text()
+    assert "3 records kept (0 dropped), 1 flagged steps of samples already lost before them" in text
 
 
 @pytest.mark.skipif(
@@ -300,4 +301,7 @@ def test_mc_study_with_events_end_to_end(tmp_path):
     assert len(res.records) == cert["refuted"] + cert["undecided"] + min(2, cert["certified"])
     assert runner.invoke(app, ["report", str(out)]).exit_code == 0
     assert "## Certification" in (out / "report.md").read_text()
-    assert "Decided by the fast interval pass" in (out / "report.md").read_text()
+    text = (out / "report.md").read_text()
+    assert "The final status (certified, refuted or undecided) came from the fast interval" in text
+    # the figures' captions say what they show of this short study (not "the first 3 s")
+    assert "over the whole run (" in text and "first 3 s" not in text
