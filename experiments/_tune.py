@@ -8,6 +8,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, get_args
 
@@ -145,11 +146,18 @@ def _risks(t):
 
 
 def run_tune(
-    config: StudyConfig, raw: dict[str, Any], folder: Path, *, progress: bool = True
+    config: StudyConfig,
+    raw: dict[str, Any],
+    folder: Path,
+    *,
+    progress: bool = True,
+    status: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Tune the study's `tune.variables` (cdpr_jax.tune), compare the study and the tuned
     settings on held-out samples (run_montecarlo, a fresh seed), and run the sensitivity
-    analysis at the tuned settings; write everything into `folder`."""
+    analysis at the tuned settings; write everything into `folder`. ``status`` receives a
+    line as each stage starts (its compilations take minutes on a CPU)."""
+    status = status or (lambda s: None)
     import jax
     import pandas as pd
     import yaml
@@ -170,6 +178,11 @@ def run_tune(
         cdpr_jax.Constraint(c.figure, c.limit, c.risk, c.level, c.weight, c.temperature)
         for c in t.constraints
     ]
+    status(
+        f"tuning {', '.join(t.variables)} on {t.samples} samples, at most "
+        f"{t.optimiser.steps} steps of {t.optimiser.name}; compiling the gradient program "
+        "first (1-3 min on CPU) ..."
+    )
     t0 = time.perf_counter()
     result = cdpr_jax.tune(
         study,
@@ -189,6 +202,10 @@ def run_tune(
     write_table(folder / "history.parquet", result.history)
     tuned = cdpr_jax.tuned_study(study, result.best)
 
+    status(
+        f"{len(result.history)} steps in {tune_s:.0f} s; the held-out comparison: the study and "
+        f"the tuned settings on {t.heldout.samples} fresh samples ..."
+    )
     t0 = time.perf_counter()
     key = jax.random.key(t.heldout.seed)
     runs = {
@@ -234,6 +251,10 @@ def run_tune(
     sens_s = 0.0
     if t.sensitivity.enabled:
         s = t.sensitivity
+        status(
+            f"the sensitivity at the tuned settings: gradients on {s.samples} samples (a "
+            "forward-mode program to compile), Sobol indices ..."
+        )
         figures = s.figures or list(dict.fromkeys([o.figure, *(c.figure for c in t.constraints)]))
         t0 = time.perf_counter()
         grads = cdpr_jax.gradient_sensitivity(tuned, s.samples, jax.random.key(s.seed), figures)

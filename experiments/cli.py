@@ -444,7 +444,9 @@ def tune(
     raw = _raw(config)
     try:
         summary = run_into(
-            out, lambda folder: run_tune(cfg, raw, folder, progress=progress), force=force
+            out,
+            lambda folder: run_tune(cfg, raw, folder, progress=progress, status=_status),
+            force=force,
         )
     except KeyboardInterrupt:
         _fail(f"interrupted (Ctrl-C): nothing was written to {out}", EXIT_INTERRUPTED)

@@ -199,6 +199,9 @@ def test_tune_command_and_report(tmp_path):
         text=True,
     )
     assert done.returncode == 0, done.stderr
+    # a line as each stage starts (their compilations take minutes)
+    for stage in ("cdpr-mc: tuning velocity_gain", "the held-out comparison", "the sensitivity"):
+        assert stage in done.stderr, done.stderr
     res = load(out)
     assert res.kind == "tune"
     h = res["history"]
