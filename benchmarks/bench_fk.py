@@ -3,6 +3,7 @@
 Run: python benchmarks/bench_fk.py
 """
 
+import argparse
 import time
 from pathlib import Path
 
@@ -62,4 +63,5 @@ def main():
 
 
 if __name__ == "__main__":
+    argparse.ArgumentParser(description=__doc__.split("\n")[0]).parse_args()  # --help; no options
     main()
