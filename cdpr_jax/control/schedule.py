@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cdpr_jax.physics.kinematics import Pose
-from cdpr_jax.physics.robot import Robot
+from cdpr_jax.physics.robot import Robot, check_stiffness
 from cdpr_jax.physics.tension import TensionSolution, optimal_tensions, rest_length_command
 from cdpr_jax.settings import ControllerSettings
 
@@ -95,8 +95,12 @@ def command_schedule(
 ) -> CommandSchedule:
     """Compute the high-level commands and the references of one trajectory.
 
-    Raises WorkspaceError when the tensions are infeasible at a pose of the trajectory.
+    stiffness_assumed: N/m, scalar or (m,): the stiffness the commands assume (default: the
+    robot's); ValueError unless finite and positive. Raises WorkspaceError when the tensions
+    are infeasible at a pose of the trajectory.
     """
+    if stiffness_assumed is not None:
+        check_stiffness("stiffness_assumed", stiffness_assumed, robot.n_cables)
     k_assumed = robot.stiffness if stiffness_assumed is None else jnp.asarray(stiffness_assumed)
     n_outer, n_inner = settings.timing.n_outer, settings.timing.n_inner
     t_inner = np.arange(n_inner + 1) * settings.timing.dt2

@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import numbers
 import sys
 import time
 from typing import Any, NamedTuple
@@ -45,7 +46,7 @@ from cdpr_jax.engine.metrics import (
 )
 from cdpr_jax.engine.step import init_batch, real_length_jumps, step
 from cdpr_jax.physics.kinematics import Pose
-from cdpr_jax.physics.robot import Robot
+from cdpr_jax.physics.robot import Robot, check_stiffness
 from cdpr_jax.physics.statics import apply_increment
 from cdpr_jax.settings import FlagThresholds
 from cdpr_jax.uncertainty.models import (
@@ -104,6 +105,8 @@ class Study:
     drawn around (`stiffness_model`); default None: the controller's assumed stiffness
     (`stiffness_assumed`, else the robot's). Give it to assume in the controller a stiffness
     other than the real cables' nominal one (a tuned `stiffness_assumed`).
+    stiffness_assumed and stiffness_nominal (N/m, scalar or (m,)) must be finite and
+    positive: ValueError (naming the field) when the Study is made.
     """
 
     robot: Robot
@@ -117,13 +120,21 @@ class Study:
     initial_pose_error: InitialPoseErrorModel = InitialPoseErrorModel()
     stiffness_nominal: Any = None
 
+    def __post_init__(self):
+        # a NaN, zero or negative stiffness is refused here, before any work
+        for name in ("stiffness_assumed", "stiffness_nominal"):
+            value = getattr(self, name)
+            if value is not None:
+                check_stiffness(name, value, self.robot.n_cables)
+
 
 def real_stiffness_nominal(study: Study) -> np.ndarray:
     """(m,) N/m: the nominal of the study's real stiffness draws (see `Study`)."""
     m = study.robot.n_cables
-    for k in (study.stiffness_nominal, study.stiffness_assumed):
+    for name in ("stiffness_nominal", "stiffness_assumed"):
+        k = getattr(study, name)
         if k is not None:
-            return np.broadcast_to(np.asarray(k, np.float64), (m,)).copy()
+            return check_stiffness(name, k, m)
     return np.broadcast_to(np.asarray(study.robot.stiffness, np.float64), (m,)).copy()
 
 
@@ -131,12 +142,13 @@ def real_stiffness_nominal(study: Study) -> np.ndarray:
 class MonteCarloResult:
     """Results of `run_montecarlo` (pandas DataFrames, SI units).
 
-    timings: setup_s, compile_s (of the chunk program: compiled once and loaded onto the
-    other devices, wall clock; 0 when an earlier run in the process made the same programs),
-    run_s,
+    timings: setup_s, compile_s (of the chunk programs: the chunk program, and the last
+    chunk's where chunk_steps does not divide the periods, each compiled once and loaded onto
+    the other devices, wall clock, before the first chunk runs; 0 when an earlier run in the
+    process made the same programs), run_s (compile_s included),
     sample_steps_per_s (run_s less compile_s), devices, block_size (samples per device),
-    chunk_memory_bytes (arguments, outputs and temporaries of one compiled chunk, summed over
-    the devices: what the engine holds besides the host results).
+    chunk_memory_bytes (arguments, outputs and temporaries of the first chunk's compiled
+    program, summed over the devices: what the engine holds besides the host results).
     """
 
     per_sample: Any
@@ -421,7 +433,7 @@ def _program(kind: str, **static):
     Each device runs its own copy: `programs_for` (`cdpr_jax.engine._programs`) compiles it
     for the first device and loads that executable onto the others (jit would compile it
     once per device), ahead of the first block: the init program in `_place_blocks`, the
-    chunk program in `_dispatch`.
+    chunk programs in `_prepare`.
     One-device calls are dispatched asynchronously, so every device works through its own
     queue of blocks while the host folds in the previous chunk; a multi-device program
     (`shard_map`) runs synchronously on the CPU client and makes each device wait for the
@@ -463,7 +475,7 @@ class _Plan(NamedTuple):
 
 def _plan(n_samples, devices, block_size, fixed_block) -> _Plan:
     devices = tuple(jax.local_devices() if devices is None else devices)
-    per_device = block_size or DEFAULT_BLOCK
+    per_device = DEFAULT_BLOCK if block_size is None else block_size
     if per_device < 1:
         raise ValueError(f"block_size: must be >= 1 sample per device, got {block_size}")
     if not fixed_block:
@@ -550,38 +562,53 @@ def _place_blocks(plan, params_host, key_impl, fixed, init, n_samples, first_sam
 
 @dataclasses.dataclass
 class _Probe:
-    """Compile seconds (wall clock: one compile, loaded onto the other devices; 0 when an
-    earlier run in the process made the same programs) and memory (summed over the
-    devices) of the chunk program."""
+    """Compile seconds of the chunk programs (wall clock: one compile per chunk length,
+    loaded onto the other devices; 0 when an earlier run in the process made the same
+    programs) and memory (summed over the devices) of the first chunk's program (None until
+    it is made)."""
 
     compile_s: float = 0.0
-    chunk_bytes: dict = dataclasses.field(default_factory=dict)
+    chunk_bytes: dict | None = None
 
 
-def _dispatch(chunk_fn, blocks, fixed, devices, l_start, probe=None):
-    """Queue one chunk of every block on its devices (asynchronously), advancing each block's
-    state and accumulators; returns the pending outputs, pending[b][d] (`ChunkOutput`).
-    The devices' programs are made for the first block (`programs_for`: every block has the
-    same shapes). probe: given on the first chunk, it receives their compile seconds and
-    memory."""
+def _chunk_args(fixed, d, blk, l_start_d):
+    """The arguments of device d's chunk program on its part `blk` of a block."""
+    state = (blk.params, blk.state, blk.acc)
+    return (*fixed[d], *state, l_start_d[d], blk.ids, blk.real, blk.trace)
+
+
+def _chunk_programs(chunk_fn, blocks, fixed, devices, l_start):
+    """(programs, seconds, l_start_d): the devices' programs of `chunk_fn`, made for the
+    first block (`programs_for`: every block has the same shapes; seconds 0 where they were
+    made before), and the start period placed on each device."""
     l_start_d = [jax.device_put(np.int64(l_start), dev) for dev in devices]
+    args = [_chunk_args(fixed, d, blk, l_start_d) for d, blk in enumerate(blocks[0])]
+    programs, seconds = programs_for(chunk_fn, args, devices)
+    return programs, seconds, l_start_d
 
-    def args(d, blk):
-        state = (blk.params, blk.state, blk.acc)
-        return (*fixed[d], *state, l_start_d[d], blk.ids, blk.real, blk.trace)
 
+def _prepare(chunk_fn, blocks, fixed, devices, probe):
+    """Make the devices' programs of one chunk length ahead of the run; the probe adds their
+    compile seconds, and takes the memory of the first chunk length's."""
+    if not blocks:
+        return
+    programs, seconds, _ = _chunk_programs(chunk_fn, blocks, fixed, devices, 0)
+    probe.compile_s += seconds
+    if probe.chunk_bytes is None:
+        probe.chunk_bytes = _memory(programs)
+
+
+def _dispatch(chunk_fn, blocks, fixed, devices, l_start):
+    """Queue one chunk of every block on its devices (asynchronously), advancing each block's
+    state and accumulators; returns the pending outputs, pending[b][d] (`ChunkOutput`)."""
     if not blocks:
         return []
-    programs, seconds = programs_for(
-        chunk_fn, [args(d, blk) for d, blk in enumerate(blocks[0])], devices
-    )
-    if probe is not None:
-        probe.compile_s, probe.chunk_bytes = seconds, _memory(programs)
+    programs, _, l_start_d = _chunk_programs(chunk_fn, blocks, fixed, devices, l_start)
     pending = []
     for row in blocks:
         outs = []
         for d, blk in enumerate(row):
-            out = programs[d](*args(d, blk))
+            out = programs[d](*_chunk_args(fixed, d, blk, l_start_d))
             blk.state, blk.acc = out.state, out.acc
             outs.append(out)
         pending.append(outs)
@@ -738,19 +765,59 @@ def _optimal_frame(schedule, settings, band_stride, m):
     )
 
 
-def _check_options(n_samples, chunk_steps, band_stride, record_sink, sink_capacity):
-    if n_samples < 1:
-        raise ValueError(f"n_samples: must be >= 1, got {n_samples}")
-    if chunk_steps < 1:
-        raise ValueError(f"chunk_steps: must be >= 1, got {chunk_steps}")
-    if record_sink is not None and (not callable(record_sink) or sink_capacity < 1):
+def _check_int(name, value, minimum):
+    """Refuse (ValueError naming `name`) a value that is not an integer >= minimum (a bool,
+    a float such as 2.0 or 2.5, included)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name}: must be >= {minimum}, got {value}")
+
+
+def _check_options(
+    n_samples,
+    chunk_steps,
+    band_stride,
+    record_sink,
+    sink_capacity,
+    *,
+    record_capacity,
+    block_size,
+    trace_samples,
+    first_sample,
+    band_gather,
+):
+    """Refuse bad arguments of `run_montecarlo` (ValueError naming the argument) before any
+    work. block_size None: the default; sink_capacity None: SINK_RECORDS."""
+    _check_int("n_samples", n_samples, 1)
+    _check_int("chunk_steps", chunk_steps, 1)
+    _check_int("band_stride", band_stride, 1)
+    _check_int("record_capacity", record_capacity, 0)
+    _check_int("first_sample", first_sample, 0)
+    if block_size is not None:
+        _check_int("block_size", block_size, 1)
+    if record_sink is not None and not callable(record_sink):
         raise ValueError("record_sink: must be callable, with sink_capacity >= 1")
-    if band_stride < 1:
-        raise ValueError(f"band_stride: must be >= 1, got {band_stride}")
+    if sink_capacity is not None:
+        _check_int("sink_capacity", sink_capacity, 1)
     if chunk_steps % band_stride:
         raise ValueError(
             f"chunk_steps: must be a multiple of band_stride ({band_stride}), got {chunk_steps}"
         )
+    try:
+        trace = list(trace_samples)
+    except TypeError:
+        raise ValueError(
+            f"trace_samples: must be a sequence of sample ids, got {trace_samples!r}"
+        ) from None
+    # a slice of a study (first_sample, band_gather) traces global ids of the whole study
+    whole = first_sample == 0 and band_gather is None
+    for i in trace:
+        if isinstance(i, bool) or not isinstance(i, numbers.Integral):
+            raise ValueError(f"trace_samples: sample ids must be integers, got {i!r}")
+        if i < 0 or (whole and i >= n_samples):
+            where = f"[0, {n_samples})" if whole else ">= 0 (global ids)"
+            raise ValueError(f"trace_samples: sample id {i} is not in {where}")
 
 
 def run_montecarlo(
@@ -813,8 +880,19 @@ def run_montecarlo(
     """
     from certify import StepRecord
 
+    _check_options(
+        n_samples,
+        chunk_steps,
+        band_stride,
+        record_sink,
+        sink_capacity,
+        record_capacity=record_capacity,
+        block_size=block_size,
+        trace_samples=trace_samples,
+        first_sample=first_sample,
+        band_gather=band_gather,
+    )
     sink_capacity = SINK_RECORDS if sink_capacity is None else int(sink_capacity)
-    _check_options(n_samples, chunk_steps, band_stride, record_sink, sink_capacity)
     metrics = check_metrics(metrics)
     settings, robot = study.settings, study.robot
     m = robot.n_cables
@@ -860,9 +938,8 @@ def run_montecarlo(
     probe = _Probe()
     capacity = CHUNK_RECORDS if record_sink is None else sink_capacity
 
-    def dispatch(c):
-        l_start, n_steps = chunks[c]
-        chunk_fn = _program(
+    def chunk_fn(n_steps):
+        return _program(
             "chunk",
             band_stride=band_stride,
             settings=settings,
@@ -872,10 +949,18 @@ def run_montecarlo(
             capacity=min(capacity, n_steps * plan.per_device),
             metrics=metrics,
         )
-        return _dispatch(chunk_fn, blocks, fixed, devices, l_start, probe if c == 0 else None)
+
+    def dispatch(c):
+        l_start, n_steps = chunks[c]
+        return _dispatch(chunk_fn(n_steps), blocks, fixed, devices, l_start)
 
     bar = _progress(len(chunks), progress)
     t_run = time.perf_counter()
+    # every chunk program is made before the first chunk is queued (the last chunk's is
+    # another where chunk_steps does not divide the periods): each compile counts in
+    # compile_s, and none runs beside the devices' work
+    for n_steps in dict.fromkeys(n for _, n in chunks):
+        _prepare(chunk_fn(n_steps), blocks, fixed, devices, probe)
     # all blocks of chunk c + 1 are queued before the results of chunk c are read: the
     # devices keep working while the host folds them in (bands, traces, records)
     pending = dispatch(0) if chunks else []
@@ -898,7 +983,7 @@ def run_montecarlo(
         "sample_steps_per_s": steps_total / max(run_s - probe.compile_s, 1e-9),
         "devices": [str(d) for d in devices],
         "block_size": plan.per_device,
-        "chunk_memory_bytes": probe.chunk_bytes,
+        "chunk_memory_bytes": probe.chunk_bytes or {},
     }
     counts, n_flagged, records, n_sunk = host.counts, host.n_flagged, host.records, host.n_sunk
     flag_counts = {

@@ -21,7 +21,7 @@ from cdpr_jax.control.schedule import (
 from cdpr_jax.engine.metrics import Metric, check_metrics, finalize_all, init_all, update_all
 from cdpr_jax.engine.step import init_batch, step
 from cdpr_jax.physics.kinematics import Pose
-from cdpr_jax.physics.robot import Robot
+from cdpr_jax.physics.robot import Robot, check_stiffness
 from cdpr_jax.physics.statics import apply_increment
 from cdpr_jax.physics.tension import optimal_tensions
 from cdpr_jax.settings import FlagThresholds
@@ -37,9 +37,9 @@ def sample_params(
     robot's), key of the measurement errors, gains (Kp 1/s, kp -) of the inner law
     (`cdpr_jax.control.laws.inner_law`; default its `default`), initial_offset (6,)."""
     law = inner_law(settings, gains)
+    if stiffness is not None:
+        check_stiffness("stiffness", stiffness, robot.n_cables, scalar=False)
     k = robot.stiffness if stiffness is None else jnp.asarray(stiffness, jnp.float64)
-    if k.shape != (robot.n_cables,) or not bool(jnp.all(k > 0)):
-        raise ValueError(f"stiffness: need {robot.n_cables} positive values (N/m), got {k}")
     key = jax.random.key(0) if key is None else key
     offset = jnp.zeros(6) if initial_offset is None else jnp.asarray(initial_offset, jnp.float64)
     if offset.shape != (6,) or not bool(jnp.all(jnp.isfinite(offset))):
@@ -104,6 +104,8 @@ def simulate(
         trajectory: an object with `position(t)`, `rotation(t)` (see `cdpr_jax.Circle`).
         settings: controller and simulation settings (`ControllerSettings`).
         stiffness: (m,) N/m real cable stiffness (default: the assumed one).
+        stiffness_assumed: N/m, scalar or (m,): the stiffness the controller assumes in its
+            commands (default: the robot's; ignored where `schedule` is given).
         error_model: rest-length measurement error (default: none).
         key: PRNG key of the measurement errors.
         gains: (Kp 1/s, kp -) inner-loop gains (default `cdpr_jax.default_gains`).
@@ -122,9 +124,12 @@ def simulate(
     metrics = check_metrics(metrics)
     model = MeasurementErrorModel() if error_model is None else error_model
     thresholds = FlagThresholds() if thresholds is None else thresholds
+    # the arguments are checked before the schedule's work
+    params = sample_params(robot, settings, stiffness, key, gains, initial_offset)
+    if stiffness_assumed is not None:
+        check_stiffness("stiffness_assumed", stiffness_assumed, robot.n_cables)
     if schedule is None:
         schedule = command_schedule(robot, trajectory, settings, stiffness_assumed)
-    params = sample_params(robot, settings, stiffness, key, gains, initial_offset)
     if initial_offset is not None:
         start = apply_increment(
             Pose(schedule.desired_position[0], schedule.desired_rotation[0]),

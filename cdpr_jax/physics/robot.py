@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Robot", "RobotFileError", "load_robot", "robot_from_dict"]
+__all__ = ["Robot", "RobotFileError", "check_stiffness", "load_robot", "robot_from_dict"]
 
 
 class RobotFileError(ValueError):
@@ -136,6 +136,26 @@ class Robot:
 
     def __repr__(self) -> str:
         return f"Robot(name={self.name!r}, cables={self.n_cables}, mass={float(self.mass):g} kg)"
+
+
+def check_stiffness(name: str, value, m: int, *, scalar: bool = True) -> np.ndarray:
+    """(m,) float64 N/m: a per-cable stiffness argument `name` checked on the host (before
+    any computation), one value for every cable where `scalar` (broadcast). Raises
+    ValueError naming `name` unless it is m (or, where `scalar`, one) finite positive
+    numbers: a NaN, zero, negative or infinite stiffness is no cable. The shared check of
+    every stiffness argument of the public API (`simulate`, `Study`, `command_schedule`)."""
+    want = f"{m} finite positive values (N/m)" + (", or one for every cable" if scalar else "")
+    try:
+        k = np.array(value, dtype=np.float64)  # a copy
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: need {want}, got {value!r}") from None
+    if scalar and k.ndim == 0:
+        k = np.full(m, float(k))
+    if k.shape != (m,):
+        raise ValueError(f"{name}: need {want}, got shape {k.shape}: {value!r}")
+    if not np.all(np.isfinite(k) & (k > 0)):
+        raise ValueError(f"{name}: need {want}, got {k}")
+    return k
 
 
 def _duplicate_pairs(a: np.ndarray, b: np.ndarray) -> bool:

@@ -115,8 +115,9 @@ class Equilibrium(NamedTuple):
 
     Fields: position (3,) m; rotation (3, 3); lengths rho (m,) m; tensions (m,) N;
     taut (m,) bool; residual (N, norm of the 6 equations); converged (bool: residual under
-    tolerance, pose finite); iterations; stable (bool: smallest eigenvalue of the symmetric
-    stiffness matrix is positive); min_stiffness_eig (its value, SI mixed units).
+    tolerance, pose finite, every rest length positive); iterations; stable (bool: smallest
+    eigenvalue of the symmetric stiffness matrix is positive); min_stiffness_eig (its value,
+    SI mixed units).
     """
 
     position: jnp.ndarray
@@ -226,8 +227,11 @@ def solve_equilibrium(
     `taut = rho > l0`, so taut cables have rho > l0 and tension > 0, slack ones rho <= l0.
 
     Args:
-        robot: the robot. l0: (m,) m rest lengths. pose0: start pose.
-        stiffness: (m,) N/m, overrides `robot.stiffness` (e.g. a sampled real stiffness).
+        robot: the robot. l0: (m,) m rest lengths, one per cable (another shape, a scalar
+            included, raises ValueError; a rest length <= 0 is no cable: `converged` is then
+            False). pose0: start pose.
+        stiffness: (m,) N/m, overrides `robot.stiffness` (e.g. a sampled real stiffness); a
+            scalar is every cable's.
         tol, rtol: convergence when |residual| <= tol + rtol * m g (N).
         max_iter: iteration limit; `converged` is False when it is reached.
         max_rotation: rad, largest orientation change of one iteration.
@@ -248,8 +252,16 @@ def solve_equilibrium(
         >>> bool(eq.converged), bool(eq.stable)
         (True, True)
     """
+    m = robot.n_cables
     k = robot.stiffness if stiffness is None else jnp.asarray(stiffness, dtype=jnp.float64)
     l0 = jnp.asarray(l0, dtype=jnp.float64)
+    # shapes are static (known under jit and vmap too): checked before any tracing
+    if l0.shape != (m,):
+        raise ValueError(f"l0: need shape ({m},), one rest length (m) per cable, got {l0.shape}")
+    if k.shape not in ((), (m,)):
+        raise ValueError(
+            f"stiffness: need shape ({m},) or one value for every cable (N/m), got {k.shape}"
+        )
     pose0 = Pose(jnp.asarray(pose0.position, jnp.float64), jnp.asarray(pose0.rotation, jnp.float64))
     threshold = tol + rtol * robot.mass * robot.gravity
     if max_translation is None:
@@ -276,7 +288,8 @@ def solve_equilibrium(
     terms = static_terms(robot, l0, k, pose)
     rnorm = jnp.linalg.norm(terms.residual)
     finite = jnp.all(jnp.isfinite(pose.position)) & jnp.all(jnp.isfinite(pose.rotation))
-    converged = (rnorm <= threshold) & finite
+    # a rest length <= 0 is no cable: no equilibrium of this robot
+    converged = (rnorm <= threshold) & finite & jnp.all(l0 > 0)
     min_eig = jnp.min(sym_eig(0.5 * (terms.hessian + terms.hessian.T), ascending=False)[0])
     return Equilibrium(
         position=pose.position,

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 import cdpr_jax as cj
+from cdpr_jax.engine import montecarlo
+from cdpr_jax.engine.montecarlo import real_stiffness_nominal
 from tests.helpers import ROBOTS, ROOT, solve
 
 ROBOT = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
@@ -310,3 +312,102 @@ def test_a_repeated_run_reuses_the_compiled_program(base):
     assert again.timings["chunk_memory_bytes"] == base.timings["chunk_memory_bytes"]
     assert base.timings["chunk_memory_bytes"]["temporaries"] > 0
     np.testing.assert_array_equal(_numbers(again.per_sample), _numbers(base.per_sample))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"stiffness_nominal": np.full(8, np.nan)}, "stiffness_nominal"),
+        ({"stiffness_nominal": -1000.0}, "stiffness_nominal"),
+        ({"stiffness_nominal": 0.0}, "stiffness_nominal"),
+        ({"stiffness_nominal": np.ones(3)}, "stiffness_nominal"),
+        ({"stiffness_assumed": np.full(8, np.nan)}, "stiffness_assumed"),
+        ({"stiffness_assumed": np.full(8, -1000.0)}, "stiffness_assumed"),
+    ],
+)
+def test_a_study_with_a_bad_stiffness_is_refused(kwargs, name):
+    """A NaN, zero, negative or misshapen stiffness is refused when the Study is made (the
+    run would lose every sample), naming the field; a good one gives the nominal."""
+    with pytest.raises(ValueError, match=rf"^{name}: need 8 finite positive values"):
+        cj.Study(ROBOT, CIRCLE, SETTINGS, **kwargs)
+    good = cj.Study(ROBOT, CIRCLE, SETTINGS, **{name: 900.0})
+    np.testing.assert_array_equal(real_stiffness_nominal(good), np.full(8, 900.0))
+
+
+class _NoWork(Exception):
+    """Raised where a run would start its work (the command schedule)."""
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    def refuse(*args, **kw):
+        raise _NoWork
+
+    monkeypatch.setattr(montecarlo, "command_schedule", refuse)
+
+
+@pytest.mark.parametrize(
+    ("n_samples", "kwargs", "name"),
+    [
+        (2.5, {}, "n_samples"),
+        (True, {}, "n_samples"),
+        (0, {}, "n_samples"),
+        (3, {"block_size": 0}, "block_size"),
+        (3, {"block_size": -1}, "block_size"),
+        (3, {"block_size": 2.0}, "block_size"),
+        (3, {"trace_samples": (7,)}, "trace_samples"),
+        (3, {"trace_samples": (3,)}, "trace_samples"),
+        (3, {"trace_samples": (-1,)}, "trace_samples"),
+        (3, {"trace_samples": (0.5,)}, "trace_samples"),
+        (3, {"record_capacity": -1}, "record_capacity"),
+        (3, {"chunk_steps": 20.0}, "chunk_steps"),
+        (3, {"band_stride": 0}, "band_stride"),
+        (3, {"record_sink": print, "sink_capacity": 0}, "sink_capacity"),
+    ],
+)
+def test_bad_options_are_refused_before_any_work(no_work, n_samples, kwargs, name):
+    with pytest.raises(ValueError, match=rf"^{name}: "):
+        cj.run_montecarlo(STUDY, n_samples, jax.random.key(0), progress=False, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"record_capacity": 0, "trace_samples": (), "block_size": None},
+        {"trace_samples": (0, 2), "block_size": 1},
+        # a slice of a study traces global ids, beyond the slice's samples
+        {"trace_samples": (7,), "first_sample": 0, "band_gather": lambda rows: rows},
+        {"trace_samples": (0,), "first_sample": 5},
+    ],
+)
+def test_good_options_pass_the_checks(no_work, kwargs):
+    with pytest.raises(_NoWork):
+        cj.run_montecarlo(STUDY, 3, jax.random.key(0), progress=False, **kwargs)
+
+
+def test_compile_s_counts_the_program_of_a_shorter_last_chunk(monkeypatch):
+    """Where chunk_steps does not divide the periods (100 = 60 + 40), the last chunk runs
+    another program: its compile counts in compile_s beside the first's, and both are
+    made before the run's first chunk (so sample_steps_per_s is the run's rate)."""
+    made = []
+    real = montecarlo.programs_for
+
+    def watch(fn, args, devices):
+        programs, seconds = real(fn, args, devices)
+        n_steps = fn.__wrapped__.keywords.get("n_steps")  # None: the init program
+        made.append((n_steps, seconds))
+        return programs, seconds
+
+    monkeypatch.setattr(montecarlo, "programs_for", watch)
+    res = cj.run_montecarlo(
+        STUDY, 2, jax.random.key(1), chunk_steps=60, trace_samples=(), progress=False
+    )
+    chunk = [(n, s) for n, s in made if n is not None]
+    fresh = [n for n, s in chunk if s > 0]
+    assert fresh[:2] == [60, 40], chunk  # both made, first the first chunk's, ahead of the run
+    assert [n for n, _ in chunk[2:]] == [60, 40], chunk  # the run's chunks find them made
+    assert res.timings["compile_s"] == pytest.approx(sum(s for _, s in chunk), rel=1e-12)
+    assert res.timings["compile_s"] < res.timings["run_s"]
+    steps = 2 * SETTINGS.timing.n_inner
+    rate = steps / (res.timings["run_s"] - res.timings["compile_s"])
+    assert res.timings["sample_steps_per_s"] == pytest.approx(rate, rel=1e-12)

@@ -132,6 +132,36 @@ def test_bad_stiffness_is_refused():
         )
 
 
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"stiffness": np.full(8, np.nan)}, "stiffness"),
+        ({"stiffness": 1000.0}, "stiffness"),
+        ({"stiffness": np.full(8, np.inf)}, "stiffness"),
+        ({"stiffness_assumed": np.full(8, np.nan)}, "stiffness_assumed"),
+        ({"stiffness_assumed": np.full(8, -1000.0)}, "stiffness_assumed"),
+        ({"stiffness_assumed": 0.0}, "stiffness_assumed"),
+        ({"stiffness_assumed": np.ones(3)}, "stiffness_assumed"),
+        ({"stiffness_assumed": "soft"}, "stiffness_assumed"),
+    ],
+)
+def test_bad_stiffness_arguments_are_refused_before_any_work(monkeypatch, kwargs, name):
+    """Every stiffness argument must be finite positive N/m per cable (stiffness_assumed may
+    be one value for every cable): ValueError naming it, before the schedule is computed."""
+    from cdpr_jax.control import schedule
+
+    def no_work(*args, **kw):
+        raise AssertionError("the schedule was computed")
+
+    monkeypatch.setattr(schedule, "tensions_along", no_work)
+    settings = cj.ControllerSettings.build(duration=0.05)
+    with pytest.raises(ValueError, match=rf"^{name}: need 8 finite positive values"):
+        cj.simulate(ROBOT, CIRCLE, settings, **kwargs)
+    if name == "stiffness_assumed":
+        with pytest.raises(ValueError, match=rf"^{name}: need 8 finite positive values"):
+            cj.command_schedule(ROBOT, CIRCLE, settings, kwargs[name])
+
+
 def test_measurement_keys_reproducible(slack_run):
     res, settings = slack_run
     again = cj.simulate(ROBOT, CIRCLE, settings, error_model=SLACKEN, key=jax.random.key(0))

@@ -174,3 +174,34 @@ def test_random_robots_return_consistent_equilibria(seed):
     w = np.asarray(cj.wrench_matrix(robot, eq.pose))
     g = np.asarray(cj.gravity_wrench(robot, eq.pose))
     assert np.linalg.norm(w @ t + g) < 1e-9
+
+
+@pytest.mark.parametrize(
+    "cut",
+    [lambda l0: l0[:6], lambda l0: l0[:1], lambda l0: 5.0, lambda l0: l0[:, None]],
+    ids=["6 of 8", "1 of 8", "scalar", "(8, 1)"],
+)
+def test_rest_lengths_of_another_shape_are_refused(cut):
+    """l0 must be one rest length per cable: another shape (one that broadcasts included)
+    is refused before the solve, naming l0."""
+    robot, pose, l0 = _paper_setup()
+    with pytest.raises(ValueError, match=r"^l0: need shape \(8,\)"):
+        cj.solve_equilibrium(robot, cut(l0), pose)
+
+
+def test_stiffness_of_another_shape_is_refused():
+    robot, pose, l0 = _paper_setup()
+    with pytest.raises(ValueError, match=r"^stiffness: need shape \(8,\)"):
+        cj.solve_equilibrium(robot, l0, pose, np.full(3, 1000.0))
+
+
+def test_nonpositive_rest_lengths_do_not_converge():
+    """A rest length <= 0 is no cable: the solve reports converged False (the descent itself
+    finds a stationary point of the energy, which is no equilibrium of this robot), where
+    the same solve with the positive rest lengths converges."""
+    robot, pose, l0 = _paper_setup()
+    assert bool(cj.solve_equilibrium(robot, l0, pose).converged)
+    rho = cj.inverse_kinematics(robot, pose)
+    for bad in (-rho, 0.0 * rho, l0.at[3].set(0.0)):
+        eq = cj.solve_equilibrium(robot, bad, pose)
+        assert not bool(eq.converged)
