@@ -175,7 +175,8 @@ class StreamCertifier:
             if self._external is None and self.n_jobs == 0:
                 self._fold(chunk, _run_chunk(chunk, self.options))
                 continue
-            while len(self._pending) >= self._limit():
+            limit = self._limit()  # once per chunk: a cluster's count is a round trip
+            while len(self._pending) >= limit:
                 self._collect_oldest()
             self._pending.append((chunk, self._pool().submit(_run_chunk, chunk, self.options)))
 
