@@ -27,7 +27,7 @@ cj.use_host_devices()  # before jax is imported: jaxlib reads XLA_FLAGS when it 
 
 import jax  # noqa: E402
 
-from cdpr_jax.bench import MAIN_JOB_RUN, main_job_study  # noqa: E402
+from cdpr_jax.bench import MAIN_JOB_RUN, main_job_study, positive_ints  # noqa: E402
 from cdpr_jax.engine import montecarlo, step  # noqa: E402
 
 _ABLATED = [False]  # read when a program is traced
@@ -60,13 +60,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--samples", type=int, default=8192)
     ap.add_argument("--duration", type=float, default=0.5, help="s of the 60 s circle")
-    ap.add_argument("--block-sizes", default="128,256,512", help="samples per device")
+    ap.add_argument(
+        "--block-sizes", type=positive_ints, default=[128, 256, 512], help="samples per device"
+    )
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--ablate-extra", action="store_true")
     args = ap.parse_args()
-    sizes = [int(x) for x in args.block_sizes.split(",")]
-    if not sizes or min(sizes) < 1 or args.rounds < 1 or args.samples < 1:
-        ap.error("--block-sizes, --rounds and --samples must be positive")
+    sizes = args.block_sizes
+    if args.rounds < 1 or args.samples < 1:
+        ap.error("--rounds and --samples must be positive")
     variants = [(f"block {b}", b, False) for b in sizes]
     if args.ablate_extra:
         _ablatable()

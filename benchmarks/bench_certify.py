@@ -59,6 +59,7 @@ from flint import arb
 
 import certify
 from cdpr_jax._xla_flags import cpu_model
+from cdpr_jax.bench import positive_ints
 from certify._actuator import l0_ball
 from certify._float_fk import Robot, cogiro_record, solve_fk
 from certify._intervals import ball, precision
@@ -464,7 +465,7 @@ def main() -> None:
     ap.add_argument("--main-job", type=int, default=0, metavar="SAMPLES")
     ap.add_argument("--records", default=None, metavar="FILE.npz")
     ap.add_argument("--keep", default=None, metavar="DIR", help="--main-job: keep its folder")
-    ap.add_argument("--chunk-sizes", default=None, metavar="N,N,...")
+    ap.add_argument("--chunk-sizes", type=positive_ints, default=None, metavar="N,N,...")
     ap.add_argument("--chunk-samples", type=int, default=256, metavar="SAMPLES")
     ap.add_argument("--chunk-records", type=int, default=12288, metavar="N")
     ap.add_argument(
@@ -488,8 +489,7 @@ def main() -> None:
         f" {os.cpu_count()} CPUs (load average {os.getloadavg()[0]:.1f})"
     )
     if args.chunk_sizes:
-        sizes = [int(x) for x in args.chunk_sizes.split(",")]
-        _chunk_sizes(args.chunk_samples, sizes, args.chunk_records)
+        _chunk_sizes(args.chunk_samples, args.chunk_sizes, args.chunk_records)
         return
     if args.records:
         _records_file(args.records, args.jobs)

@@ -24,6 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from cdpr_jax.bench import positive_ints
+
 BASE = """\
 robot: cogiro_paper
 trajectory: {{kind: circle, centre: [0.0, 0.0, 2.0], radius: 1.0, period: 10.0,
@@ -64,7 +66,7 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=8)
     ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--duration", type=float, default=0.05)
-    ap.add_argument("--workers", default="1,2")
+    ap.add_argument("--workers", type=positive_ints, default=[1, 2], help="workers per cluster")
     ap.add_argument("--cache", default=None, help="a persistent JAX compilation cache folder")
     ap.add_argument("--no-serial", action="store_true", help="skip the in-process reference")
     args = ap.parse_args()
@@ -110,7 +112,7 @@ def main() -> None:
         run_sweep(extra_cfg, extra_raw, tmp / "serial-extra", run, echo=quiet)
         rows.append(("in-process", None, wall, time.perf_counter() - t0))
         print(f"in-process: sweep {wall:.1f} s; load {_uptime()}")
-    for n in [int(x) for x in args.workers.split(",")]:
+    for n in args.workers:
         t0 = time.perf_counter()
         with open_cluster(f"local:{n}") as client:
             start = time.perf_counter() - t0

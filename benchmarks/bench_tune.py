@@ -26,6 +26,7 @@ cdpr_jax.use_host_devices()
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+from cdpr_jax.bench import positive_ints  # noqa: E402
 from cdpr_jax.design.objective import temperatures_for  # noqa: E402
 from cdpr_jax.design.tune import _penalised, study_values  # noqa: E402
 from experiments import load_config  # noqa: E402
@@ -53,11 +54,12 @@ def main() -> None:
     parser.add_argument("--no-engine", action="store_true", help="skip the run_montecarlo row")
     parser.add_argument(
         "--devices",
-        default=str(jax.local_device_count()),
+        type=positive_ints,
+        default=[jax.local_device_count()],
         help="comma-separated device counts for the evaluator (default: all local devices)",
     )
     args = parser.parse_args()
-    counts = [int(c) for c in args.devices.split(",")]
+    counts = args.devices
     if any(not 1 <= c <= jax.local_device_count() for c in counts):
         parser.error(f"--devices: counts between 1 and {jax.local_device_count()}, got {counts}")
     config = load_config(CONFIG, workspace=False)

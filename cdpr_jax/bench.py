@@ -23,6 +23,7 @@ compile time and the peak resident memory.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import math
@@ -35,7 +36,7 @@ import numpy as np
 
 from ._xla_flags import cpu_model
 
-__all__ = ["main", "measure", "main_job_study", "MAIN_JOB_RUN", "COGIRO_PAPER"]
+__all__ = ["main", "measure", "main_job_study", "positive_ints", "MAIN_JOB_RUN", "COGIRO_PAPER"]
 
 # The robot of the main job: the values of configs/robots/cogiro_paper.yaml (the seed paper's
 # CoGiRo variant), copied so that the bench runs from an installed package;
@@ -78,6 +79,21 @@ MAIN_JOB_RUN = {
     "record_capacity": 1000,
     "band_stride": 10,
 }
+
+
+def positive_ints(text: str) -> list[int]:
+    """The `type` of a benchmark script's list option: "128,256,512" -> [128, 256, 512].
+    Anything else (a word, an empty item, 0 or a negative count) is refused by argparse with
+    the option's name and this message, instead of a traceback."""
+    try:
+        values = [int(item) for item in text.split(",")]
+    except ValueError:
+        values = []
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(
+            f"need positive integers separated by commas (as 1,2,4), got {text!r}"
+        )
+    return values
 
 
 def _robot():
