@@ -29,7 +29,7 @@ import numpy as np
 
 from cdpr_jax._types import SampleParams
 from cdpr_jax.design.objective import FIGURE_NAMES, Evaluator, draw_samples, temperatures_for
-from cdpr_jax.engine.montecarlo import real_stiffness_nominal
+from cdpr_jax.engine.montecarlo import as_key, real_stiffness_nominal
 from cdpr_jax.uncertainty.models import initial_pose_offset
 
 __all__ = ["gradient_sensitivity", "sobol_inputs", "sobol_indices", "sobol_analyze"]
@@ -196,6 +196,7 @@ def sobol_indices(
     """
     import pandas as pd
 
+    key = as_key("key", key)
     names = sobol_inputs(study)
     if not names:
         raise ValueError("sobol_indices: the study has no uncertain input")

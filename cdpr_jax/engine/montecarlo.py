@@ -168,8 +168,25 @@ class MonteCarloResult:
         return summarize(self.per_sample, confidence)
 
 
+def as_key(name: str, key):
+    """`key` as a typed JAX PRNG key (`jax.random.key(seed)`); a legacy raw key
+    (`jax.random.PRNGKey(seed)`, uint32 of shape (2,)) is wrapped, the same bits. Raises
+    ValueError naming `name` for anything else (an integer seed, a batch of keys)."""
+    hint = "a jax.random.key, e.g. jax.random.key(0)"
+    dtype = getattr(key, "dtype", None)
+    if dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key):
+        if key.shape != ():
+            raise ValueError(f"{name}: need one key ({hint}), got keys of shape {key.shape}")
+        return key
+    if dtype == np.uint32 and getattr(key, "shape", None) == (2,):
+        return jax.random.wrap_key_data(key)
+    raise ValueError(f"{name}: need {hint}, got {key!r}")
+
+
 def sample_keys(key, n_samples: int, first: int = 0):
-    """Per-sample keys fold_in(key, i), i = first .. first + n - 1 (independent of n)."""
+    """Per-sample keys fold_in(key, i), i = first .. first + n - 1 (independent of n).
+    `key`: see `as_key`."""
+    key = as_key("key", key)
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_samples) + first)
 
 
@@ -842,7 +859,7 @@ def run_montecarlo(
     """Run `n_samples` uncertainty samples of the two-loop controller on the study's trajectory.
 
     Args:
-        study: the `Study`. n_samples: number of samples. key: a `jax.random.key`.
+        study: the `Study`. n_samples: number of samples. key: a `jax.random.key` (see `as_key`).
         chunk_steps: inner periods per compiled time chunk (memory ~ samples x chunk).
         block_size: samples per device in one compiled block (default 256: measured the
             fastest on CPU, see docs/performance.md; fewer when there are fewer samples).
@@ -880,6 +897,7 @@ def run_montecarlo(
     """
     from certify import StepRecord
 
+    key = as_key("key", key)
     _check_options(
         n_samples,
         chunk_steps,

@@ -12,7 +12,7 @@ import pytest
 
 import cdpr_jax as cj
 from cdpr_jax.engine import montecarlo
-from cdpr_jax.engine.montecarlo import real_stiffness_nominal
+from cdpr_jax.engine.montecarlo import real_stiffness_nominal, sample_keys
 from tests.helpers import ROBOTS, ROOT, solve
 
 ROBOT = cj.load_robot(ROBOTS / "cogiro_paper.yaml")
@@ -368,6 +368,25 @@ def no_work(monkeypatch):
 def test_bad_options_are_refused_before_any_work(no_work, n_samples, kwargs, name):
     with pytest.raises(ValueError, match=rf"^{name}: "):
         cj.run_montecarlo(STUDY, n_samples, jax.random.key(0), progress=False, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "key",
+    [0, np.uint32(7), jax.random.split(jax.random.key(0), 2), "0"],
+    ids=["int", "uint32", "two keys", "str"],
+)
+def test_a_key_that_is_no_jax_key_is_refused_before_any_work(no_work, key):
+    """An integer seed, a batch of keys: refused naming `key` (JAX's own error named a
+    vmap), before the schedule is computed."""
+    with pytest.raises(ValueError, match=r"^key: need (one key \()?a jax.random.key"):
+        cj.run_montecarlo(STUDY, 3, key, progress=False)
+
+
+def test_a_legacy_raw_key_draws_what_the_typed_key_draws():
+    """jax.random.PRNGKey(s) is jax.random.key(s)'s data: wrapped, the same samples."""
+    typed = sample_keys(jax.random.key(3), 4)
+    raw = sample_keys(jax.random.PRNGKey(3), 4)
+    np.testing.assert_array_equal(jax.random.key_data(raw), jax.random.key_data(typed))
 
 
 @pytest.mark.parametrize(
