@@ -296,7 +296,7 @@ def run_tune(
     if config.outputs.figures:
         fig_dir = folder / "figures"
         fig_dir.mkdir(exist_ok=True)
-        figure_history(result.history, fig_dir / "tune_history.png")
+        figure_history(result.history, fig_dir / "tune_history.png", objective.label())
         figure_distributions(table, [r[1] for r in _risks(t)], fig_dir / "tune_heldout.png")
     return {
         "best": {k: round(v, 6) for k, v in result.best.items()},
@@ -311,25 +311,46 @@ def run_tune(
 # ------------------------------------------------------------------ figures
 
 
-def figure_history(history, path: Path) -> Path:
-    """The objective (smoothed and exact) and the variables over the iterations."""
+def _axis_label(name: str, what: str | None = None) -> str:
+    """`what` (default `name`) with the unit of `name` (a figure or a variable)."""
+    from cdpr_jax.design.objective import unit_of
+
+    unit = unit_of(name)
+    what = name if what is None else what
+    return what if unit is None else f"{what} ({unit})"
+
+
+def figure_history(history, path: Path, objective: str | None = None) -> Path:
+    """The objective (smoothed and exact) and the variables over the iterations.
+    objective: its label (`Objective.label()`, the manifest's `objective`: "CVaR 0.9 of
+    max_tension_deviation_pct"), which names its figure and so its unit."""
+    from matplotlib.ticker import MaxNLocator
+
     from ._figures import _plt, _save
 
     plt = _plt()
+    label = "objective"
+    if objective:
+        label = _axis_label(objective.split()[-1], "objective")
     names = [c.removeprefix("grad_") for c in history.columns if c.startswith("grad_")]
     fig, axes = plt.subplots(1, 1 + len(names), figsize=(3.6 * (1 + len(names)), 3.2))
     ax = axes[0]
     ax.plot(history["step"], history["objective"], "o-", ms=3, label="smoothed (the gradient's)")
     ax.plot(history["step"], history["objective_exact"], "s-", ms=3, label="exact")
     ax.set_xlabel("iteration")
-    ax.set_ylabel("objective")
+    ax.set_ylabel(label)
+    if objective:
+        penalties = any(c.startswith("constraint_") for c in history.columns)
+        ax.set_title(objective + (" + constraint penalties" if penalties else ""), fontsize=8)
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     for ax, name in zip(axes[1:], names, strict=True):
         ax.plot(history["step"], history[name], "o-", ms=3, color="C2")
         ax.set_xlabel("iteration")
-        ax.set_ylabel(name)
+        ax.set_ylabel(_axis_label(name))
         ax.grid(alpha=0.3)
+    for ax in axes:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     return _save(fig, path)
 
 
@@ -345,7 +366,7 @@ def figure_distributions(table, figures, path: Path) -> Path:
             x = table.loc[table["setting"] == setting, f].to_numpy(float)
             x = x[np.isfinite(x)]
             ax.hist(x, bins=30, alpha=0.5, color=colour, label=setting)
-        ax.set_xlabel(f)
+        ax.set_xlabel(_axis_label(f))
         ax.set_ylabel("samples")
         ax.legend(fontsize=8)
     return _save(fig, path)
@@ -366,7 +387,7 @@ def figure_gradients(grads, path: Path) -> Path:
         ax.bar(np.arange(len(g)), y, color="C4", alpha=0.8)
         ax.errorbar(np.arange(len(g)), y, yerr=err * np.abs(scale), fmt="none", color="k")
         ax.set_xticks(np.arange(len(g)), g["input"], rotation=60, fontsize=7)
-        ax.set_ylabel(f"change of mean {f}\nper 1 % of the input")
+        ax.set_ylabel(_axis_label(f, f"change of mean {f}") + "\nper 1 % of the input")
         ax.axhline(0.0, color="k", lw=0.5)
     return _save(fig, path)
 
@@ -429,7 +450,8 @@ def report_tune(doc, res, fig_dir: Path) -> None:
     )
     h = res.tables.get("history")
     if h is not None:
-        doc.fig(figure_history(h, fig_dir / "report_tune_history.png"), "Objective and settings")
+        path = figure_history(h, fig_dir / "report_tune_history.png", m.get("objective"))
+        doc.fig(path, "Objective and settings")
     s = res.tables.get("heldout_summary")
     if s is not None:
         ho = m["heldout"]

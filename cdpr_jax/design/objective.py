@@ -55,6 +55,8 @@ __all__ = [
     "risk",
     "draw_samples",
     "Evaluator",
+    "VARIABLE_UNITS",
+    "unit_of",
 ]
 
 # figure -> (reduction over the periods, signal)
@@ -198,6 +200,27 @@ CONTROL_VARIABLES = (
     "velocity_limit",
 )
 ERROR_VARIABLES = ("error_low", "error_high", "error_mean", "error_std")
+# The unit of a figure (its name's last part) and of each variable, for labels. The error
+# variables are in the measurement-error model's own unit (its `unit`), not listed here.
+_UNITS = {"m": "m", "rad": "rad", "N": "N", "pct": "%"}
+VARIABLE_UNITS = {
+    "proportional_gain": "1/s",
+    "velocity_gain": "1",
+    "tau_min": "N",
+    "stiffness_assumed": "N/m",
+    "velocity_limit": "m/s",
+}
+
+
+def unit_of(name: str) -> str | None:
+    """The unit of a figure (`FIGURES`: "max_tension_deviation_pct" -> "%") or a variable
+    ("stiffness_assumed" -> "N/m", "stiffness_offset_3" -> "N/m"); None where it has no unit
+    of its own here (an error variable, an unknown name)."""
+    if name in FIGURES:
+        return _UNITS[name.rsplit("_", 1)[1]]
+    if name.startswith("stiffness_offset_"):
+        return "N/m"
+    return VARIABLE_UNITS.get(name)
 
 
 def check_variable(name: str, m: int) -> None:

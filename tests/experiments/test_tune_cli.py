@@ -309,3 +309,39 @@ def test_the_schema_names_the_optimisers_the_library_builds():
     from experiments._schema import OptimiserName
 
     assert get_args(OptimiserName) == OPTIMISERS
+
+
+def test_tune_figures_name_their_units(tmp_path, monkeypatch):
+    """The history's axes: the objective with its figure's unit, each variable with its own;
+    the held-out distributions with the figure's. Every control variable has a unit."""
+    import pandas as pd
+
+    from cdpr_jax.design.objective import CONTROL_VARIABLES, VARIABLE_UNITS, unit_of
+    from experiments import _figures
+    from experiments._tune import figure_distributions, figure_history
+
+    assert set(VARIABLE_UNITS) == set(CONTROL_VARIABLES)
+    assert unit_of("stiffness_offset_2") == "N/m" and unit_of("error_high") is None
+    figs = []
+    real = _figures._save
+    monkeypatch.setattr(_figures, "_save", lambda fig, path: figs.append(fig) or real(fig, path))
+    history = pd.DataFrame(
+        {
+            "step": [0, 1],
+            "objective": [120.0, 110.0],
+            "objective_exact": [121.0, 111.0],
+            "velocity_gain": [2.0, 1.8],
+            "tau_min": [0.1, 0.2],
+            "grad_velocity_gain": [1.0, 0.5],
+            "grad_tau_min": [-3.0, -1.0],
+        }
+    )
+    figure_history(history, tmp_path / "h.png", "CVaR 0.9 of max_tension_deviation_pct")
+    labels = [ax.get_ylabel() for ax in figs[-1].axes]
+    assert labels == ["objective (%)", "velocity_gain (1)", "tau_min (N)"]
+    assert figs[-1].axes[0].get_title() == "CVaR 0.9 of max_tension_deviation_pct"
+    table = pd.DataFrame(
+        {"setting": ["before", "after"] * 3, "max_position_error_m": np.linspace(1, 2, 6)}
+    )
+    figure_distributions(table, ["max_position_error_m"], tmp_path / "d.png")
+    assert figs[-1].axes[0].get_xlabel() == "max_position_error_m (m)"
