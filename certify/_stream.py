@@ -13,8 +13,10 @@ workers, and of where they run:
 
 - per step, the columns of `BatchResult.columns` that certificates.parquet holds (no boxes);
 - the records (a `RecordBatch`) of every refuted or undecided step, and a uniform random
-  sample of `keep_certified` certified ones (each certified step gets a key from a generator
-  seeded with `seed`, in order; the `keep_certified` smallest keys are kept);
+  sample of `keep_certified` certified ones (each certified step gets a pseudo-random key
+  from `seed` and its own sample id and step index, `step_keys`; the `keep_certified`
+  smallest keys are kept, so the sample does not depend on the order the steps come in:
+  the same for any chunk size, block size or device count of the simulation);
 - counts by status, by flag kind and by sample (`StreamResult`).
 
 `finish()` waits for everything and returns the `StreamResult`.
@@ -107,6 +109,29 @@ def worker_env() -> dict[str, str]:
     return {name: os.environ.get(name, "1") for name in WORKER_THREAD_VARS}
 
 
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+
+
+def step_keys(seed: int, sample_id, step_index) -> np.ndarray:
+    """uint64 keys of steps, a function of (seed, sample id, step index) alone: SplitMix64's
+    finaliser of (sample_id << 32 | step_index) + (seed + 1) * golden ratio. It is a
+    bijection of its 64-bit input, so distinct steps of one seed never share a key, and
+    the keys are as good as uniform: the steps with the k smallest keys are a uniform
+    random sample of k. Ids and indices must be in [0, 2**32)."""
+    sample_id = np.asarray(sample_id, dtype=np.int64)
+    step_index = np.asarray(step_index, dtype=np.int64)
+    if sample_id.size and (
+        min(sample_id.min(), step_index.min()) < 0
+        or max(sample_id.max(), step_index.max()) >= 2**32
+    ):
+        raise ValueError("step_keys: sample ids and step indices must be in [0, 2**32)")
+    offset = np.array([(seed + 1) % 2**64], dtype=np.uint64) * _GOLDEN  # wraps mod 2**64
+    z = ((sample_id.astype(np.uint64) << np.uint64(32)) | step_index.astype(np.uint64)) + offset
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
 def _run_chunk(batch: RecordBatch, options: dict) -> BatchResult:
     return certify_chunk(batch, **options)
 
@@ -153,13 +178,13 @@ class StreamCertifier:
         self._max_pending = None if max_pending is None else max(1, int(max_pending))
         self.keep_certified = int(keep_certified)
         self.options = options
-        self._rng = np.random.default_rng(seed)
+        self.seed = int(seed)
         self._pending: deque = deque()
         self._executor = None
         self._cols: list[dict] = []
         self._bad: list[RecordBatch] = []
         self._sample: RecordBatch | None = None
-        self._sample_keys = np.zeros(0)
+        self._sample_keys = np.zeros(0, dtype=np.uint64)
         self._n = 0
         self._t0: float | None = None
         self._closed = False
@@ -244,9 +269,9 @@ class StreamCertifier:
         if np.any(bad):
             self._bad.append(chunk.take(np.flatnonzero(bad)))
         good = np.flatnonzero(~bad)
-        keys = self._rng.random(good.size)  # one key per certified step, in order
         if self.keep_certified and good.size:
             new = chunk.take(good)
+            keys = step_keys(self.seed, new.sample_id, new.step_index)
             pool = new if self._sample is None else RecordBatch.concat([self._sample, new])
             all_keys = np.concatenate([self._sample_keys, keys])
             if len(pool) > self.keep_certified:

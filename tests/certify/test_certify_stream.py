@@ -57,6 +57,43 @@ def test_stream_equals_certify_batch_and_keeps_what_it_says(mixed):
     assert again.records.step_index.tolist() == kept.step_index.tolist()
 
 
+def test_the_kept_sample_does_not_depend_on_the_order_of_the_steps(mixed):
+    """The engine hands over steps in the order of its time chunks and blocks, which
+    chunk_steps and the block size change: the kept certified steps are those with the
+    smallest keys of (seed, sample id, step index), whatever the order."""
+    from certify._stream import step_keys
+
+    res = _stream(mixed, [11], n_jobs=0, chunk_size=5, keep_certified=4, seed=3)
+    backwards = mixed.take(np.arange(len(mixed))[::-1])
+    again = _stream(backwards, [4, 9], n_jobs=0, chunk_size=7, keep_certified=4, seed=3)
+    for k in ("sample_id", "step_index"):
+        assert getattr(again.records, k).tolist() == getattr(res.records, k).tolist()
+    good = res.columns["status"] == "certified"
+    keys = step_keys(3, res.columns["sample_id"][good], res.columns["step_index"][good])
+    want = np.argsort(keys)[:4]
+    kept = set(zip(res.records.sample_id.tolist(), res.records.step_index.tolist(), strict=True))
+    ids, steps = res.columns["sample_id"][good][want], res.columns["step_index"][good][want]
+    assert {(int(i), int(j)) for i, j in zip(ids, steps, strict=True)} <= kept
+    other = _stream(mixed, [11], n_jobs=0, chunk_size=5, keep_certified=4, seed=4)
+    assert other.records.step_index.tolist() != res.records.step_index.tolist()
+
+
+def test_step_keys_are_distinct_and_uniform():
+    from certify._stream import step_keys
+
+    ids, steps = np.divmod(np.arange(200_000), 500)
+    keys = step_keys(0, ids, steps)
+    assert keys.dtype == np.uint64 and np.unique(keys).size == keys.size
+    u = (keys >> np.uint64(11)).astype(np.float64) / 2.0**53
+    # 200,000 uniform draws: mean 1/2 and variance 1/12 within 5 standard errors
+    assert abs(u.mean() - 0.5) < 5 * np.sqrt(1 / 12 / u.size)
+    assert abs(u.var() - 1 / 12) < 5 * np.sqrt(1 / 180 / u.size)
+    assert np.array_equal(step_keys(0, ids[:7], steps[:7]), keys[:7])  # a function of its inputs
+    assert not np.array_equal(step_keys(1, ids, steps), keys)
+    with pytest.raises(ValueError, match="step_keys"):
+        step_keys(0, [2**32], [0])
+
+
 def _assert_same(inline, got):
     """Two StreamResults with the same kept columns (all but the times) and records."""
     for k, v in inline.columns.items():
