@@ -80,17 +80,24 @@ def _binomial_root(n: int, k: int, q: float) -> float:
 def summarize(per_sample, confidence: float = 0.95):
     """Summary table: one row per scalar metric (mean, std, quantiles, CI of the mean), and one
     row per cable for the probability that it goes slack at least once, and one for the
-    probability that a sample is lost (exact binomial CIs). The figures of a metric are over
-    the samples where it is finite (its n); the loss columns (lost, lost_at_s, loss_reason,
-    loss_distance_m) are summarised by that last row only."""
+    probability that a sample is lost (exact binomial CIs). A lost sample (column `lost`) is
+    left out of every row but `lost_steps` and the loss probability: its counts and slack
+    fractions stop where it was lost, so they would bias the rest (its maxima and means are
+    NaN anyway). The figures of a metric are over the samples not lost where it is finite
+    (its n); the loss columns (lost, lost_at_s, loss_reason, loss_distance_m) are summarised
+    by the last row only."""
     import pandas as pd
 
+    everyone = per_sample
+    if "lost" in per_sample.columns:
+        per_sample = per_sample[~per_sample["lost"].to_numpy(dtype=bool)]
     rows = []
     skip = {"sample_id", "lost", "lost_at_s", "loss_reason", "loss_distance_m"}
     for col in per_sample.columns:
         if col in skip or col.startswith("stiffness_") or col.startswith("slack_fraction_"):
             continue
-        v = per_sample[col].to_numpy(dtype=float)
+        table = everyone if col == "lost_steps" else per_sample
+        v = table[col].to_numpy(dtype=float)
         mean, lo, hi = mean_ci(v, confidence)
         q = np.nanquantile(v, _QUANTILES) if np.isfinite(v).any() else [math.nan] * 4
         rows.append(
@@ -114,15 +121,16 @@ def summarize(per_sample, confidence: float = 0.95):
         rows.append(
             {
                 "metric": "slack_probability_" + col.removeprefix("slack_fraction_"),
-                "mean": k / n,
+                "mean": k / n if n else math.nan,
                 "std": math.nan,
                 "ci_low": lo,
                 "ci_high": hi,
                 "n": n,
             }
         )
-    if "lost" in per_sample.columns:
-        k = int(per_sample["lost"].to_numpy(dtype=bool).sum())
+    if "lost" in everyone.columns:
+        n = len(everyone)
+        k = int(everyone["lost"].to_numpy(dtype=bool).sum())
         lo, hi = clopper_pearson(k, n, confidence)
         rows.append(
             {

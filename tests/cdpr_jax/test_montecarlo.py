@@ -249,6 +249,40 @@ def test_standard_error_falls_like_inverse_sqrt_n(base):
     np.testing.assert_allclose(half, 1.959964 * v.std(ddof=1) / np.sqrt(v.size), rtol=1e-5)
 
 
+def test_summary_leaves_lost_samples_out_of_every_row_but_the_loss_ones():
+    """A lost sample's counts and slack fractions stop where it was lost (finite, unlike its
+    maxima): the summary's rows are over the samples not lost, lost_steps and the loss
+    probability over all; a study whose samples are all lost gives NaN, not an error."""
+    import pandas as pd
+
+    rng = np.random.default_rng(2)
+    n, lost = 40, np.zeros(40, bool)
+    lost[[3, 17, 30]] = True
+    table = pd.DataFrame(
+        {
+            "sample_id": np.arange(n),
+            "max_position_error_m": np.where(lost, np.nan, rng.uniform(1e-3, 3e-3, n)),
+            "configuration_changes": np.where(lost, 400, rng.integers(60, 90, n)),
+            "lost_steps": np.where(lost, 5, 0),
+            "slack_fraction_1": np.where(lost, 0.5, np.r_[np.zeros(20), np.full(20, 0.1)]),
+            "lost": lost,
+        }
+    )
+    s = cj.summarize(table).set_index("metric")
+    alive = table[~lost]
+    for col in ("max_position_error_m", "configuration_changes"):
+        assert s.loc[col, "n"] == 37
+        assert s.loc[col, "mean"] == pytest.approx(alive[col].mean(), rel=1e-14)
+        assert s.loc[col, "q95"] == pytest.approx(np.quantile(alive[col], 0.95), rel=1e-14)
+    assert s.loc["slack_probability_1", "n"] == 37
+    assert s.loc["slack_probability_1", "mean"] == pytest.approx(19 / 37)  # 20 of 40 minus 1
+    assert s.loc["lost_steps", "n"] == 40 and s.loc["lost_steps", "mean"] == 15 / 40
+    assert s.loc["lost_probability", "n"] == 40 and s.loc["lost_probability", "mean"] == 3 / 40
+    gone = cj.summarize(table.assign(lost=True)).set_index("metric")
+    assert np.isnan(gone.loc["slack_probability_1", "mean"])
+    assert gone.loc["lost_probability", "mean"] == 1.0
+
+
 def test_clopper_pearson_reference_values():
     lo, hi = cj.clopper_pearson(0, 10)
     assert lo == 0.0 and abs(hi - 0.3084971) < 1e-6  # 1 - 0.025**(1/10)
