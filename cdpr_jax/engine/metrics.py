@@ -30,8 +30,10 @@ duration):
 - slack_fraction (per cable, per_sample: slack_fraction_<i>): fraction of the duration the
   cable is slack (event times inside periods included).
 - configuration_changes: number of cable-configuration changes (each cable's change counts;
-  at most one per cable and inner period, the first, is counted and located); per cable
-  configuration_changes_per_cable (per_sample: configuration_changes_<i>).
+  at most one per cable and inner period, the first, is counted and located), counted from
+  the start state at t = 0, whose rest lengths already hold the first measurement's error
+  (so a cable may be slack at t = 0: samples of the shipped case-2 reading do start so);
+  per cable configuration_changes_per_cable (per_sample: configuration_changes_<i>).
 - not_converged_steps, flagged_steps: periods whose FK missed its tolerance / were flagged.
 - lost_steps: periods whose pose is not finite: the FK found no equilibrium on the platform's
   branch from the previous pose (see `SolverOptions.branch_radius`), after which the run
