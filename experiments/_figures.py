@@ -158,7 +158,11 @@ def figure_tension_bands(
     _band(ax, b, 1.0, "tension", "C1")
     if nominal is not None and f"tension_{cable}_N" in nominal:
         n = nominal[nominal["t_s"] <= t_max]
-        ax.plot(n["t_s"], n[f"tension_{cable}_N"], lw=1, color="C2", label="without uncertainty")
+        # wide beneath the optimal's dashes: the two often agree to a fraction of a newton
+        ax.plot(
+            n["t_s"], n[f"tension_{cable}_N"], lw=3, alpha=0.6, color="C2",
+            label="without uncertainty",
+        )  # fmt: skip
     col = f"optimal_tension_{cable}_N"
     if optimal is not None and col in optimal:
         o = optimal[optimal["t_s"] <= t_max]

@@ -146,8 +146,20 @@ def _config_summary(doc: _Doc, manifest: dict[str, Any]) -> None:
     import pandas as pd
 
     cfg = manifest.get("config", {})
-    rows = []
-    for block in ("robot", "trajectory", "controller", "uncertainty", "montecarlo"):
+    rows = [{"field": "seed", "value": str(cfg["seed"])}] if "seed" in cfg else []
+    # every block that decides a result (the flag thresholds decide every flag count);
+    # `outputs` and `clusters` say only where and how it ran
+    for block in (
+        "robot",
+        "trajectory",
+        "controller",
+        "uncertainty",
+        "montecarlo",
+        "flags",
+        "certification",
+        "sweep",
+        "tune",
+    ):
         value = cfg.get(block)
         if not isinstance(value, dict):
             continue
