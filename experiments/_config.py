@@ -1,6 +1,7 @@
 """Study YAML files -> validated `StudyConfig` -> cdpr_jax objects.
 
-`load_config` reads a file (UTF-8) with ``yaml.safe_load``, validates every top-level block,
+`load_config` reads a file (UTF-8) with `load_yaml` (PyYAML's safe loader with YAML 1.2's
+booleans), validates every top-level block,
 runs the physical checks and (optionally) the workspace check, and raises one `ConfigError`
 listing every problem as ``file:line: field.path: message``. Line numbers come from the
 composed YAML node tree (``yaml.compose``). Nothing is run or written for an invalid file.
@@ -13,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -89,6 +91,28 @@ class LineMap:
         return line
 
 
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2's booleans: true and false (True, TRUE, False,
+    FALSE) only. YAML 1.1's yes / no / on / off / y / n stay text, so that `name: no` is a
+    name and `locate_events: yes` is refused by the strict schema (a boolean field takes
+    true or false) instead of silently read as a boolean."""
+
+
+_BOOL = "tag:yaml.org,2002:bool"
+_Loader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag != _BOOL]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_Loader.add_implicit_resolver(
+    _BOOL, re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF")
+)
+
+
+def load_yaml(text: str) -> Any:
+    """The data of a config's YAML text, as every reader of a config reads it (`_Loader`)."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 (a safe loader)
+
+
 def parse_yaml(text: str | bytes, file: str) -> tuple[Any, LineMap, list[ConfigIssue]]:
     """(data, line map, issues) of a YAML text (or of a file's bytes, UTF-8): bytes that are
     not UTF-8 and malformed YAML (data None), duplicate keys (YAML itself would keep the last
@@ -99,8 +123,8 @@ def parse_yaml(text: str | bytes, file: str) -> tuple[Any, LineMap, list[ConfigI
         except UnicodeDecodeError as exc:
             return None, LineMap(None), [_not_utf8(exc, file)]
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
+        root = yaml.compose(text, Loader=_Loader)
+        data = load_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         problem = getattr(exc, "problem", None) or str(exc)

@@ -34,9 +34,10 @@ from cdpr_jax.settings import OPTIONS, ControllerSettings, FlagThresholds  # imp
 
 # The models are strict (`_Model`): an integer field takes an int, not 4.0, "4" or true; a
 # boolean field takes true or false, not 1 or "yes"; a float field takes an int or a float,
-# not true or "1.0". One exception: YAML 1.1 (`yaml.safe_load`) reads a number in exponent
-# notation without a dot or without a signed exponent (`1.0e8`, `1e-9`, `5.0e4`) as text;
-# such a text is read as the number it is (`Number`), as YAML 1.2 reads it.
+# not true or "1.0". One exception: YAML 1.1 (PyYAML's safe loader) reads a number in
+# exponent notation without a dot or without a signed exponent (`1.0e8`, `1e-9`, `5.0e4`) as
+# text; such a text is read as the number it is (`Number`), as YAML 1.2 reads it. YAML 1.1's
+# booleans yes / no / on / off are text already (`_config.load_yaml`, YAML 1.2's booleans).
 _EXPONENT_TEXT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
 
 

@@ -36,10 +36,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from . import _interrupt as interrupt
-from ._config import validate_data
+from ._config import load_yaml, validate_data
 from ._lock import folder_lock
 from ._points import apply_overrides, expand_sweep
 from ._safety import (
@@ -97,7 +95,7 @@ def keyed_config(config: StudyConfig) -> dict[str, Any]:
     robot = {}
     path = robot_file(config)
     if path is not None:
-        raw = yaml.safe_load(path.read_text())
+        raw = load_yaml(path.read_text())
         robot = {k: v for k, v in (raw or {}).items() if k not in ("name", "source", "notes")}
     robot.update({k: v for k, v in data["robot"].items() if k != "file" and v is not None})
     robot.pop("name", None)

@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-import yaml
 from pydantic import ValidationError
 
 from cdpr_jax import bench as bench_mod
@@ -27,7 +26,7 @@ from cdpr_jax._xla_flags import disable_ynn_fusions, use_host_devices
 from . import _interrupt as interrupt
 from . import _run  # `_run.run_study` is looked up when a command runs (a test replaces it)
 from . import _shipped as shipped
-from ._config import ConfigError, load_config
+from ._config import ConfigError, load_config, load_yaml
 from ._distributed import (
     LaunchError,
     distributed_montecarlo,
@@ -91,7 +90,7 @@ def _load(config: Path, workspace: bool = True):
 
 
 def _raw(config: Path):
-    return yaml.safe_load(config.read_text())
+    return load_yaml(config.read_text())
 
 
 def _find_study(config: Path) -> Path:
@@ -542,7 +541,7 @@ def configs() -> None:
     shipped robots (`robot: NAME` in a study config), with the folder they are read from."""
 
     def fields(path: Path) -> dict:
-        data = yaml.safe_load(path.read_text())
+        data = load_yaml(path.read_text())
         return data if isinstance(data, dict) else {}
 
     names, robots = shipped.shipped_configs(), shipped.shipped_robots()

@@ -316,6 +316,9 @@ def test_an_invalid_required_block_does_not_hide_the_other_blocks_errors(tmp_pat
         ("radius: 1.0", "radius: '1.0'", "trajectory.radius", "valid number (got '1.0')"),
         ("dt2: 0.001", "dt2: 0.001\n  locate_events: 'yes'", "controller.locate_events", "true"),
         ("dt2: 0.001", "dt2: 0.001\n  locate_events: 1", "controller.locate_events", "(got 1)"),
+        # YAML 1.1's booleans are text (YAML 1.2's booleans): refused, not read as true
+        ("dt2: 0.001", "dt2: 0.001\n  locate_events: yes", "controller.locate_events", "true"),
+        ("", "certification: {enabled: on}\n", "certification.enabled", "got 'on'"),
         ("dt2: 0.001", "dt2: 0.001\n  look_ahead: 2.0", "controller.look_ahead", "integer"),
         ("", "certification: {enabled: 'true'}\n", "certification.enabled", "valid boolean"),
         ("{kind: nominal}", "{kind: nominal}\n  stiffness_assumed: true",
@@ -330,6 +333,12 @@ def test_numbers_and_booleans_have_strict_types(tmp_path, old, new, path, messag
     assert issue.path == path and message in issue.message
     key = f"{path.split('.')[-1]}:"
     assert issue.line == next(i for i, line in enumerate(text.splitlines(), 1) if key in line)
+
+
+def test_yaml_1_1_booleans_are_text(tmp_path):
+    """`name: no` is the name "no" (YAML 1.1 read it as false: "must be a string")."""
+    text = "name: no\n" + GOOD
+    assert load_config(write(tmp_path, text), workspace=False).name == "no"
 
 
 def test_an_int_is_a_float_and_exponent_text_is_a_number(tmp_path):
