@@ -7,8 +7,8 @@ first name that needs JAX imports it through `cdpr_jax._jax`, which switches flo
 
 ``import cdpr_jax`` does set one environment variable: it turns XLA's YNNPACK fusions off on
 CPU (they slow the simulator down) unless XLA_FLAGS already names them. XLA reads the
-variable when jax is imported, so import cdpr_jax before jax; the other way round, it warns
-(see `cdpr_jax._xla_flags`).
+variable when JAX first computes, so import cdpr_jax before any JAX computation; the other
+way round, it warns (see `cdpr_jax._xla_flags`).
 """
 
 from __future__ import annotations

@@ -3,7 +3,8 @@
 Every subpackage that uses JAX imports this module first (in its ``__init__``), so float64
 is switched on before cdpr_jax creates a JAX array. YNNPACK fusions are turned off by
 ``import cdpr_jax`` itself, before this module imports jax (`cdpr_jax._xla_flags`: XLA
-reads XLA_FLAGS when jax is imported; a script that imports jax first gets a warning).
+reads XLA_FLAGS when JAX first computes; a script that has computed with JAX first gets a
+warning).
 `import cdpr_jax` alone imports no JAX (the settings and the package's names load on first
 use).
 """

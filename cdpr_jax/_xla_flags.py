@@ -11,11 +11,13 @@ docs/performance.md ("What was done, with its measured effect") has the measurem
   `cdpr-mc` command line does (`use_host_devices()`), and so can a user script, before it
   imports JAX.
 
-Both only take effect if set **before `import jax`**: jaxlib reads XLA_FLAGS once, when it
-loads (jax 0.10; measured: a flag set after `import jax` but before the first computation
-changes nothing). A script that imports jax first keeps YNNPACK fusions on: it runs slower,
-and its results can differ from those of `cdpr-mc` in the last digits (about 1e-13 relative
-in event times), because the programs XLA makes differ. Both functions warn in that case.
+Both only take effect if set **before JAX's first computation**: XLA reads XLA_FLAGS once,
+when JAX starts its backends (jax 0.10.2, measured: a flag set after `import jax` but before
+any computation takes effect, the device count and the YNNPACK fusions alike; one set after
+a computation does not). A script that has computed with JAX first keeps YNNPACK fusions
+on: it runs slower, and its results can differ from those of `cdpr-mc` in the last digits
+(about 1e-13 relative in event times), because the programs XLA makes differ. Both
+functions warn in that case.
 """
 
 from __future__ import annotations
@@ -30,28 +32,37 @@ __all__ = [
     "cpuinfo_lines",
     "disable_ynn_fusions",
     "use_host_devices",
-    "jax_was_imported",
+    "xla_flags_were_read",
 ]
 
 _YNN = "--xla_cpu_experimental_ynn_fusion_type"
 _DEVICES = "--xla_force_host_platform_device_count"
 
 
-def jax_was_imported() -> bool:
-    """True once JAX is imported in this process: XLA_FLAGS set later has no effect."""
-    return "jax" in sys.modules
+def xla_flags_were_read() -> bool:
+    """True once JAX has started its backends in this process (its first computation, or
+    `jax.devices()`): XLA has read XLA_FLAGS then, and a flag set later has no effect. A
+    JAX that cannot say counts as started."""
+    if "jax" not in sys.modules:
+        return False
+    try:
+        from jax._src import xla_bridge
+
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):  # another JAX: assume the worst
+        return True
 
 
 def _add_flag(name: str, value: str, what: str) -> bool:
     flags = os.environ.get("XLA_FLAGS", "")
     if name in flags:
         return False
-    if jax_was_imported():
+    if xla_flags_were_read():
         warnings.warn(
-            f"cdpr_jax: JAX was imported before {what} was set, so XLA has already read "
+            f"cdpr_jax: JAX had already computed before {what} was set, so XLA has read "
             f"XLA_FLAGS and {name}={value} has no effect in this process (the simulator runs "
             "slower, and its results can differ from those of `cdpr-mc` in the last digits). "
-            "Import cdpr_jax before jax, or start Python with "
+            "Import cdpr_jax before JAX computes anything, or start Python with "
             f"XLA_FLAGS='{name}={value}'.",
             RuntimeWarning,
             stacklevel=3,
@@ -63,13 +74,13 @@ def _add_flag(name: str, value: str, what: str) -> bool:
 
 def disable_ynn_fusions() -> bool:
     """Turn YNNPACK fusions off (unless XLA_FLAGS already sets them); True if changed.
-    Call it before `import jax` (it warns otherwise)."""
+    Call it before JAX's first computation (it warns otherwise)."""
     return _add_flag(_YNN, "", "the flag that turns YNNPACK fusions off")
 
 
 def use_host_devices(n: int | None = None) -> bool:
     """Expose n XLA host devices (default: the number of CPU cores available to us).
-    Call it before `import jax` (it warns otherwise)."""
+    Call it before JAX's first computation (it warns otherwise)."""
     if n is None:
         n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return _add_flag(_DEVICES, str(max(1, int(n or 1))), "the number of host devices")

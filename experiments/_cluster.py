@@ -88,9 +88,9 @@ class JaxWorkerSetup(WorkerPlugin):
         import time
 
         t0 = time.perf_counter()
-        from cdpr_jax._xla_flags import disable_ynn_fusions, jax_was_imported
+        from cdpr_jax._xla_flags import disable_ynn_fusions, xla_flags_were_read
 
-        if not jax_was_imported():  # XLA_FLAGS counts only before `import jax`
+        if not xla_flags_were_read():  # XLA_FLAGS counts only before JAX computes
             if self.xla_flags is not None:
                 os.environ["XLA_FLAGS"] = self.xla_flags
                 # the calling process's flags may lack this one (it had not imported

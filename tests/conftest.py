@@ -3,7 +3,7 @@
 import os
 
 os.environ.setdefault("XLA_FLAGS", "")
-# before `import jax` (jaxlib reads XLA_FLAGS when it loads): the programs the tests compile
+# before `import jax` (XLA reads XLA_FLAGS when JAX first computes): the programs the tests compile
 # are then those of `cdpr-mc` (YNNPACK fusions off), figure for figure
 from cdpr_jax._xla_flags import disable_ynn_fusions  # noqa: E402  (imports no JAX)
 

@@ -75,19 +75,31 @@ def test_the_ynn_flag_is_left_alone_when_xla_flags_names_it():
     assert done.returncode == 0, done.stderr
 
 
-def test_importing_jax_first_warns_that_the_flags_come_too_late():
-    # jaxlib reads XLA_FLAGS when it loads: a flag set after `import jax` has no effect
+def test_computing_with_jax_first_warns_that_the_flags_come_too_late():
+    # XLA reads XLA_FLAGS when JAX starts its backends (its first computation): a flag set
+    # later has no effect; one set after a bare `import jax` does
+    early = _python("""\
+        import warnings
+        warnings.simplefilter("error")
+        import jax
+        import cdpr_jax
+        cdpr_jax.use_host_devices(2)
+        assert len(jax.devices()) == 2
+        """)
+    assert early.returncode == 0, early.stderr
     done = _python("""\
         import warnings
         import jax
+        jax.numpy.ones(1) + 1  # the backend starts: XLA has read XLA_FLAGS
         with warnings.catch_warnings(record=True) as seen:
             warnings.simplefilter("always")
             import cdpr_jax
             cdpr_jax.use_host_devices(2)
         texts = [str(w.message) for w in seen if issubclass(w.category, RuntimeWarning)]
         assert len(texts) == 2, texts
-        assert all("JAX was imported before" in t and "no effect" in t for t in texts), texts
+        assert all("JAX had already computed" in t and "no effect" in t for t in texts), texts
         assert "YNNPACK" in texts[0] and "host devices" in texts[1], texts
+        assert len(jax.devices()) == 1
         """)
     assert done.returncode == 0, done.stderr
     quiet = _python("""\
