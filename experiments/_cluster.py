@@ -161,6 +161,13 @@ def _jobqueue_cluster(name: str, cfg, *, submit: bool = True) -> Any:
         ) from None
     if submit:
         check_submit_command(name, cfg)
+    local = _here_has_interface(cfg.interface)
+    if submit and not local:
+        raise ClusterSpecError(
+            f"--cluster {name}: clusters.{name}.interface is {cfg.interface!r}, which this "
+            f"machine does not have ({', '.join(_interfaces())}); dask-jobqueue starts the "
+            "scheduler here on that interface for the workers to reach: name one both have"
+        )
     cls = {
         "slurm": dask_jobqueue.SLURMCluster,
         "pbs": dask_jobqueue.PBSCluster,
@@ -181,10 +188,25 @@ def _jobqueue_cluster(name: str, cfg, *, submit: bool = True) -> Any:
         if value is not None:
             # LSF names the account a project (bsub -P)
             kw["project" if (field, cfg.kind) == ("account", "lsf") else field] = value
+    if not local:
+        # only reading the job script: the scheduler on this machine's default interface,
+        # the workers' command still names theirs
+        kw["scheduler_options"] = {"interface": None}
     cluster = cls(**kw)
     if submit:
         cluster.scale(jobs=cfg.jobs)
     return cluster
+
+
+def _interfaces() -> list[str]:
+    """The network interfaces of this machine (psutil, a dependency of distributed)."""
+    import psutil
+
+    return sorted(psutil.net_if_addrs())
+
+
+def _here_has_interface(interface: str | None) -> bool:
+    return interface is None or interface in _interfaces()
 
 
 @contextlib.contextmanager

@@ -201,6 +201,25 @@ def test_a_jobqueue_section_becomes_the_batch_job_script(tmp_path, kind, expecte
     assert "--memory-limit 7.45GiB" in command, command  # 16 GB over 2 worker processes
 
 
+def test_an_interface_this_machine_lacks(tmp_path, monkeypatch):
+    """`interface: ib0` on a machine without ib0: its job script can still be read (the
+    workers' command names it, the scheduler takes this machine's default); a submission
+    is refused before any work, naming the field and this machine's interfaces."""
+    from experiments import _cluster
+
+    cfg = _section(tmp_path, "  big: {kind: slurm, cores: 8, memory: 16GB, interface: nope0}\n")
+    cluster = _cluster._jobqueue_cluster("big", cfg.clusters["big"], submit=False)
+    try:
+        script = cluster.job_script()
+    finally:
+        cluster.close()
+    assert "--interface nope0" in script, script
+    monkeypatch.setattr(_cluster, "check_submit_command", lambda name, cfg: None)
+    with pytest.raises(ClusterSpecError, match=r"clusters\.big\.interface is 'nope0'") as err:
+        _cluster._jobqueue_cluster("big", cfg.clusters["big"])
+    assert ", ".join(_cluster._interfaces()) in str(err.value)
+
+
 def test_a_jobqueue_cluster_without_its_batch_system_is_refused_before_any_work(
     tmp_path, monkeypatch
 ):
