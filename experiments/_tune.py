@@ -203,7 +203,8 @@ def run_tune(
     tuned = cdpr_jax.tuned_study(study, result.best)
 
     status(
-        f"{len(result.history)} steps in {tune_s:.0f} s; the held-out comparison: the study and "
+        f"{len(result.history)} evaluations ({len(result.history) - 1} steps) in {tune_s:.0f} s;"
+        " the held-out comparison: the study and "
         f"the tuned settings on {t.heldout.samples} fresh samples ..."
     )
     t0 = time.perf_counter()

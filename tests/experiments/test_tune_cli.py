@@ -345,3 +345,18 @@ def test_tune_figures_name_their_units(tmp_path, monkeypatch):
     )
     figure_distributions(table, ["max_position_error_m"], tmp_path / "d.png")
     assert figs[-1].axes[0].get_xlabel() == "max_position_error_m (m)"
+
+
+def test_the_python_tune_has_the_config_defaults():
+    """`cdpr_jax.tune` and a config's `tune.optimiser` / `tune.samples` default alike."""
+    import inspect
+
+    import cdpr_jax
+    from experiments._schema import TuneConfig, TuneOptimiserConfig
+
+    params = inspect.signature(cdpr_jax.tune).parameters
+    opt = TuneOptimiserConfig()
+    for name in ("learning_rate", "steps", "patience", "tolerance"):
+        assert params[name].default == getattr(opt, name), name
+    assert params["optimiser"].default == opt.name
+    assert params["n_samples"].default == TuneConfig.model_fields["samples"].default
