@@ -341,10 +341,15 @@ def _compute_mc(
         check_memory(est)
         for line in est.lines():
             status(f"  {line}")
+    where = f"{est.devices} device(s)"
+    if jax.process_count() > 1:  # jax.distributed: this process's share of the devices
+        where = (
+            f"{est.devices} local device(s) of {jax.device_count()} in "
+            f"{jax.process_count()} processes"
+        )
     status(
-        f"Monte Carlo: {mc.samples} samples x {est.steps} inner steps on {est.devices} "
-        f"device(s); setting up the start states and compiling the chunk program first "
-        "(10-60 s on CPU) ..."
+        f"Monte Carlo: {mc.samples} samples x {est.steps} inner steps on {where}; setting up "
+        "the start states and compiling the chunk program first (10-60 s on CPU) ..."
     )
     study = b.study()
     cc = config.certification
@@ -556,6 +561,10 @@ def check_certifiable(folder: Path) -> None:
 
 
 def _check_result(folder: Path, verb: str, kinds: tuple[str, ...]) -> None:
+    if not folder.exists():
+        raise FolderError(f"{folder}: no such folder")
+    if not folder.is_dir():
+        raise FolderError(f"{folder}: not a folder (a result folder of cdpr-mc is one)")
     if not is_complete_result(folder):
         if not (folder / "manifest.json").is_file():
             why = "no manifest.json"

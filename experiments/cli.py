@@ -149,7 +149,8 @@ def validate(
 def run(
     config: Annotated[Path, typer.Argument(help="study YAML file (or a shipped config's name)")],
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="result folder (a new one)")
+        Path | None,
+        typer.Option("--out", "-o", help="result folder, a new one (required unless --dry-run)"),
     ] = None,
     force: Annotated[
         bool, typer.Option(help="replace an existing complete result of cdpr-mc (only that)")
@@ -388,6 +389,12 @@ def sweep(
     With --cluster the points run as futures on the workers of a Dask cluster."""
     if retries < 0:
         _fail(f"--retries: must be >= 0, got {retries}", EXIT_USAGE)
+    if retries and cluster is None:
+        _fail(
+            "--retries: only with --cluster (a point that raises in this process is not "
+            "tried again: it stops the sweep, the finished points kept)",
+            EXIT_USAGE,
+        )
     config = _study(config)
     _check_cluster(cluster)
     cfg = _load(config)

@@ -122,6 +122,8 @@ def test_cli_refuses_a_bad_cluster_before_any_work(tmp_path):
         assert res.exit_code == 2 and "local:N needs a number of workers" in res.output
     res = CliRunner().invoke(app, ["certify", str(out), "--cluster", "local:2", "--n-jobs", "2"])
     assert res.exit_code == 2 and "--n-jobs: not with --cluster" in res.output
+    res = CliRunner().invoke(app, ["sweep", str(cfg), "--out", str(out), "--retries", "2"])
+    assert res.exit_code == 2 and "--retries: only with --cluster" in res.output
     assert not out.exists()
 
 

@@ -539,6 +539,13 @@ def test_load_says_when_a_folder_is_not_a_complete_result(tmp_path):
 
 
 def test_report_refuses_folders_that_are_not_complete_results(tmp_path):
+    for verb in ("report", "certify"):  # a missing folder, a file: said so, not "no manifest"
+        result = runner.invoke(app, [verb, str(tmp_path / "nope")])
+        assert result.exit_code == 2 and "nope: no such folder" in result.output, result.output
+        (tmp_path / "afile").write_text("x")
+        result = runner.invoke(app, [verb, str(tmp_path / "afile")])
+        assert result.exit_code == 2 and "afile: not a folder" in result.output, result.output
+    assert not (tmp_path / "nope").exists() and (tmp_path / "afile").read_text() == "x"
     hand = tmp_path / "hand"
     hand.mkdir()
     (hand / "manifest.json").write_text('{"kind": "run"}')
