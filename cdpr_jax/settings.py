@@ -186,7 +186,8 @@ class SolverOptions:
             solver from the previous pose; after a jump, the continuation of `jump_pieces`).
             The event search (`locate_events`) runs newton_iterations +
             newton_extra_iterations plain iterations per FK solve.
-        newton_tol: N, residual tolerance of the FK.
+        newton_tol: N, residual tolerance of the FK (raised, per sample, to float64's floor
+            of stiff cables where it is below it: `physics.statics.residual_tolerance`).
         locate_events: locate every cable-configuration change in time by a safeguarded
             secant on the event function (True), or by linear interpolation of it between
             the FK solves (False: cheaper, first order in dt2).

@@ -28,6 +28,7 @@ from cdpr_jax.physics.statics import (
     MAX_ROTATION,
     apply_increment,
     default_max_translation,
+    residual_tolerance,
     solve_equilibrium,
     static_terms,
 )
@@ -89,7 +90,9 @@ def _newton_fixed(robot, l0, k, pose: Pose, n_iter: int, tol) -> FKSolution:
     diag = jnp.abs(jnp.diagonal(factor))
     cond = jnp.where(ok, (jnp.max(diag) / jnp.min(diag)) ** 2, jnp.inf)
     rnorm = jnp.linalg.norm(terms.residual)
-    converged = (rnorm <= tol) & ok & jnp.all(jnp.isfinite(pose.position))
+    converged = (
+        (rnorm <= residual_tolerance(tol, l0, k)) & ok & jnp.all(jnp.isfinite(pose.position))
+    )
     return FKSolution(pose, terms, rnorm, converged, cond, reach)
 
 

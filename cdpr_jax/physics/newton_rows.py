@@ -32,7 +32,7 @@ import jax.numpy as jnp
 from cdpr_jax._types import FKSolution
 from cdpr_jax.physics.kinematics import Pose
 from cdpr_jax.physics.robot import Robot
-from cdpr_jax.physics.statics import StaticTerms
+from cdpr_jax.physics.statics import StaticTerms, residual_tolerance
 
 __all__ = ["newton_rows", "safeguarded_rows", "factor_at", "pack_factor"]
 
@@ -391,7 +391,7 @@ def _solution(robot, l0_rows, k_rows, p, rot, pred, ok, diag, tol, reach) -> FKS
     finite = (
         jnp.isfinite(position[:, 0]) & jnp.isfinite(position[:, 1]) & jnp.isfinite(position[:, 2])
     )
-    converged = (rnorm <= tol) & ok & finite
+    converged = (rnorm <= residual_tolerance(tol, l0_rows, k_rows, axis=0)) & ok & finite
     terms = StaticTerms(jnp.stack(res, axis=1), None, rho.T, tension.T, taut.T)
     return FKSolution(
         Pose(position, jnp.transpose(rot, (2, 0, 1))), terms, rnorm, converged, cond, reach

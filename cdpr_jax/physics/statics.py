@@ -33,6 +33,7 @@ __all__ = [
     "potential_energy",
     "solve_equilibrium",
     "apply_increment",
+    "residual_tolerance",
 ]
 
 
@@ -103,6 +104,25 @@ def potential_energy(robot: Robot, l0, stiffness, pose: Pose):
     stretch = jnp.maximum(rho - l0, 0.0)
     z_g = pose.position[2] + (pose.rotation @ robot.centre_of_mass)[2]
     return 0.5 * jnp.sum(stiffness * stretch**2) + robot.mass * robot.gravity * z_g
+
+
+# The residual float64 can resolve, in multiples of eps |(K_i l0_i)_i|: rounding a cable's
+# length rho_i ~ l0_i by eps rho_i moves its tension by K_i eps rho_i, so a residual much
+# below eps |(K_i rho_i)_i| is out of reach however good the pose (measured: stiff cables,
+# K 3e5-1e7 N/m on CoGiRo and IPAnema 1, the best residuals 1-9e-9 N; docs/experiments.md,
+# `newton_tol`).
+RESIDUAL_FLOOR = 4.0
+
+
+def residual_tolerance(tol, l0, stiffness, axis: int = -1):
+    """N: the residual an FK solve must reach: `tol`, or, where it is below what float64 can
+    resolve for these cables, the floor RESIDUAL_FLOOR eps |(K_i l0_i)_i| (the cables along
+    `axis`; per sample in a batch, so a sample's test does not depend on the others). For the
+    paper's robot (K = 1000 N/m, 8 cables of ~9 m) the floor is ~2e-11 N, far below the
+    default 1e-9 N: the test is then exactly `tol`'s."""
+    kl = jnp.asarray(stiffness) * jnp.asarray(l0)
+    floor = RESIDUAL_FLOOR * jnp.finfo(jnp.float64).eps * jnp.sqrt(jnp.sum(kl * kl, axis=axis))
+    return jnp.maximum(tol, floor)
 
 
 def apply_increment(pose: Pose, dx) -> Pose:
@@ -232,7 +252,8 @@ def solve_equilibrium(
             False). pose0: start pose.
         stiffness: (m,) N/m, overrides `robot.stiffness` (e.g. a sampled real stiffness); a
             scalar is every cable's.
-        tol, rtol: convergence when |residual| <= tol + rtol * m g (N).
+        tol, rtol: convergence when |residual| <= tol + rtol * m g (N), or below the
+            float64 floor of stiff cables where that is larger (`residual_tolerance`).
         max_iter: iteration limit; `converged` is False when it is reached.
         max_rotation: rad, largest orientation change of one iteration.
         max_translation: m, largest position change of one iteration (default: a quarter of
@@ -263,7 +284,7 @@ def solve_equilibrium(
             f"stiffness: need shape ({m},) or one value for every cable (N/m), got {k.shape}"
         )
     pose0 = Pose(jnp.asarray(pose0.position, jnp.float64), jnp.asarray(pose0.rotation, jnp.float64))
-    threshold = tol + rtol * robot.mass * robot.gravity
+    threshold = residual_tolerance(tol + rtol * robot.mass * robot.gravity, l0, k)
     if max_translation is None:
         max_trans = default_max_translation(robot, pose0)
     else:

@@ -205,3 +205,28 @@ def test_nonpositive_rest_lengths_do_not_converge():
     for bad in (-rho, 0.0 * rho, l0.at[3].set(0.0)):
         eq = cj.solve_equilibrium(robot, bad, pose)
         assert not bool(eq.converged)
+
+
+@pytest.mark.parametrize(("name", "k", "centre"), [("ipanema1", 1e7, [0.0, 0.0, 1.0])])
+def test_stiff_cables_converge_at_the_float64_floor(name, k, centre):
+    """Steel-like cables (1e7 N/m on IPAnema 1): no float64 pose has a residual under the
+    default 1e-9 N there (the best are some 1e-9 N, a cable length rounded by eps rho moving
+    its tension by K eps rho), so the test also accepts the floor RESIDUAL_FLOOR eps
+    |K l0| (`residual_tolerance`); started at the commanded equilibrium the solve converges
+    where it stays, and the floor is far below 1e-9 N for the paper's robot."""
+    from cdpr_jax.engine.step import _newton_fixed
+    from cdpr_jax.physics.statics import residual_tolerance
+
+    robot = cj.load_robot(ROBOTS / f"{name}.yaml")
+    pose = cj.make_pose(centre)
+    tau = cj.optimal_tensions(robot, pose, 50.0, 720.0).tensions
+    l0 = cj.rest_length_command(robot, pose, tau, k)
+    floor = float(residual_tolerance(0.0, l0, k))
+    assert 1e-9 < floor < 1e-7
+    eq = cj.solve_equilibrium(robot, l0, pose, k, tol=1e-9, rtol=0.0)
+    assert bool(eq.converged) and float(eq.residual) <= floor
+    assert float(jnp.linalg.norm(eq.position - pose.position)) < 1e-9
+    fk = _newton_fixed(robot, l0, jnp.full(robot.n_cables, k), pose, 2, 1e-9)
+    assert bool(fk.converged) and float(fk.residual) <= floor
+    paper, paper_pose, paper_l0 = _paper_setup()
+    assert float(residual_tolerance(0.0, paper_l0, paper.stiffness)) < 1e-10
