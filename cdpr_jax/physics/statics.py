@@ -197,12 +197,15 @@ def _descent_step(robot, l0, stiffness, pose, terms, max_rotation, max_translati
     return apply_increment(pose, s * dx)
 
 
-def _newton_correction(robot, l0, stiffness, pose: Pose) -> Pose:
+def _newton_correction(robot, l0, stiffness, pose: Pose, threshold) -> Pose:
     """One Newton step whose derivative is the implicit-function-theorem derivative.
 
     The pose and the stiffness matrix are held constant (stop_gradient); only the residual
     is differentiated, so d(pose)/d(params) = H^-1 d(residual)/d(params), which is exact at a
-    root. The value changes by one (tiny) Newton correction.
+    root. The value changes by one (tiny) Newton correction, unless that would leave a
+    residual above `threshold` and above the last iterate's (a singular stiffness matrix,
+    as at a neutral equilibrium, gives a wild step): the value is then the last iterate's,
+    the derivative the correction's.
     """
     pose_c = jax.tree_util.tree_map(jax.lax.stop_gradient, pose)
     terms = static_terms(robot, l0, stiffness, pose_c)
@@ -212,7 +215,10 @@ def _newton_correction(robot, l0, stiffness, pose: Pose) -> Pose:
     # no correction where it does not exist (a singular matrix: every cable slack at a pose
     # the iteration limit stopped at): the last iterate is returned, as documented
     dx = jnp.where(jnp.all(jnp.isfinite(dx)), dx, 0.0)
-    return apply_increment(pose_c, dx)
+    r_old = jnp.linalg.norm(terms.residual)
+    r_new = jnp.linalg.norm(residual(robot, l0, stiffness, apply_increment(pose_c, dx)))
+    keep = jnp.isfinite(r_new) & ((r_new <= threshold) | (r_new <= r_old))
+    return apply_increment(pose_c, jnp.where(keep, dx, dx - jax.lax.stop_gradient(dx)))
 
 
 # The damped FK's trust region per iteration: the largest orientation change (rad), and by
@@ -305,7 +311,7 @@ def solve_equilibrium(
 
     init = (pose0, jnp.asarray(0), norm_res(pose0))
     pose, iters, _ = jax.lax.while_loop(cond, body, init)
-    pose = _newton_correction(robot, l0, k, pose)
+    pose = _newton_correction(robot, l0, k, pose, threshold)
     terms = static_terms(robot, l0, k, pose)
     rnorm = jnp.linalg.norm(terms.residual)
     finite = jnp.all(jnp.isfinite(pose.position)) & jnp.all(jnp.isfinite(pose.rotation))

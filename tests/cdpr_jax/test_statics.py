@@ -230,3 +230,22 @@ def test_stiff_cables_converge_at_the_float64_floor(name, k, centre):
     assert bool(fk.converged) and float(fk.residual) <= floor
     paper, paper_pose, paper_l0 = _paper_setup()
     assert float(residual_tolerance(0.0, paper_l0, paper.stiffness)) < 1e-10
+
+
+def test_the_last_newton_step_does_not_undo_a_converged_descent():
+    """IPAnema 1 commanded at (1.9, 1.4, 1.0), outside its workspace: three cables taut
+    around a diagonal through the centre of mass, a neutral equilibrium (the stiffness
+    matrix singular there). The descent meets the tolerance; the final Newton step, from a
+    singular matrix, used to throw the pose off (418 N, converged False); it is now kept
+    only where it does not leave a residual above the tolerance and the last iterate's."""
+    robot = cj.load_robot(ROBOTS / "ipanema1.yaml")
+    pose = cj.make_pose([1.9, 1.4, 1.0])
+    tau = cj.optimal_tensions(robot, pose, 50.0, 720.0).tensions
+    l0 = cj.rest_length_command(robot, pose, tau)
+    eq = cj.solve_equilibrium(robot, l0, pose)
+    assert bool(eq.converged) and float(eq.residual) < 1e-9
+    res = cj.residual(robot, l0, robot.stiffness, cj.Pose(eq.position, eq.rotation))
+    assert float(jnp.linalg.norm(res)) == pytest.approx(float(eq.residual), rel=1e-12)
+    again = cj.solve_equilibrium(robot, l0, cj.Pose(eq.position, eq.rotation))
+    assert bool(again.converged) and float(again.residual) < 1e-9
+    assert float(jnp.linalg.norm(again.position - eq.position)) < 1e-9
