@@ -20,6 +20,7 @@ from ._run import certify_folder as certify_folder
 from ._run import run_study as run_study
 from ._safety import FolderError as FolderError
 from ._schema import StudyConfig as StudyConfig
+from ._shipped import robot_path as robot_path
 from ._store import Results as Results
 from ._store import load as load
 from ._sweep import StaleSweepError as StaleSweepError

@@ -225,7 +225,12 @@ def load_robot(path: str | Path, **overrides: Any) -> Robot:
     try:
         text = path.read_text()
     except OSError as exc:
-        raise RobotFileError(f"{path}: cannot read ({exc.strerror})") from None
+        hint = ""
+        if not path.suffix and len(path.parts) == 1:  # a shipped robot's name, perhaps
+            hint = (
+                f"; a shipped robot by its name: load_robot(experiments.robot_path({str(path)!r}))"
+            )
+        raise RobotFileError(f"{path}: cannot read ({exc.strerror}){hint}") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

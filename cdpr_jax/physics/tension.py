@@ -151,13 +151,15 @@ def solve_tension_qp(
 
 
 def optimal_tensions(
-    robot: Robot, pose: Pose, tau_min=0.0, tau_max=jnp.inf, *, linalg: str = "lapack"
+    robot: Robot, pose: Pose, tau_min=None, tau_max=None, *, linalg: str = "lapack"
 ) -> TensionSolution:
     """Minimum-norm tensions (m,) N holding the platform still at `pose` against gravity.
 
     The exact minimiser of sum tau^2 subject to W tau = -w_gravity and
-    tau_min <= tau <= tau_max; check `feasible`. linalg: "lapack" or "unrolled" (no LAPACK
-    kernel, for the simulator's compiled programs: see the module docstring).
+    tau_min <= tau <= tau_max (N, scalars or per cable; None: the robot's rating,
+    `robot.tension_min` / `robot.tension_max`); check `feasible`. linalg: "lapack" or
+    "unrolled" (no LAPACK kernel, for the simulator's compiled programs: see the module
+    docstring).
 
     >>> import cdpr_jax
     >>> robot = cdpr_jax.load_robot("configs/robots/cogiro_paper.yaml")
@@ -165,6 +167,8 @@ def optimal_tensions(
     >>> bool(sol.feasible), round(float(sol.tensions.mean()), 3)
     (True, 0.409)
     """
+    tau_min = robot.tension_min if tau_min is None else tau_min
+    tau_max = robot.tension_max if tau_max is None else tau_max
     w = wrench_matrix(robot, pose)
     b = -gravity_wrench(robot, pose)
     return solve_tension_qp(w, b, tau_min, tau_max, linalg=linalg)

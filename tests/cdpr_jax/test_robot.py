@@ -86,3 +86,15 @@ def test_robot_from_arrays_defaults_and_pytree():
     leaves, tree = jax.tree_util.tree_flatten(robot)
     again = jax.tree_util.tree_unflatten(tree, leaves)
     assert again.name == robot.name and again.n_cables == 4
+
+
+def test_a_shipped_robots_name_is_read_through_its_path():
+    """load_robot takes a file; a bare name says how to read the shipped robot of that
+    name (experiments.robot_path), which gives the same robot as its file."""
+    import experiments
+    from cdpr_jax.physics.robot import RobotFileError
+
+    with pytest.raises(RobotFileError, match=r"experiments\.robot_path\('nist_robocrane'\)"):
+        cj.load_robot("nist_robocrane")
+    robot = cj.load_robot(experiments.robot_path("nist_robocrane"))
+    assert robot.n_cables == 6 and robot.name == cj.load_robot(ROBOTS / "nist_robocrane.yaml").name

@@ -172,3 +172,16 @@ def test_tensions_along_in_chunks_equals_one_batch(monkeypatch, n):
     np.testing.assert_allclose(got.residual, np.asarray(want.residual), rtol=4e-16, atol=0)
     with pytest.raises(ValueError, match="at least one pose"):
         schedule.tensions_along(robot, pos[:0], rot[:0], 0.0, np.inf)
+
+
+def test_the_default_bounds_are_the_robots_rating():
+    """CoGiRo's cables are rated 5,000 N: near the top of its frame the minimum-norm
+    tensions need 15 kN, which the default bounds (the rating) refuse; without an upper
+    bound they are feasible."""
+    robot = cj.load_robot(ROBOTS / "cogiro.yaml")
+    pose = cj.make_pose([0.0, 0.0, 4.8])
+    rated = cj.optimal_tensions(robot, pose)
+    free = cj.optimal_tensions(robot, pose, 0.0, float("inf"))
+    assert bool(free.feasible) and float(free.tensions.max()) > 15_000.0
+    assert not bool(rated.feasible) and float(rated.tensions.max()) <= 5000.0
+    assert np.array_equal(robot.tension_max, np.full(8, 5000.0))
