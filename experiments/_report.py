@@ -252,6 +252,8 @@ def _certified_sentence(c: dict[str, Any] | None, fc: dict[str, Any] | None) -> 
         flagged = (fc or {}).get("flagged_steps")
         head = f"{flagged} steps were flagged; " if flagged is not None else ""
         return head + "their certification was not run (`cdpr-mc certify DIR`)."
+    if not c.get("flagged_steps"):
+        return "No step was flagged, so there was nothing to certify."
     lo, hi = c["refuted_fraction_ci95"]
     every = " (every one" + (
         f" but the {c['records_lost']} of samples lost before the step)"
@@ -400,6 +402,10 @@ def _without_doubtful(doc: _Doc, ps, cols) -> None:
     if "doubtful" not in ps or not len(ps):
         return
     bad = ps["doubtful"].to_numpy(dtype=bool)
+    if not bad.any():  # the table would repeat the headline's figures
+        if "flagged_steps" not in ps or ps["flagged_steps"].sum() > 0:
+            doc.p("Every flagged step was certified: the figures above stand as they are.")
+        return
     unrel = int(ps["unreliable"].sum()) if "unreliable" in ps else 0
     clean = ps[~bad]
     doc.p(
@@ -442,6 +448,12 @@ def _certification(doc: _Doc, res: Results) -> None:
     c = res.certification
     if c is None:
         doc.p("Not run (enable `certification` in the config, or run `cdpr-mc certify DIR`).")
+        return
+    if not c.get("flagged_steps"):
+        doc.p(
+            "No step was flagged (the flag thresholds are in the configuration), so there "
+            "was nothing to certify."
+        )
         return
     lo, hi = c["refuted_fraction_ci95"]
     if c.get("mode") == "stream":

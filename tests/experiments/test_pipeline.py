@@ -305,3 +305,24 @@ def test_mc_study_with_events_end_to_end(tmp_path):
     assert "The final status (certified, refuted or undecided) came from the fast interval" in text
     # the figures' captions say what they show of this short study (not "the first 3 s")
     assert "over the whole run (" in text and "first 3 s" not in text
+
+
+def test_the_report_of_a_study_without_flagged_steps_says_so(tmp_path):
+    """Nothing flagged: one sentence, not "of 0 flagged steps ... refuted fraction nan" and
+    a table of the headline figures repeated 'without the doubtful samples'."""
+    from types import SimpleNamespace
+
+    from experiments._report import _certification, _certified_sentence, _Doc, _without_doubtful
+
+    c = {"flagged_steps": 0, "verified": 0, "refuted_fraction_ci95": [np.nan, np.nan]}
+    assert _certified_sentence(c, {}) == "No step was flagged, so there was nothing to certify."
+    doc = _Doc(tmp_path)
+    _certification(doc, SimpleNamespace(certification=c))
+    ps = pd.DataFrame(
+        {"max_position_error_m": [1e-3, 2e-3], "flagged_steps": [0, 0], "doubtful": False}
+    )
+    _without_doubtful(doc, ps, ["max_position_error_m"])
+    text = doc.markdown()
+    assert "nothing to certify" in text and "nan" not in text and "stand as they are" not in text
+    _without_doubtful(doc, ps.assign(flagged_steps=[3, 0]), ["max_position_error_m"])
+    assert "Every flagged step was certified" in doc.markdown()
