@@ -330,6 +330,7 @@ def _report_mc(doc: _Doc, res: Results, fig_dir: Path, prefix: str = "") -> None
         doc.p("Mean over the samples with its 95 % normal confidence interval (SI units).")
     doc.table(pd.DataFrame(rows))
     _without_doubtful(doc, ps, cols)
+    _rating(doc, ps, res.manifest.get("cable_rating"))
     # ---- the figures
     doc.h(2, "Figures")
     bands = res.tables.get("bands")
@@ -392,6 +393,38 @@ def _report_mc(doc: _Doc, res: Results, fig_dir: Path, prefix: str = "") -> None
                 "device and time chunk (see docs/experiments.md)."
             )
     _certification(doc, res)
+
+
+def _rating(doc: _Doc, ps, rating: dict[str, Any] | None) -> None:
+    """The largest tensions against the cables' rating (the robot's `tension_max`, recorded
+    in the manifest), where the robot has one: how many samples exceed it, and by how much."""
+    import numpy as np
+
+    top = (rating or {}).get("tension_max_N")
+    cols = [f"max_tension_{i + 1}_N" for i in range(len(top or []))]
+    if not top or all(t is None for t in top) or not all(c in ps for c in cols) or not len(ps):
+        return
+    limit = np.array([np.inf if t is None else t for t in top])
+    peak = ps[cols].to_numpy(dtype=float)  # samples x cables
+    if not np.isfinite(peak).any():
+        return
+    over = peak > limit
+    worst = np.unravel_index(np.nanargmax(peak / limit), peak.shape)
+    cable, value, rated = worst[1] + 1, peak[worst], limit[worst[1]]
+    if over.any():
+        per_cable = ", ".join(
+            f"cable {i + 1}: {int(over[:, i].sum())}" for i in range(len(top)) if over[:, i].any()
+        )
+        doc.p(
+            f"**Cable rating exceeded** in {int(over.any(axis=1).sum())} of {len(ps)} samples "
+            f"({per_cable}); the largest load against its rating: {_fmt(value)} N on cable "
+            f"{cable}, rated {_fmt(rated)} N (the robot's `tension_max`)."
+        )
+    else:
+        doc.p(
+            f"No sample exceeds its cables' rating (the robot's `tension_max`): the largest "
+            f"load against its rating is {_fmt(value)} N on cable {cable}, rated {_fmt(rated)} N."
+        )
 
 
 def _without_doubtful(doc: _Doc, ps, cols) -> None:

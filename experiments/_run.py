@@ -280,7 +280,7 @@ def run_mc(
         raise AllSamplesLost(f"{describe_lost(lost)}; nothing was written")
     if lost["lost"]:
         status(f"{describe_lost(lost)}; the statistics are over the {lost['alive']} others")
-    write_mc_result(config, folder, result, wall, estimate=est.to_dict())
+    write_mc_result(config, folder, result, wall, estimate=est.to_dict(), robot=b.robot)
     status("the run without uncertainty ...")
     _write_nominal(cdpr_jax, b, folder)
     summary = headline(result.per_sample)
@@ -418,10 +418,18 @@ def _write_nominal(cdpr_jax, b, folder: Path) -> None:
     write_json(folder / "nominal_metrics.json", nominal.metrics)
 
 
+def cable_rating(robot) -> dict[str, list]:
+    """The robot's cable rating for a manifest: tension_min_N, tension_max_N per cable (an
+    unbounded maximum is None: JSON has no infinity)."""
+    top = [None if not math.isfinite(x) else float(x) for x in np.asarray(robot.tension_max)]
+    return {"tension_min_N": np.asarray(robot.tension_min, float).tolist(), "tension_max_N": top}
+
+
 def write_mc_result(
-    config: StudyConfig, folder: Path, result, wall_s: float, *, estimate=None
+    config: StudyConfig, folder: Path, result, wall_s: float, *, estimate=None, robot=None
 ) -> None:
-    """The tables, records and manifest of a Monte-Carlo result (see docs/experiments.md)."""
+    """The tables, records and manifest of a Monte-Carlo result (see docs/experiments.md);
+    ``robot``: the study's robot, whose cable rating the manifest records."""
     per_sample = result.per_sample.copy()
     if "unreliable" not in per_sample:
         per_sample["unreliable"] = False
@@ -440,6 +448,8 @@ def write_mc_result(
     )
     if estimate is not None:
         manifest["estimate"] = estimate
+    if robot is not None:
+        manifest["cable_rating"] = cable_rating(robot)
     write_json(folder / "manifest.json", manifest)
 
 

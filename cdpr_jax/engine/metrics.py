@@ -27,6 +27,9 @@ duration):
   max_tension_deviation_per_cable_N (per_sample: max_tension_deviation_<i>_N).
 - max/mean_tension_deviation_pct: the same relative to tau*_i(t), in % (cables with tau* = 0
   are left out).
+- max_tension_N: the largest tension over every cable and period; per cable
+  max_tension_per_cable_N (per_sample: max_tension_<i>_N), to compare with the cables'
+  rating (the robot's `tension_max`; the report does).
 - slack_fraction (per cable, per_sample: slack_fraction_<i>): fraction of the duration the
   cable is slack (event times inside periods included).
 - configuration_changes: number of cable-configuration changes (each cable's change counts;
@@ -62,6 +65,7 @@ __all__ = [
     "MaxAndMean",
     "TensionDeviation",
     "TensionDeviationPct",
+    "MaxTension",
     "SlackFraction",
     "ConfigurationChanges",
     "SolverSteps",
@@ -248,6 +252,28 @@ class TensionDeviationPct(Metric):
         }
 
 
+class MaxTension(Metric):
+    """The largest tension (N) over the periods, of each cable and of all: what a cable's
+    rating (the robot's `tension_max`) is compared with (a lost sample's are NaN)."""
+
+    name = "max_tension"
+    columns = (
+        Column("max_tension_N", "N", "max tension (N)"),
+        Column(
+            "max_tension_per_cable_N", "N", "max tension per cable (N)", cables="max_tension_{i}_N"
+        ),
+    )
+
+    def init(self, n_samples, m):
+        return _zeros(n_samples, m)
+
+    def update(self, acc, out):
+        return array_namespace(out).maximum(acc, out.tensions)
+
+    def finalize(self, acc, duration):
+        return {"max_tension_N": np.max(acc, axis=-1), "max_tension_per_cable_N": acc}
+
+
 class SlackFraction(Metric):
     """The fraction of the duration each cable is slack."""
 
@@ -354,6 +380,7 @@ METRICS: tuple[Metric, ...] = (
     MaxAndMean("orientation_error", "rad"),
     TensionDeviation(),
     TensionDeviationPct(),
+    MaxTension(),
     SlackFraction(),
     ConfigurationChanges(),
     SolverSteps(),

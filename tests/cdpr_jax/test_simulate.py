@@ -70,6 +70,14 @@ def test_slack_metrics_are_consistent(slack_run):
     assert ts["residual_N"].max() < 1e-9
 
 
+def test_max_tension_is_the_largest_of_the_timeseries(slack_run):
+    res, _ = slack_run
+    ts = res.timeseries
+    peaks = [ts[f"tension_{c + 1}_N"].max() for c in range(8)]
+    np.testing.assert_array_equal(res.metrics["max_tension_per_cable_N"], peaks)
+    assert res.metrics["max_tension_N"] == max(peaks)
+
+
 @pytest.mark.heavy
 def test_substeps_do_not_change_results_without_events():
     base = cj.ControllerSettings.build(duration=0.05, locate_events=False)

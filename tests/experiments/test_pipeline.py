@@ -326,3 +326,34 @@ def test_the_report_of_a_study_without_flagged_steps_says_so(tmp_path):
     assert "nothing to certify" in text and "nan" not in text and "stand as they are" not in text
     _without_doubtful(doc, ps.assign(flagged_steps=[3, 0]), ["max_position_error_m"])
     assert "Every flagged step was certified" in doc.markdown()
+
+
+def test_the_report_weighs_the_largest_tensions_against_the_cables_rating(tmp_path):
+    """The manifest's cable rating (the robot's tension_max) against per_sample's
+    max_tension_<i>_N: the samples over it counted per cable, or none said to be."""
+    import cdpr_jax
+    from experiments._report import _Doc, _rating
+    from experiments._run import cable_rating
+    from tests.helpers import ROBOTS
+
+    # the manifest's record of a robot's rating (JSON has no infinity: an unbounded one None)
+    paper = cable_rating(cdpr_jax.load_robot(ROBOTS / "cogiro_paper.yaml"))
+    assert paper == {"tension_min_N": [0.0] * 8, "tension_max_N": [None] * 8}
+    assert (
+        cable_rating(cdpr_jax.load_robot(ROBOTS / "ipanema1.yaml"))["tension_max_N"] == [720.0] * 8
+    )
+
+    ps = pd.DataFrame({"max_tension_1_N": [500.0, 800.0, 700.0], "max_tension_2_N": 100.0})
+    rating = {"tension_min_N": [0.0, 0.0], "tension_max_N": [720.0, None]}
+    doc = _Doc(tmp_path)
+    _rating(doc, ps, rating)
+    text = doc.markdown()
+    assert "**Cable rating exceeded** in 1 of 3 samples (cable 1: 1)" in text
+    assert "800 N on cable 1, rated 720 N" in text
+    doc = _Doc(tmp_path)
+    _rating(doc, ps.assign(max_tension_1_N=[500.0, 600.0, 700.0]), rating)
+    assert "No sample exceeds its cables' rating" in doc.markdown()
+    doc = _Doc(tmp_path)
+    _rating(doc, ps, {"tension_min_N": [0.0, 0.0], "tension_max_N": [None, None]})  # no rating
+    _rating(doc, ps, None)  # an earlier folder
+    assert doc.markdown().strip() == ""
