@@ -51,7 +51,7 @@ from cdpr_jax.physics.newton_rows import (
     pack_factor,
     unpack_factor,
 )
-from cdpr_jax.physics.statics import MAX_ROTATION, RESIDUAL_FLOOR
+from cdpr_jax.physics.statics import MAX_ROTATION, residual_tolerance
 
 __all__ = ["RobotArrays", "Solve", "robot_arrays", "terms", "rotate", "equilibrium", "solve"]
 
@@ -225,10 +225,9 @@ def _finish(robot_np, l0, k, p, rot, ok, diag, tol, reach) -> Solve:
         big, small = np.maximum(big, x), np.minimum(small, x)
     cond = np.where(ok, (big / small) ** 2, np.inf)
     rnorm = np.sqrt(sum(x * x for x in res))
-    # the engine's test (`statics.residual_tolerance`): tol, or float64's floor of stiff cables
-    kl = np.asarray(k) * np.asarray(l0)
-    floor = RESIDUAL_FLOOR * np.finfo(np.float64).eps * np.sqrt(np.sum(kl * kl, axis=0))
-    conv = (rnorm <= np.maximum(tol, floor)) & ok & np.all(np.isfinite(p), axis=0)
+    # the engine's test: tol, or float64's floor of stiff cables
+    conv = (rnorm <= residual_tolerance(tol, l0, k, axis=0, xp=np)) & ok
+    conv &= np.all(np.isfinite(p), axis=0)
     return Solve(p, rot, rnorm, rho, tau, taut, conv, cond, reach)
 
 

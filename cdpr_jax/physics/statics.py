@@ -114,15 +114,16 @@ def potential_energy(robot: Robot, l0, stiffness, pose: Pose):
 RESIDUAL_FLOOR = 4.0
 
 
-def residual_tolerance(tol, l0, stiffness, axis: int = -1):
+def residual_tolerance(tol, l0, stiffness, axis: int = -1, xp=jnp):
     """N: the residual an FK solve must reach: `tol`, or, where it is below what float64 can
     resolve for these cables, the floor RESIDUAL_FLOOR eps |(K_i l0_i)_i| (the cables along
     `axis`; per sample in a batch, so a sample's test does not depend on the others). For the
     paper's robot (K = 1000 N/m, 8 cables of ~9 m) the floor is ~2e-11 N, far below the
-    default 1e-9 N: the test is then exactly `tol`'s."""
-    kl = jnp.asarray(stiffness) * jnp.asarray(l0)
-    floor = RESIDUAL_FLOOR * jnp.finfo(jnp.float64).eps * jnp.sqrt(jnp.sum(kl * kl, axis=axis))
-    return jnp.maximum(tol, floor)
+    default 1e-9 N: the test is then exactly `tol`'s. xp: the array module (`numpy` for the
+    NumPy baseline)."""
+    kl = xp.asarray(stiffness) * xp.asarray(l0)
+    floor = RESIDUAL_FLOOR * xp.finfo(xp.float64).eps * xp.sqrt(xp.sum(kl * kl, axis=axis))
+    return xp.maximum(tol, floor)
 
 
 def apply_increment(pose: Pose, dx) -> Pose:
